@@ -1,0 +1,250 @@
+"""Imports a glTF/GLB file with Blender's own importer and checks what came through.
+
+Usage (Blender 3.4 from Debian, headless):
+
+    blender -b --factory-startup --python-exit-code 2 \
+        --python tests/tools/blender_import_check.py -- IN.glb EXPECT.json
+
+EXPECT.json names what the import must produce; every key is optional and an absent or
+empty list checks nothing:
+
+    {"armature_bones": ["Neck", "Head", ...],
+     "shape_keys": ["jawOpen", ...],
+     "actions": ["Talk"],
+     "meshes": ["TeethUpper", ...]}
+
+The checks are:
+
+- ``armature_bones``: one armature object has every named bone.
+- ``shape_keys``: the skinned mesh (a mesh object with an Armature modifier, or else one
+  parented to an armature) has every named shape key. With several skinned meshes, the
+  one with the most matching keys is checked.
+- ``actions``: for every clip name, an action exists whose name is the clip name or
+  starts with it. Blender's importer names actions "Talk" or "Talk_<object>".
+- ``meshes``: a mesh object with that object name exists. Blender's importer gives a
+  skinned mesh node an EMPTY of the node's name and names the mesh object "<name>.001",
+  so such a Blender rename also counts (listed under "renamed" in the report).
+
+Output: one JSON line on stdout that starts with ``{"check": "blender_import_check"``
+and holds what was found, what is missing and the exit status. Blender prints its own
+lines around it, so callers look for that prefix. Missing items are also listed one per
+line on stderr.
+
+Exit status: 0 when everything expected is present, 1 when something is missing, and 2
+when the file could not be imported or the arguments or EXPECT.json are unusable.
+Blender exits 0 when a script raises, so this script catches everything and ends with
+an explicit ``sys.exit(code)``; ``--python-exit-code 2`` also covers a script that
+cannot even be compiled.
+"""
+
+import json
+import os
+import sys
+import traceback
+
+EXIT_OK = 0
+EXIT_MISSING = 1
+EXIT_IMPORT_FAILED = 2
+
+EXPECT_KEYS = ("armature_bones", "shape_keys", "actions", "meshes")
+
+
+def emit(report):
+    """Prints the one-line JSON report; it is what callers parse."""
+    line = {"check": "blender_import_check"}
+    line.update(report)
+    sys.stdout.write(json.dumps(line, sort_keys=False) + "\n")
+    sys.stdout.flush()
+
+
+def message(err):
+    """An exception's text on one line (Blender's operator errors end with a newline)."""
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def finish(report, code):
+    """Prints the report, then leaves Blender with the given exit status."""
+    report["exit"] = code
+    emit(report)
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+def parse_args(argv):
+    """Returns (glb_path, expect) from the arguments after Blender's "--"."""
+    if "--" not in argv:
+        raise ValueError("missing '--' before IN.glb EXPECT.json")
+    args = argv[argv.index("--") + 1:]
+    if len(args) != 2:
+        raise ValueError("expected exactly two arguments after '--': IN.glb EXPECT.json")
+    glb_path, expect_path = args
+    with open(expect_path, encoding="utf-8") as f:
+        expect = json.load(f)
+    if not isinstance(expect, dict):
+        raise ValueError("%s must hold a JSON object" % expect_path)
+    unknown = sorted(set(expect) - set(EXPECT_KEYS))
+    if unknown:
+        raise ValueError("unknown keys in %s: %s (allowed: %s)"
+                         % (expect_path, ", ".join(unknown), ", ".join(EXPECT_KEYS)))
+    for key in EXPECT_KEYS:
+        value = expect.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ValueError("%s: '%s' must be a list of strings" % (expect_path, key))
+        expect[key] = value
+    return glb_path, expect
+
+
+def import_gltf(bpy, glb_path):
+    """Imports the file into an empty scene; raises RuntimeError when Blender refuses it."""
+    # The factory startup file has a cube, a camera and a light: start from nothing, so
+    # only imported objects are seen.
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if not os.path.isfile(glb_path):
+        raise RuntimeError("no such file")
+    result = bpy.ops.import_scene.gltf(filepath=glb_path)
+    if "FINISHED" not in result:
+        raise RuntimeError("import_scene.gltf returned %s" % sorted(result))
+
+
+def skinned_meshes(bpy):
+    """Mesh objects deformed by an armature: by modifier first, else by parent."""
+    meshes = [o for o in bpy.data.objects if o.type == "MESH"]
+    by_modifier = [o for o in meshes
+                   if any(m.type == "ARMATURE" and m.object is not None for m in o.modifiers)]
+    if by_modifier:
+        return by_modifier
+    return [o for o in meshes if o.parent is not None and o.parent.type == "ARMATURE"]
+
+
+def shape_key_names(obj):
+    """The object's shape key names without the reference key ("Basis")."""
+    keys = obj.data.shape_keys
+    if keys is None:
+        return []
+    return [k.name for k in keys.key_blocks if k != keys.reference_key]
+
+
+def is_blender_rename(object_name, name):
+    """True when Blender made object_name from name by appending ".NNN" (a name clash)."""
+    stem, dot, suffix = object_name.rpartition(".")
+    return dot == "." and stem == name and len(suffix) == 3 and suffix.isdigit()
+
+
+def check(bpy, expect):
+    """Compares the imported scene with the expectation; returns (found, missing)."""
+    found = {}
+    missing = {}
+
+    # Armatures and their bones: the armature that has the most expected bones is checked.
+    armatures = {o.name: [b.name for b in o.data.bones]
+                 for o in bpy.data.objects if o.type == "ARMATURE"}
+    found["armatures"] = armatures
+    want = expect["armature_bones"]
+    if want:
+        best = max(armatures.items(), key=lambda kv: len(set(want) & set(kv[1])),
+                   default=(None, []))
+        found["armature_checked"] = best[0]
+        lacking = [b for b in want if b not in best[1]]
+        if best[0] is None:
+            missing["armature"] = ["no armature object"]
+        if lacking:
+            missing["armature_bones"] = lacking
+
+    # Shape keys on the skinned mesh.
+    skinned = skinned_meshes(bpy)
+    found["skinned_meshes"] = [o.name for o in skinned]
+    found["shape_keys"] = {o.name: shape_key_names(o)
+                           for o in bpy.data.objects
+                           if o.type == "MESH" and o.data.shape_keys is not None}
+    want = expect["shape_keys"]
+    if want:
+        best = max(skinned, key=lambda o: len(set(want) & set(shape_key_names(o))),
+                   default=None)
+        found["skinned_mesh_checked"] = best.name if best else None
+        have = shape_key_names(best) if best else []
+        lacking = [k for k in want if k not in have]
+        if best is None:
+            missing["skinned_mesh"] = ["no mesh object deformed by an armature"]
+        if lacking:
+            missing["shape_keys"] = lacking
+
+    # Actions: Blender names them after the clip, often with "_<object>" appended.
+    actions = [a.name for a in bpy.data.actions]
+    found["actions"] = actions
+    lacking = [c for c in expect["actions"] if not any(a.startswith(c) for a in actions)]
+    if lacking:
+        missing["actions"] = lacking
+
+    # Mesh objects by object name. Blender's importer gives a skinned mesh node an EMPTY
+    # of the node's name and the mesh object the next free name ("Face" -> "Face.001"),
+    # so a mesh object named "<name>.NNN" also counts, and is reported under "renamed".
+    mesh_objects = [o.name for o in bpy.data.objects if o.type == "MESH"]
+    found["meshes"] = mesh_objects
+    renamed = {}
+    lacking = []
+    for name in expect["meshes"]:
+        if name in mesh_objects:
+            continue
+        suffixed = [o for o in mesh_objects if is_blender_rename(o, name)]
+        if suffixed:
+            renamed[name] = suffixed[0]
+        else:
+            lacking.append(name)
+    if renamed:
+        found["renamed"] = renamed
+    if lacking:
+        missing["meshes"] = lacking
+
+    return found, missing
+
+
+def main():
+    report = {"file": None}
+    try:
+        glb_path, expect = parse_args(sys.argv)
+        report["file"] = glb_path
+    except Exception as e:  # Bad arguments or EXPECT.json: nothing can be checked.
+        sys.stderr.write("blender_import_check: %s\n" % e)
+        report["error"] = "arguments: %s" % e
+        finish(report, EXIT_IMPORT_FAILED)
+
+    try:
+        # Blender 3.4's glTF importer still uses numpy.bool, which numpy 1.24 removed.
+        import numpy
+        numpy.bool = bool
+        import bpy
+
+        import_gltf(bpy, glb_path)
+    except Exception as e:
+        sys.stderr.write("blender_import_check: import of %s failed: %s\n" % (glb_path, message(e)))
+        traceback.print_exc(file=sys.stderr)
+        report["error"] = "import failed: %s" % message(e)
+        finish(report, EXIT_IMPORT_FAILED)
+
+    try:
+        found, missing = check(bpy, expect)
+    except Exception as e:
+        sys.stderr.write("blender_import_check: inspecting the scene failed: %s\n" % e)
+        traceback.print_exc(file=sys.stderr)
+        report["error"] = "inspection failed: %s" % e
+        finish(report, EXIT_IMPORT_FAILED)
+
+    report["found"] = found
+    report["missing"] = missing
+    if missing:
+        sys.stderr.write("blender_import_check: %s is missing:\n" % glb_path)
+        for kind, names in missing.items():
+            sys.stderr.write("  %s: %s\n" % (kind, ", ".join(names)))
+        finish(report, EXIT_MISSING)
+    finish(report, EXIT_OK)
+
+
+try:
+    main()
+except SystemExit:
+    raise
+except BaseException as e:  # Anything unforeseen still ends with a non-zero status.
+    sys.stderr.write("blender_import_check: unexpected error: %r\n" % e)
+    traceback.print_exc(file=sys.stderr)
+    emit({"file": None, "error": "unexpected: %r" % e, "exit": EXIT_IMPORT_FAILED})
+    sys.exit(EXIT_IMPORT_FAILED)
