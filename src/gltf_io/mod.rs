@@ -1,2 +1,49 @@
-//! glTF 2.0 (GLB or `.gltf` with embedded `data:` buffers) and Wavefront OBJ, bytes in,
-//! rig model out, and the GLB writer.
+//! glTF 2.0 (GLB, or `.gltf` with embedded `data:` buffers) and Wavefront OBJ bytes in,
+//! the rig model out, and the GLB writer. Every glTF quirk lives here; nothing here opens
+//! a file or the network.
+//!
+//! Public API:
+//! - [`read_rig`]: a source rig (skinned mesh, skeleton, shapes, influence objects, clips);
+//! - [`read_target`]: a target surface from glTF/GLB or OBJ;
+//! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator;
+//! - [`Limits`] on untrusted input, and the one error type [`GltfError`].
+//!
+//! Conventions: right-handed, Y-up, metres as in glTF; counter-clockwise front faces.
+//! The model stores all vertex data in **scene space**: the reader applies each mesh
+//! node's world matrix (positions by the full matrix, normals by the inverse transpose,
+//! renormalised, deltas by the linear part) and the writer maps back into each node's
+//! frame. For the skin, the node chain is trusted over the skinned bind pose; a
+//! disagreement between the two is reported as a warning.
+//!
+//! Invariants:
+//! - input is untrusted: every index, length and count is checked before use and before
+//!   allocation ([`Limits`]); no input makes the reader panic;
+//! - only GLB-embedded buffers and base64 `data:` URIs are read; other URIs are refused;
+//! - what is read passed [`crate::rig::Rig::validate`], and so must what is written.
+
+mod accessor;
+mod animation;
+mod document;
+mod error;
+mod frame;
+mod glb;
+mod limits;
+mod mesh;
+mod obj;
+mod read;
+mod scene;
+mod shapes;
+mod skin;
+mod target;
+mod write;
+mod write_animation;
+mod write_bin;
+mod write_mesh;
+
+pub use error::GltfError;
+pub use limits::Limits;
+pub use mesh::MAX_LABEL_VALUES;
+pub use read::read_rig;
+pub use skin::{REST_POSE_TOLERANCE, WEIGHT_SUM_TOLERANCE};
+pub use target::read_target;
+pub use write::write_glb;

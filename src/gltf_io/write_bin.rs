@@ -1,0 +1,142 @@
+//! The binary buffer of a GLB being written, with its buffer views and accessors.
+//!
+//! Guarantees: little-endian data; every buffer view starts on a 4-byte boundary and is
+//! used by exactly one accessor, so no `byteStride` is needed; vertex data views carry
+//! target ARRAY_BUFFER and index views ELEMENT_ARRAY_BUFFER; `min`/`max` are the exact
+//! `f32` bounds of the data, written as the `f64` of each `f32` so that a reader
+//! compares equal values.
+
+use serde_json::{Value, json};
+
+/// `bufferView.target` for vertex attributes.
+pub(crate) const ARRAY_BUFFER: u32 = 34962;
+/// `bufferView.target` for indices.
+pub(crate) const ELEMENT_ARRAY_BUFFER: u32 = 34963;
+
+const FLOAT: u32 = 5126;
+const UNSIGNED_BYTE: u32 = 5121;
+const UNSIGNED_SHORT: u32 = 5123;
+const UNSIGNED_INT: u32 = 5125;
+
+/// The accessor type name for a number of components.
+pub(crate) fn type_name(components: usize) -> &'static str {
+    match components {
+        1 => "SCALAR",
+        2 => "VEC2",
+        3 => "VEC3",
+        4 => "VEC4",
+        _ => "MAT4",
+    }
+}
+
+/// Builds the BIN chunk and the JSON arrays that describe it.
+#[derive(Debug, Default)]
+pub(crate) struct BinWriter {
+    pub bin: Vec<u8>,
+    pub views: Vec<Value>,
+    pub accessors: Vec<Value>,
+}
+
+impl BinWriter {
+    fn view(&mut self, bytes: impl IntoIterator<Item = u8>, target: Option<u32>) -> usize {
+        let offset = self.bin.len();
+        self.bin.extend(bytes);
+        let length = self.bin.len() - offset;
+        self.bin.resize(self.bin.len().next_multiple_of(4), 0);
+        let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": length});
+        if let Some(target) = target {
+            view["target"] = json!(target);
+        }
+        self.views.push(view);
+        self.views.len() - 1
+    }
+
+    fn accessor(&mut self, accessor: Value) -> usize {
+        self.accessors.push(accessor);
+        self.accessors.len() - 1
+    }
+
+    /// Float data, `components` per element (16 for MAT4); with `bounds`, `min`/`max`.
+    pub fn floats(
+        &mut self,
+        values: &[f32],
+        components: usize,
+        target: Option<u32>,
+        bounds: bool,
+    ) -> usize {
+        let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()), target);
+        let mut accessor = json!({
+            "bufferView": view,
+            "componentType": FLOAT,
+            "count": values.len() / components,
+            "type": type_name(components),
+        });
+        if bounds {
+            let (min, max) = bounds_of(values, components);
+            accessor["min"] = json!(min);
+            accessor["max"] = json!(max);
+        }
+        self.accessor(accessor)
+    }
+
+    /// Triangle or primitive indices as UNSIGNED_INT.
+    pub fn indices(&mut self, values: &[u32]) -> usize {
+        let view =
+            self.view(values.iter().flat_map(|v| v.to_le_bytes()), Some(ELEMENT_ARRAY_BUFFER));
+        self.accessor(json!({
+            "bufferView": view,
+            "componentType": UNSIGNED_INT,
+            "count": values.len(),
+            "type": "SCALAR",
+        }))
+    }
+
+    /// JOINTS_n data (VEC4), as UNSIGNED_BYTE when every index fits, else UNSIGNED_SHORT.
+    pub fn joints(&mut self, values: &[u16], n_joints: usize) -> usize {
+        let (view, component_type) = if n_joints <= 256 {
+            (self.view(values.iter().map(|&j| j as u8), Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
+        } else {
+            (
+                self.view(values.iter().flat_map(|j| j.to_le_bytes()), Some(ARRAY_BUFFER)),
+                UNSIGNED_SHORT,
+            )
+        };
+        self.accessor(json!({
+            "bufferView": view,
+            "componentType": component_type,
+            "count": values.len() / 4,
+            "type": "VEC4",
+        }))
+    }
+}
+
+/// Per-component `min` and `max`, as the `f64` of each `f32`.
+fn bounds_of(values: &[f32], components: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut min = vec![f32::INFINITY; components];
+    let mut max = vec![f32::NEG_INFINITY; components];
+    for element in values.chunks_exact(components) {
+        for (c, &v) in element.iter().enumerate() {
+            min[c] = min[c].min(v);
+            max[c] = max[c].max(v);
+        }
+    }
+    (min.into_iter().map(f64::from).collect(), max.into_iter().map(f64::from).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn views_are_aligned_and_bounds_exact() {
+        let mut w = BinWriter::default();
+        let joints = w.joints(&[1, 2, 3, 4, 5, 6, 7, 8], 3);
+        let pos = w.floats(&[0.1, -2.0, 3.0, 0.5, 2.0, -3.0], 3, Some(ARRAY_BUFFER), true);
+        assert_eq!((joints, pos), (0, 1));
+        assert_eq!(w.views[1]["byteOffset"], 8);
+        assert_eq!(w.accessors[1]["min"], json!([f64::from(0.1f32), -2.0, -3.0]));
+        assert_eq!(w.accessors[1]["max"], json!([0.5, 2.0, 3.0]));
+        assert_eq!(w.accessors[0]["componentType"], UNSIGNED_BYTE);
+        assert_eq!(w.bin.len() % 4, 0);
+    }
+}
