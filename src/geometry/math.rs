@@ -17,6 +17,8 @@ pub type Point3d = nalgebra::Point3<f64>;
 pub type Vector3d = nalgebra::Vector3<f64>;
 /// A 3×3 matrix in solve precision (the linear part of an affine map).
 pub type Matrix3d = nalgebra::Matrix3<f64>;
+/// A dense matrix in solve precision (linear systems such as the TPS fit).
+pub type MatrixXd = nalgebra::DMatrix<f64>;
 /// A homogeneous 4×4 transform in solve precision (node transforms, bind matrices).
 pub type Matrix4d = nalgebra::Matrix4<f64>;
 /// A unit quaternion in solve precision (node rotations).
@@ -33,3 +35,27 @@ pub fn to_f64(p: &Point3) -> Point3d {
 pub fn to_f32(p: &Point3d) -> Point3 {
     p.cast::<f32>()
 }
+
+/// Largest absolute coordinate [`crate::geometry::mesh::TriMesh`] accepts.
+///
+/// Squared distances and squared cross products of edges stay far from `f32` overflow
+/// below this bound (`(2·10⁸)⁴ ≈ 1.6·10³³ < 3.4·10³⁸`); a face model in metres is many
+/// orders of magnitude smaller.
+pub const MAX_COORDINATE_ABS: Real = 1.0e8;
+
+/// A triangle is degenerate (zero area for the nearest-point query) when
+/// `|ab × ac| ≤ DEGENERATE_TRIANGLE_REL · max_edge²`, i.e. when the sine of its largest
+/// angle is below about this value. Such triangles are treated as their three edges.
+pub const DEGENERATE_TRIANGLE_REL: Real = 1.0e-6;
+
+/// Two landmarks coincide when they are closer than this times the RMS radius of their
+/// point set.
+pub const COINCIDENT_REL: f64 = 1.0e-6;
+
+/// A landmark set is coplanar (cannot pin down a 3D affine map) when the smallest singular
+/// value of its centred coordinates is below this times the largest.
+pub const COPLANAR_REL: f64 = 1.0e-3;
+
+/// A 3×3 matrix is rank-deficient for [`crate::geometry::smooth::polar_rotation`] when its
+/// middle singular value is below this times the largest.
+pub const RANK_REL: f64 = 1.0e-9;

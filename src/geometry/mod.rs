@@ -4,4 +4,13 @@
 //! Invariant: nothing here does I/O, uses async, serde, or any service crate; every
 //! function is deterministic for a given input and thread count does not change results.
 
+pub mod bvh;
+pub mod closest;
+pub mod interp;
 pub mod math;
+pub mod mesh;
+pub mod sampling;
+pub mod smooth;
+#[doc(hidden)]
+pub mod test_util;
+pub mod tps;

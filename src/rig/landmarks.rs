@@ -1,1 +1,316 @@
-//! Landmarks.
+//! Landmarks: named points on a surface, read from the landmark JSON and resolved to
+//! scene positions on the mesh they belong to.
+//!
+//! The file format is `{"landmarks": [{"name": .., "vertex": i} | {"name": ..,
+//! "position": [x, y, z]} | {"name": .., "triangle": t, "barycentric": [u, v, w]}]}`;
+//! other top-level keys (`units`, `space`, `mesh`) are allowed and ignored. Positions are
+//! in the model's scene (world) coordinates. An entry may carry several forms; resolution
+//! prefers `vertex`, then `triangle`, then `position`, because an index is exact on the
+//! mesh while a position may have been rounded by the tool that wrote it.
+//!
+//! Invariants of [`Landmarks`]: names are unique and non-empty, every entry has at least
+//! one form, every number is finite.
+
+use crate::geometry::math::Point3;
+use crate::rig::NamedPoint;
+
+/// Where one landmark sits, as given in the file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LandmarkSpec {
+    pub name: String,
+    pub vertex: Option<u32>,
+    pub triangle: Option<(u32, [f32; 3])>,
+    pub position: Option<Point3>,
+}
+
+/// A validated landmark set (see the module invariants).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Landmarks {
+    pub entries: Vec<LandmarkSpec>,
+}
+
+/// Why a landmark file or one of its entries cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LandmarkError {
+    #[error("landmark file is not valid JSON of the expected shape: {0}")]
+    Json(String),
+    #[error("landmark {index} has an empty name")]
+    EmptyName { index: usize },
+    #[error("landmark name {name:?} appears twice (entries {first} and {second})")]
+    DuplicateName { name: String, first: usize, second: usize },
+    #[error(
+        "landmark {name:?} has none of \"vertex\", \"triangle\" + \"barycentric\" or \"position\""
+    )]
+    NoLocation { name: String },
+    #[error("landmark {name:?} has a \"triangle\" without \"barycentric\" (or the reverse)")]
+    IncompleteTriangle { name: String },
+    #[error("landmark {name:?} has a non-finite {what}")]
+    NonFinite { name: String, what: &'static str },
+    #[error("landmark {name:?} has barycentric coordinates {bary:?} that do not sum to 1")]
+    BadBarycentric { name: String, bary: [f32; 3] },
+    #[error(
+        "landmark {name:?} uses vertex {vertex_idx}, but the {mesh} mesh has {n_vertices} vertices"
+    )]
+    VertexOutOfRange { name: String, vertex_idx: u32, n_vertices: usize, mesh: String },
+    #[error(
+        "landmark {name:?} uses triangle {triangle_idx}, but the {mesh} mesh has {n_triangles} triangles"
+    )]
+    TriangleOutOfRange { name: String, triangle_idx: u32, n_triangles: usize, mesh: String },
+    #[error("the landmark file has {count} landmarks, more than the limit of {limit}")]
+    TooMany { count: usize, limit: usize },
+}
+
+/// Most landmark sets have tens of points; a million is a malformed file, not a rig.
+pub const MAX_LANDMARKS: usize = 100_000;
+
+#[derive(serde::Deserialize)]
+struct FileDto {
+    landmarks: Vec<EntryDto>,
+}
+
+#[derive(serde::Deserialize)]
+struct EntryDto {
+    name: String,
+    #[serde(default)]
+    vertex: Option<u32>,
+    #[serde(default)]
+    triangle: Option<u32>,
+    #[serde(default)]
+    barycentric: Option<[f32; 3]>,
+    #[serde(default)]
+    position: Option<[f64; 3]>,
+}
+
+impl Landmarks {
+    /// Parses and validates a landmark JSON document.
+    ///
+    /// # Errors
+    /// [`LandmarkError`] naming the entry that is malformed.
+    pub fn from_json(bytes: &[u8]) -> Result<Self, LandmarkError> {
+        let dto: FileDto =
+            serde_json::from_slice(bytes).map_err(|e| LandmarkError::Json(e.to_string()))?;
+        if dto.landmarks.len() > MAX_LANDMARKS {
+            return Err(LandmarkError::TooMany {
+                count: dto.landmarks.len(),
+                limit: MAX_LANDMARKS,
+            });
+        }
+        let mut seen = std::collections::HashMap::new();
+        let mut entries = Vec::with_capacity(dto.landmarks.len());
+        for (index, e) in dto.landmarks.into_iter().enumerate() {
+            if e.name.trim().is_empty() {
+                return Err(LandmarkError::EmptyName { index });
+            }
+            if let Some(first) = seen.insert(e.name.clone(), index) {
+                return Err(LandmarkError::DuplicateName { name: e.name, first, second: index });
+            }
+            entries.push(validate_entry(e)?);
+        }
+        Ok(Self { entries })
+    }
+
+    /// Scene positions of every landmark on a mesh (`mesh` names it in messages).
+    ///
+    /// # Errors
+    /// [`LandmarkError`] when a vertex or triangle index is outside the mesh.
+    pub fn resolve(
+        &self,
+        positions: &[Point3],
+        triangles: &[[u32; 3]],
+        mesh: &str,
+    ) -> Result<Vec<NamedPoint>, LandmarkError> {
+        self.entries.iter().map(|e| resolve_one(e, positions, triangles, mesh)).collect()
+    }
+}
+
+fn validate_entry(e: EntryDto) -> Result<LandmarkSpec, LandmarkError> {
+    let name = e.name;
+    let triangle = match (e.triangle, e.barycentric) {
+        (Some(t), Some(b)) => {
+            if b.iter().any(|x| !x.is_finite()) {
+                return Err(LandmarkError::NonFinite { name, what: "barycentric" });
+            }
+            let sum: f32 = b.iter().sum();
+            if (sum - 1.0).abs() > 1e-3 || b.iter().any(|&x| x < -1e-3) {
+                return Err(LandmarkError::BadBarycentric { name, bary: b });
+            }
+            Some((t, b))
+        }
+        (None, None) => None,
+        _ => return Err(LandmarkError::IncompleteTriangle { name }),
+    };
+    let position = match e.position {
+        Some(p) if p.iter().any(|x| !x.is_finite()) => {
+            return Err(LandmarkError::NonFinite { name, what: "position" });
+        }
+        Some([x, y, z]) => Some(Point3::new(x as f32, y as f32, z as f32)),
+        None => None,
+    };
+    if e.vertex.is_none() && triangle.is_none() && position.is_none() {
+        return Err(LandmarkError::NoLocation { name });
+    }
+    Ok(LandmarkSpec { name, vertex: e.vertex, triangle, position })
+}
+
+fn resolve_one(
+    e: &LandmarkSpec,
+    positions: &[Point3],
+    triangles: &[[u32; 3]],
+    mesh: &str,
+) -> Result<NamedPoint, LandmarkError> {
+    let named = |position| Ok(NamedPoint { name: e.name.clone(), position });
+    if let Some(vertex_idx) = e.vertex {
+        return match positions.get(vertex_idx as usize) {
+            Some(&p) => named(p),
+            None => Err(LandmarkError::VertexOutOfRange {
+                name: e.name.clone(),
+                vertex_idx,
+                n_vertices: positions.len(),
+                mesh: mesh.to_owned(),
+            }),
+        };
+    }
+    if let Some((triangle_idx, bary)) = e.triangle {
+        let Some(tri) = triangles.get(triangle_idx as usize) else {
+            return Err(LandmarkError::TriangleOutOfRange {
+                name: e.name.clone(),
+                triangle_idx,
+                n_triangles: triangles.len(),
+                mesh: mesh.to_owned(),
+            });
+        };
+        let mut p = Point3::origin();
+        for (corner, w) in tri.iter().zip(bary) {
+            // Triangles come from a validated mesh, so corner indices are in range.
+            p.coords += positions[*corner as usize].coords * w;
+        }
+        return named(p);
+    }
+    match e.position {
+        Some(p) => named(p),
+        None => Err(LandmarkError::NoLocation { name: e.name.clone() }),
+    }
+}
+
+/// Landmarks matched by name between source and target.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct LandmarkPairs {
+    /// Names present on both sides, in source-file order.
+    pub names: Vec<String>,
+    pub source: Vec<Point3>,
+    pub target: Vec<Point3>,
+    /// Names present on one side only: reported and ignored.
+    pub source_only: Vec<String>,
+    pub target_only: Vec<String>,
+}
+
+/// Pairs landmarks by name.
+#[must_use]
+pub fn pair_by_name(source: &[NamedPoint], target: &[NamedPoint]) -> LandmarkPairs {
+    let target_by_name: std::collections::HashMap<&str, &NamedPoint> =
+        target.iter().map(|t| (t.name.as_str(), t)).collect();
+    let mut pairs = LandmarkPairs::default();
+    for s in source {
+        match target_by_name.get(s.name.as_str()) {
+            Some(t) => {
+                pairs.names.push(s.name.clone());
+                pairs.source.push(s.position);
+                pairs.target.push(t.position);
+            }
+            None => pairs.source_only.push(s.name.clone()),
+        }
+    }
+    let source_names: std::collections::HashSet<&str> =
+        source.iter().map(|s| s.name.as_str()).collect();
+    pairs.target_only = target
+        .iter()
+        .filter(|t| !source_names.contains(t.name.as_str()))
+        .map(|t| t.name.clone())
+        .collect();
+    pairs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quad() -> (Vec<Point3>, Vec<[u32; 3]>) {
+        let p = vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(0.0, 1.0, 0.0),
+            Point3::new(1.0, 1.0, 0.0),
+        ];
+        (p, vec![[0, 1, 2], [1, 3, 2]])
+    }
+
+    #[test]
+    fn vertex_wins_over_position_and_triangle_over_position() {
+        let json = br#"{"units":"m","landmarks":[
+            {"name":"a","vertex":3,"position":[9,9,9]},
+            {"name":"b","triangle":0,"barycentric":[0,0.5,0.5],"position":[9,9,9]},
+            {"name":"c","position":[0.25,0.5,0]}]}"#;
+        let lm = Landmarks::from_json(json).expect("valid file");
+        let (p, t) = quad();
+        let r = lm.resolve(&p, &t, "source").expect("resolves");
+        assert_eq!(r[0].position, Point3::new(1.0, 1.0, 0.0));
+        assert_eq!(r[1].position, Point3::new(0.5, 0.5, 0.0));
+        assert_eq!(r[2].position, Point3::new(0.25, 0.5, 0.0));
+    }
+
+    #[test]
+    fn malformed_entries_are_named() {
+        let cases: &[(&[u8], &str)] = &[
+            (
+                br#"{"landmarks":[{"name":"a","vertex":1},{"name":"a","vertex":2}]}"#,
+                "appears twice",
+            ),
+            (br#"{"landmarks":[{"name":"a"}]}"#, "has none of"),
+            (br#"{"landmarks":[{"name":"","vertex":1}]}"#, "empty name"),
+            (br#"{"landmarks":[{"name":"a","triangle":1}]}"#, "without"),
+            (br#"{"landmarks":[{"name":"a","triangle":1,"barycentric":[1,1,1]}]}"#, "do not sum"),
+            (br#"{"landmarks":[{"name":"a","vertex":-1}]}"#, "not valid JSON"),
+            (br#"[1,2]"#, "not valid JSON"),
+        ];
+        for (json, expect) in cases {
+            let err = Landmarks::from_json(json).expect_err("must be rejected").to_string();
+            assert!(err.contains(expect), "{err:?} should contain {expect:?}");
+        }
+    }
+
+    #[test]
+    fn out_of_range_indices_are_rejected_at_resolution() {
+        let (p, t) = quad();
+        let lm =
+            Landmarks::from_json(br#"{"landmarks":[{"name":"a","vertex":4}]}"#).expect("valid");
+        let err = lm.resolve(&p, &t, "target").expect_err("vertex 4 is out of range");
+        assert!(matches!(
+            err,
+            LandmarkError::VertexOutOfRange { vertex_idx: 4, n_vertices: 4, .. }
+        ));
+        let lm = Landmarks::from_json(
+            br#"{"landmarks":[{"name":"a","triangle":2,"barycentric":[1,0,0]}]}"#,
+        )
+        .expect("valid");
+        assert!(matches!(
+            lm.resolve(&p, &t, "target"),
+            Err(LandmarkError::TriangleOutOfRange { .. })
+        ));
+    }
+
+    #[test]
+    fn pairs_by_name_and_reports_one_sided_names() {
+        let np = |name: &str, x: f32| NamedPoint {
+            name: name.into(),
+            position: Point3::new(x, 0.0, 0.0),
+        };
+        let pairs = pair_by_name(
+            &[np("a", 1.0), np("b", 2.0), np("c", 3.0)],
+            &[np("c", 30.0), np("a", 10.0), np("z", 0.0)],
+        );
+        assert_eq!(pairs.names, ["a", "c"]);
+        assert_eq!(pairs.target[1].x, 30.0);
+        assert_eq!(pairs.source_only, ["b"]);
+        assert_eq!(pairs.target_only, ["z"]);
+    }
+}

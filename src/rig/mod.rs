@@ -35,7 +35,11 @@ impl Trs {
     /// The identity transform.
     #[must_use]
     pub fn identity() -> Self {
-        Self { translation: Vector3d::zeros(), rotation: Quaternion::identity(), scale: Vector3d::repeat(1.0) }
+        Self {
+            translation: Vector3d::zeros(),
+            rotation: Quaternion::identity(),
+            scale: Vector3d::repeat(1.0),
+        }
     }
 
     /// The homogeneous matrix `T * R * S`.
@@ -78,7 +82,7 @@ impl SkinWeights {
     /// Number of vertices described.
     #[must_use]
     pub fn n_vertices(&self) -> usize {
-        if self.influences_per_vertex == 0 { 0 } else { self.weights.len() / self.influences_per_vertex }
+        self.weights.len().checked_div(self.influences_per_vertex).unwrap_or(0)
     }
 
     /// The `(joint, weight)` slots of one vertex.
@@ -278,10 +282,10 @@ impl Rig {
     pub fn validate(&self) -> Result<(), RigError> {
         let n_nodes = self.nodes.len();
         for (node_idx, node) in self.nodes.iter().enumerate() {
-            if let Some(NodeId(parent_idx)) = node.parent {
-                if parent_idx >= n_nodes {
-                    return Err(RigError::ParentOutOfRange { node_idx, parent_idx, n_nodes });
-                }
+            if let Some(NodeId(parent_idx)) = node.parent
+                && parent_idx >= n_nodes
+            {
+                return Err(RigError::ParentOutOfRange { node_idx, parent_idx, n_nodes });
             }
         }
         // A walk up from any node longer than the node count must revisit a node.
@@ -394,11 +398,17 @@ impl Skin {
         }
         if self.weights.influences_per_vertex > 0 || !self.weights.weights.is_empty() {
             len_check("WEIGHTS".into(), self.weights.n_vertices())?;
-            len_check("JOINTS".into(), self.weights.joints.len() / self.weights.influences_per_vertex.max(1))?;
+            len_check(
+                "JOINTS".into(),
+                self.weights.joints.len() / self.weights.influences_per_vertex.max(1),
+            )?;
             let k = self.weights.influences_per_vertex;
             for (i, (&j, &w)) in self.weights.joints.iter().zip(&self.weights.weights).enumerate() {
                 if !w.is_finite() {
-                    return Err(RigError::NonFinite { what: "skin weight".into(), vertex_idx: i / k });
+                    return Err(RigError::NonFinite {
+                        what: "skin weight".into(),
+                        vertex_idx: i / k,
+                    });
                 }
                 if w != 0.0 && usize::from(j) >= self.joints.len() {
                     return Err(RigError::WeightJointOutOfRange {

@@ -1,1 +1,296 @@
-//! The transfer pipeline.
+//! The transfer pipeline of Orvalho, Zacur and Susin (§5–6): a landmark thin-plate
+//! spline, STK dense correspondence, layer structures warped by the dense
+//! correspondence, closest-point attribute and weight transfer, shapes mapped by the
+//! TPS's linear part (Eq. 5), the skeleton re-bound, and the clips adapted.
+//!
+//! Each stage is a function in its own module that takes what the earlier stages made
+//! and returns a plain value, so a stage can be replaced (a better correspondence, a
+//! local shape mapping) without touching the others. [`run`] wires them in order:
+//!
+//! 1. [`sparse`]: landmarks resolved and paired by name; TPS fitted (Eq. 1–3); the skin warped.
+//! 2. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
+//! 3. [`correspondence`]: every target vertex located on the stuck source surface (§5.5).
+//! 4. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
+//!    objects (§5.4), with the paper's Fig. 15 distances.
+//! 5. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
+//! 6. [`shapes`]: shape deltas mapped by the linear part (Eq. 5), carried, smoothed (§6.1).
+//! 7. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
+//! 8. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
+//!
+//! Invariant: the pipeline is pure. It never touches files, the network or a clock other
+//! than for the stage timings in the report; results do not depend on the thread count.
+
+pub mod animation;
+pub mod attributes;
+pub mod correspondence;
+pub mod layers;
+pub mod options;
+pub mod report;
+pub mod shapes;
+pub mod skeleton;
+pub mod sparse;
+pub mod stick;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+pub use options::Options;
+pub use report::Report;
+
+use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::tps::TpsError;
+use crate::rig::landmarks::{LandmarkError, Landmarks};
+use crate::rig::{Rig, RigError, SurfaceMesh};
+
+/// The stages, in the order [`run`] calls them; names appear in progress and the report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Landmarks,
+    Tps,
+    Stick,
+    Correspondence,
+    Layers,
+    Attributes,
+    Shapes,
+    Skeleton,
+    Animation,
+}
+
+impl Stage {
+    /// All stages in order.
+    pub const ALL: [Stage; 9] = [
+        Stage::Landmarks,
+        Stage::Tps,
+        Stage::Stick,
+        Stage::Correspondence,
+        Stage::Layers,
+        Stage::Attributes,
+        Stage::Shapes,
+        Stage::Skeleton,
+        Stage::Animation,
+    ];
+
+    /// The stage's stable name.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Landmarks => "landmarks",
+            Stage::Tps => "tps",
+            Stage::Stick => "stk",
+            Stage::Correspondence => "correspondence",
+            Stage::Layers => "layers",
+            Stage::Attributes => "attributes",
+            Stage::Shapes => "shapes",
+            Stage::Skeleton => "skeleton",
+            Stage::Animation => "animation",
+        }
+    }
+
+    /// Fraction of the pipeline done when this stage starts.
+    #[must_use]
+    pub fn start_fraction(self) -> f32 {
+        let idx = Stage::ALL.iter().position(|&s| s == self).unwrap_or(0);
+        idx as f32 / Stage::ALL.len() as f32
+    }
+}
+
+/// Which side of the transfer an input belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    Source,
+    Target,
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Side::Source => "source",
+            Side::Target => "target",
+        })
+    }
+}
+
+/// Why a transfer could not be done.
+#[derive(Debug, thiserror::Error)]
+pub enum TransferError {
+    #[error("{side} landmarks: {source}")]
+    Landmarks { side: Side, source: LandmarkError },
+    #[error(
+        "only {shared} landmark names are shared by source and target; at least {needed} \
+         non-coplanar ones are needed (source only: {source_only:?}; target only: {target_only:?})"
+    )]
+    TooFewSharedLandmarks {
+        shared: usize,
+        needed: usize,
+        source_only: Vec<String>,
+        target_only: Vec<String>,
+    },
+    #[error("landmark warp: {0}")]
+    LandmarkTps(TpsError),
+    #[error("dense warp of the inner structures: {0}")]
+    DenseTps(TpsError),
+    #[error("{side} mesh: {source}")]
+    Mesh { side: Side, source: MeshError },
+    #[error("options: {0}")]
+    Options(#[from] options::OptionsError),
+    #[error("source rig: {0}")]
+    Rig(#[from] RigError),
+    #[error("output rig is inconsistent (a bug): {0}")]
+    Output(RigError),
+    #[error("the transfer was canceled")]
+    Canceled,
+}
+
+/// What a transfer is given.
+#[derive(Debug, Clone, Copy)]
+pub struct Input<'a> {
+    pub source: &'a Rig,
+    pub source_landmarks: &'a Landmarks,
+    pub target: &'a SurfaceMesh,
+    pub target_landmarks: &'a Landmarks,
+}
+
+/// What a transfer produces.
+#[derive(Debug, Clone)]
+pub struct Output {
+    pub rig: Rig,
+    pub report: Report,
+}
+
+/// Observers of a running transfer: progress reports and cooperative cancellation.
+#[derive(Default, Clone, Copy)]
+pub struct Hooks<'a> {
+    /// Called when each stage starts, with the fraction of the pipeline done.
+    pub progress: Option<&'a (dyn Fn(Stage, f32) + Sync)>,
+    /// Checked between stages; when set, the transfer stops with [`TransferError::Canceled`].
+    pub cancel: Option<&'a AtomicBool>,
+}
+
+struct Clock<'a> {
+    hooks: Hooks<'a>,
+    started: Option<(Stage, Instant)>,
+    timings: Vec<report::StageTime>,
+}
+
+impl<'a> Clock<'a> {
+    fn new(hooks: Hooks<'a>) -> Self {
+        Self { hooks, started: None, timings: Vec::new() }
+    }
+
+    /// Closes the running stage, checks for cancellation and opens `stage`.
+    fn enter(&mut self, stage: Stage) -> Result<(), TransferError> {
+        self.close();
+        if self.hooks.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(TransferError::Canceled);
+        }
+        if let Some(progress) = self.hooks.progress {
+            progress(stage, stage.start_fraction());
+        }
+        self.started = Some((stage, Instant::now()));
+        Ok(())
+    }
+
+    fn close(&mut self) {
+        if let Some((stage, t0)) = self.started.take() {
+            self.timings.push(report::StageTime {
+                stage: stage.name().into(),
+                ms: t0.elapsed().as_secs_f64() * 1e3,
+            });
+        }
+    }
+}
+
+/// Transfers the source rig onto the target surface.
+///
+/// # Errors
+/// [`TransferError`] for bad landmarks, degenerate landmark sets, meshes the geometry core
+/// rejects, options out of range, or cancellation.
+pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Output, TransferError> {
+    options.validate()?;
+    input.source.validate()?;
+    let mut clock = Clock::new(hooks);
+    let mut report = Report { version: 1, ..Report::default() };
+
+    clock.enter(Stage::Landmarks)?;
+    let source_skin = &input.source.skin.surface;
+    let source_mesh = TriMesh::new(source_skin.positions.clone(), source_skin.triangles.clone())
+        .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
+    let target_mesh = TriMesh::new(input.target.positions.clone(), input.target.triangles.clone())
+        .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
+    let pairs = sparse::pair_landmarks(&input, &mut report)?;
+
+    clock.enter(Stage::Tps)?;
+    let warp = sparse::fit(&pairs, &source_mesh, options, &mut report)?;
+
+    clock.enter(Stage::Stick)?;
+    let stuck = stick::stick(&source_mesh, &warp.warped, &target_mesh, &mut report);
+
+    clock.enter(Stage::Correspondence)?;
+    let corr = correspondence::locate(&source_mesh, &stuck, &target_mesh, &mut report)
+        .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
+
+    clock.enter(Stage::Layers)?;
+    let dense =
+        layers::fit_dense_warp(&source_mesh, &stuck.positions, &pairs, options, &mut report)?;
+    let influences = layers::warp_influences(
+        &input.source.influences,
+        &dense,
+        &source_mesh,
+        &stuck.target_bvh,
+        &target_mesh,
+        warp.scale,
+        &mut report,
+    );
+
+    clock.enter(Stage::Attributes)?;
+    let attributes =
+        attributes::transfer_attributes(&input.source.skin, &corr, options, &mut report);
+    let weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
+
+    clock.enter(Stage::Shapes)?;
+    let shapes = shapes::transfer_shapes(
+        &input.source.skin.shapes,
+        &corr,
+        &warp,
+        &source_mesh,
+        &target_mesh,
+        options,
+        &mut report,
+    );
+
+    clock.enter(Stage::Skeleton)?;
+    let frames = skeleton::move_nodes(input.source, &dense, &warp);
+
+    clock.enter(Stage::Animation)?;
+    let clips = animation::adapt_clips(input.source, &frames, &warp, &mut report);
+    report.n_clips = clips.len();
+
+    let target_landmarks = input
+        .target_landmarks
+        .resolve(&input.target.positions, &input.target.triangles, "target")
+        .map_err(|source| TransferError::Landmarks { side: Side::Target, source })?;
+    let source = input.source;
+    let skin = crate::rig::Skin {
+        node: source.skin.node,
+        surface: SurfaceMesh { name: source.skin.surface.name.clone(), ..input.target.clone() },
+        joints: source.skin.joints.clone(),
+        skin_name: source.skin.skin_name.clone(),
+        weights,
+        attributes,
+        shapes,
+        default_shape_weights: source.skin.default_shape_weights.clone(),
+    };
+    let inverse_bind = skeleton::inverse_bind_matrices(&frames.world, &skin.joints);
+    let rig = Rig {
+        nodes: frames.nodes,
+        skin,
+        inverse_bind,
+        influences,
+        clips,
+        landmarks: target_landmarks,
+    };
+    rig.validate().map_err(TransferError::Output)?;
+    clock.close();
+    report.timings = clock.timings;
+    Ok(Output { rig, report })
+}

@@ -1,0 +1,511 @@
+//! [`TriMesh`]: validated vertex positions and triangles, plus the per-mesh derived data
+//! (normals, bounds, vertex adjacency) the transfer stages need.
+//!
+//! Conventions: positions are `f32` in scene units; triangles are counter-clockwise when
+//! seen from their front side, so [`TriMesh::face_normal`] (`(b − a) × (c − a)`) points
+//! out of the front face and has length twice the triangle's area.
+//!
+//! Invariants (checked once by [`TriMesh::new`] and [`TriMesh::with_positions`], relied on
+//! by every query):
+//! - there is at least one vertex and one triangle;
+//! - every triangle index is `< n_vertices`;
+//! - every coordinate is finite and `|x| ≤` [`MAX_COORDINATE_ABS`];
+//! - `6 · n_triangles` fits in a `u32`, so [`Adjacency`] offsets cannot overflow.
+//!
+//! Zero-area (degenerate) triangles, including ones that repeat a vertex index, are
+//! accepted because real scans contain them; every query handles them, and
+//! [`TriMesh::n_degenerate_triangles`] counts them so a caller can report them.
+
+use crate::geometry::closest::is_degenerate_triangle;
+use crate::geometry::math::{MAX_COORDINATE_ABS, Point3, Vector3};
+
+/// Why a mesh was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MeshError {
+    #[error("mesh has no vertices")]
+    NoVertices,
+    #[error("mesh has no triangles")]
+    NoTriangles,
+    #[error(
+        "triangle {triangle_idx} uses vertex {vertex_idx}, but there are {n_vertices} vertices"
+    )]
+    IndexOutOfRange { triangle_idx: usize, vertex_idx: u32, n_vertices: usize },
+    #[error("vertex {vertex_idx} has a non-finite coordinate")]
+    NonFinite { vertex_idx: usize },
+    #[error("vertex {vertex_idx} has a coordinate beyond ±{limit}")]
+    CoordinateTooLarge { vertex_idx: usize, limit: f32 },
+    #[error("mesh has {n_triangles} triangles, more than the supported {max}")]
+    TooLarge { n_triangles: usize, max: usize },
+    #[error("expected {expected} positions (one per vertex), got {found}")]
+    CountMismatch { expected: usize, found: usize },
+}
+
+/// Most triangles a mesh may have: the CSR adjacency stores up to six entries per triangle
+/// in `u32` offsets.
+const MAX_TRIANGLES: usize = (u32::MAX / 6) as usize;
+
+/// A triangle mesh whose indices and coordinates have been validated.
+///
+/// # Invariants
+/// See the module documentation: non-empty, indices in range, coordinates finite and
+/// bounded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TriMesh {
+    positions: Vec<Point3>,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// Vertex-to-vertex adjacency in compressed sparse row form.
+///
+/// The neighbours of vertex `v` are `neighbours[offsets[v]..offsets[v + 1]]`, sorted
+/// ascending and without duplicates or `v` itself.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Adjacency {
+    /// `n_vertices + 1` entries; `offsets[0] == 0` and the last equals `neighbours.len()`.
+    offsets: Vec<u32>,
+    /// The concatenated neighbour lists.
+    neighbours: Vec<u32>,
+}
+
+impl Adjacency {
+    /// Number of vertices the adjacency covers.
+    #[must_use]
+    pub fn n_vertices(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// The sorted, distinct neighbours of vertex `v`.
+    ///
+    /// # Panics
+    /// If `v >= self.n_vertices()` (a caller bug, not a data error).
+    #[must_use]
+    pub fn neighbours(&self, v: usize) -> &[u32] {
+        &self.neighbours[self.offsets[v] as usize..self.offsets[v + 1] as usize]
+    }
+
+    /// Number of neighbours of vertex `v`.
+    ///
+    /// # Panics
+    /// If `v >= self.n_vertices()`.
+    #[must_use]
+    pub fn degree(&self, v: usize) -> usize {
+        (self.offsets[v + 1] - self.offsets[v]) as usize
+    }
+
+    /// The CSR offsets (`n_vertices + 1` entries).
+    #[must_use]
+    pub fn offsets(&self) -> &[u32] {
+        &self.offsets
+    }
+
+    /// The concatenated neighbour lists.
+    #[must_use]
+    pub fn all_neighbours(&self) -> &[u32] {
+        &self.neighbours
+    }
+
+    /// Number of undirected edges (each stored twice).
+    #[must_use]
+    pub fn n_edges(&self) -> usize {
+        self.neighbours.len() / 2
+    }
+}
+
+/// Checks one position against the coordinate invariants.
+fn check_position(vertex_idx: usize, p: &Point3) -> Result<(), MeshError> {
+    if !p.coords.iter().all(|x| x.is_finite()) {
+        return Err(MeshError::NonFinite { vertex_idx });
+    }
+    if p.coords.iter().any(|x| x.abs() > MAX_COORDINATE_ABS) {
+        return Err(MeshError::CoordinateTooLarge { vertex_idx, limit: MAX_COORDINATE_ABS });
+    }
+    Ok(())
+}
+
+impl TriMesh {
+    /// Validates positions and triangles into a mesh.
+    ///
+    /// # Errors
+    /// - [`MeshError::NoVertices`] / [`MeshError::NoTriangles`] for an empty input;
+    /// - [`MeshError::IndexOutOfRange`] naming the first triangle with a bad index;
+    /// - [`MeshError::NonFinite`] / [`MeshError::CoordinateTooLarge`] naming the first bad
+    ///   vertex;
+    /// - [`MeshError::TooLarge`] beyond `u32::MAX / 6` triangles.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Point3;
+    /// use rigtransfer::geometry::mesh::{MeshError, TriMesh};
+    /// let p = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
+    /// let mesh = TriMesh::new(p.clone(), vec![[0, 1, 2]]).expect("valid");
+    /// assert_eq!(mesh.n_triangles(), 1);
+    /// assert_eq!(
+    ///     TriMesh::new(p, vec![[0, 1, 3]]),
+    ///     Err(MeshError::IndexOutOfRange { triangle_idx: 0, vertex_idx: 3, n_vertices: 3 })
+    /// );
+    /// ```
+    pub fn new(positions: Vec<Point3>, triangles: Vec<[u32; 3]>) -> Result<Self, MeshError> {
+        if positions.is_empty() {
+            return Err(MeshError::NoVertices);
+        }
+        if triangles.is_empty() {
+            return Err(MeshError::NoTriangles);
+        }
+        if triangles.len() > MAX_TRIANGLES {
+            return Err(MeshError::TooLarge { n_triangles: triangles.len(), max: MAX_TRIANGLES });
+        }
+        let n_vertices = positions.len();
+        for (triangle_idx, tri) in triangles.iter().enumerate() {
+            for &vertex_idx in tri {
+                if vertex_idx as usize >= n_vertices {
+                    return Err(MeshError::IndexOutOfRange {
+                        triangle_idx,
+                        vertex_idx,
+                        n_vertices,
+                    });
+                }
+            }
+        }
+        for (vertex_idx, p) in positions.iter().enumerate() {
+            check_position(vertex_idx, p)?;
+        }
+        Ok(Self { positions, triangles })
+    }
+
+    /// The same topology with new positions (for example the warped or stuck skin).
+    ///
+    /// # Errors
+    /// [`MeshError::CountMismatch`] if `positions.len() != self.n_vertices()`, and
+    /// [`MeshError::NonFinite`] / [`MeshError::CoordinateTooLarge`] for a bad coordinate.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Vector3;
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let mesh = face_grid(2, 2);
+    /// let lifted: Vec<_> = mesh.positions().iter().map(|p| p + Vector3::z()).collect();
+    /// let moved = mesh.with_positions(lifted).expect("same count, finite");
+    /// assert_eq!(moved.triangles(), mesh.triangles());
+    /// assert!(mesh.with_positions(vec![]).is_err());
+    /// ```
+    pub fn with_positions(&self, positions: Vec<Point3>) -> Result<Self, MeshError> {
+        if positions.len() != self.positions.len() {
+            return Err(MeshError::CountMismatch {
+                expected: self.positions.len(),
+                found: positions.len(),
+            });
+        }
+        for (vertex_idx, p) in positions.iter().enumerate() {
+            check_position(vertex_idx, p)?;
+        }
+        Ok(Self { positions, triangles: self.triangles.clone() })
+    }
+
+    /// The vertex positions.
+    #[must_use]
+    pub fn positions(&self) -> &[Point3] {
+        &self.positions
+    }
+
+    /// The triangles, as counter-clockwise vertex index triples.
+    #[must_use]
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// Number of vertices (at least 1).
+    #[must_use]
+    pub fn n_vertices(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Number of triangles (at least 1).
+    #[must_use]
+    pub fn n_triangles(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The three corners of triangle `t`.
+    ///
+    /// # Panics
+    /// If `t >= self.n_triangles()` (a caller bug).
+    #[inline]
+    #[must_use]
+    pub fn triangle_points(&self, t: usize) -> [Point3; 3] {
+        let [a, b, c] = self.triangles[t];
+        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+    }
+
+    /// The unnormalised face normal `(b − a) × (c − a)` of triangle `t`: it points out of
+    /// the counter-clockwise front face and its length is twice the triangle's area.
+    ///
+    /// # Panics
+    /// If `t >= self.n_triangles()`.
+    #[must_use]
+    pub fn face_normal(&self, t: usize) -> Vector3 {
+        let [a, b, c] = self.triangle_points(t);
+        (b - a).cross(&(c - a))
+    }
+
+    /// Number of triangles the nearest-point query treats as degenerate (see
+    /// [`DEGENERATE_TRIANGLE_REL`](crate::geometry::math::DEGENERATE_TRIANGLE_REL)).
+    #[must_use]
+    pub fn n_degenerate_triangles(&self) -> usize {
+        (0..self.triangles.len())
+            .filter(|&t| {
+                let [a, b, c] = self.triangle_points(t);
+                is_degenerate_triangle(&a, &b, &c)
+            })
+            .count()
+    }
+
+    /// Area-weighted vertex normals, normalised.
+    ///
+    /// Each vertex sums the unnormalised face normals of its triangles (so larger faces
+    /// count more). A vertex with no non-degenerate triangle, or whose normals cancel,
+    /// keeps the zero vector.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Vector3;
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let normals = face_grid(3, 3).vertex_normals();
+    /// assert!(normals.iter().all(|n| (n - Vector3::z()).norm() < 1e-6));
+    /// ```
+    #[must_use]
+    pub fn vertex_normals(&self) -> Vec<Vector3> {
+        let mut normals = vec![Vector3::zeros(); self.positions.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let n = self.face_normal(t);
+            for &v in tri {
+                normals[v as usize] += n;
+            }
+        }
+        for n in &mut normals {
+            *n = n.try_normalize(f32::MIN_POSITIVE).unwrap_or_else(Vector3::zeros);
+        }
+        normals
+    }
+
+    /// The axis-aligned bounding box `(min, max)` of all vertices.
+    #[must_use]
+    pub fn bounding_box(&self) -> (Point3, Point3) {
+        let mut lo = self.positions[0];
+        let mut hi = self.positions[0];
+        for p in &self.positions[1..] {
+            lo = lo.inf(p);
+            hi = hi.sup(p);
+        }
+        (lo, hi)
+    }
+
+    /// Length of the bounding box diagonal (0 for a single point).
+    #[must_use]
+    pub fn diagonal(&self) -> f32 {
+        let (lo, hi) = self.bounding_box();
+        (hi - lo).norm()
+    }
+
+    /// Vertex-to-vertex adjacency over the triangle edges (self-loops from degenerate
+    /// triangles are dropped). Vertices used by no triangle have no neighbours.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// // 3 × 3 vertices; the centre (4) touches all eight others but 2 and 6, because
+    /// // every cell is split along its (i, j)–(i + 1, j + 1) diagonal.
+    /// let adjacency = face_grid(2, 2).vertex_adjacency();
+    /// assert_eq!(adjacency.neighbours(4), &[0, 1, 3, 5, 7, 8]);
+    /// assert_eq!(adjacency.neighbours(0), &[1, 3, 4]);
+    /// ```
+    #[must_use]
+    pub fn vertex_adjacency(&self) -> Adjacency {
+        let n = self.positions.len();
+        // Count with duplicates: each corner names its two triangle neighbours.
+        let mut counts = vec![0u32; n + 1];
+        for tri in &self.triangles {
+            for k in 0..3 {
+                let (v, a, b) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
+                counts[v as usize + 1] += u32::from(a != v) + u32::from(b != v);
+            }
+        }
+        for i in 0..n {
+            counts[i + 1] += counts[i];
+        }
+        let mut cursor = counts.clone();
+        let mut raw = vec![0u32; counts[n] as usize];
+        for tri in &self.triangles {
+            for k in 0..3 {
+                let v = tri[k];
+                for u in [tri[(k + 1) % 3], tri[(k + 2) % 3]] {
+                    if u != v {
+                        raw[cursor[v as usize] as usize] = u;
+                        cursor[v as usize] += 1;
+                    }
+                }
+            }
+        }
+        // Sort and de-duplicate each row, compacting in place.
+        let mut offsets = vec![0u32; n + 1];
+        let mut write = 0usize;
+        for v in 0..n {
+            let (start, end) = (counts[v] as usize, counts[v + 1] as usize);
+            raw[start..end].sort_unstable();
+            let mut last = None;
+            for i in start..end {
+                let u = raw[i];
+                if last != Some(u) {
+                    raw[write] = u;
+                    write += 1;
+                    last = Some(u);
+                }
+            }
+            // `write` ≤ the number of raw entries, which the constructor bounds by u32.
+            offsets[v + 1] = u32::try_from(write).unwrap_or(u32::MAX);
+        }
+        raw.truncate(write);
+        raw.shrink_to_fit();
+        Adjacency { offsets, neighbours: raw }
+    }
+
+    /// Mean length over the distinct (undirected) edges; 0 if every triangle is a single
+    /// repeated vertex.
+    #[must_use]
+    pub fn mean_edge_length(&self) -> f32 {
+        let adjacency = self.vertex_adjacency();
+        let mut sum = 0.0f64;
+        let mut count = 0usize;
+        for v in 0..adjacency.n_vertices() {
+            for &u in adjacency.neighbours(v) {
+                if (u as usize) > v {
+                    sum += f64::from((self.positions[u as usize] - self.positions[v]).norm());
+                    count += 1;
+                }
+            }
+        }
+        if count == 0 { 0.0 } else { (sum / count as f64) as f32 }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::test_util::{face_grid, icosphere};
+
+    fn p(x: f32, y: f32, z: f32) -> Point3 {
+        Point3::new(x, y, z)
+    }
+
+    fn right_triangle() -> TriMesh {
+        TriMesh::new(vec![p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0), p(0.0, 1.0, 0.0)], vec![[0, 1, 2]])
+            .expect("valid triangle")
+    }
+
+    #[test]
+    fn one_triangle_accessors() {
+        let mesh = right_triangle();
+        assert_eq!(mesh.n_vertices(), 3);
+        assert_eq!(mesh.n_triangles(), 1);
+        assert_eq!(mesh.face_normal(0), Vector3::new(0.0, 0.0, 1.0));
+        for n in mesh.vertex_normals() {
+            assert_eq!(n, Vector3::z());
+        }
+        assert_eq!(mesh.bounding_box(), (p(0.0, 0.0, 0.0), p(1.0, 1.0, 0.0)));
+        assert!((mesh.diagonal() - 2f32.sqrt()).abs() < 1e-6);
+        let adjacency = mesh.vertex_adjacency();
+        assert_eq!(adjacency.neighbours(0), &[1, 2]);
+        assert_eq!(adjacency.neighbours(1), &[0, 2]);
+        assert_eq!(adjacency.n_edges(), 3);
+        let expected = (1.0 + 1.0 + 2f32.sqrt()) / 3.0;
+        assert!((mesh.mean_edge_length() - expected).abs() < 1e-6);
+        assert_eq!(mesh.n_degenerate_triangles(), 0);
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        let three = vec![p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0), p(0.0, 1.0, 0.0)];
+        assert_eq!(TriMesh::new(vec![], vec![[0, 1, 2]]), Err(MeshError::NoVertices));
+        assert_eq!(TriMesh::new(three.clone(), vec![]), Err(MeshError::NoTriangles));
+        assert_eq!(
+            TriMesh::new(three.clone(), vec![[0, 1, 2], [2, 1, 7]]),
+            Err(MeshError::IndexOutOfRange { triangle_idx: 1, vertex_idx: 7, n_vertices: 3 })
+        );
+        let mut nan = three.clone();
+        nan[1].y = f32::NAN;
+        assert_eq!(TriMesh::new(nan, vec![[0, 1, 2]]), Err(MeshError::NonFinite { vertex_idx: 1 }));
+        let mut inf = three.clone();
+        inf[2].z = f32::NEG_INFINITY;
+        assert_eq!(TriMesh::new(inf, vec![[0, 1, 2]]), Err(MeshError::NonFinite { vertex_idx: 2 }));
+        let mut huge = three;
+        huge[0].x = 1e20;
+        assert!(matches!(
+            TriMesh::new(huge, vec![[0, 1, 2]]),
+            Err(MeshError::CoordinateTooLarge { vertex_idx: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn with_positions_checks_count_and_finiteness() {
+        let mesh = right_triangle();
+        assert_eq!(
+            mesh.with_positions(vec![p(0.0, 0.0, 0.0)]),
+            Err(MeshError::CountMismatch { expected: 3, found: 1 })
+        );
+        let bad = vec![p(0.0, 0.0, 0.0), p(f32::INFINITY, 0.0, 0.0), p(0.0, 1.0, 0.0)];
+        assert_eq!(mesh.with_positions(bad), Err(MeshError::NonFinite { vertex_idx: 1 }));
+        let scaled: Vec<Point3> = mesh.positions().iter().map(|q| q * 2.0).collect();
+        let moved = mesh.with_positions(scaled).expect("finite");
+        assert_eq!(moved.face_normal(0), Vector3::new(0.0, 0.0, 4.0));
+    }
+
+    #[test]
+    fn degenerate_triangles_are_accepted_and_counted() {
+        // A zero-area sliver (collinear), a repeated index and a proper triangle.
+        let positions =
+            vec![p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0), p(2.0, 0.0, 0.0), p(0.0, 1.0, 0.0)];
+        let mesh =
+            TriMesh::new(positions, vec![[0, 1, 2], [1, 1, 3], [0, 1, 3]]).expect("accepted");
+        assert_eq!(mesh.n_degenerate_triangles(), 2);
+        let normals = mesh.vertex_normals();
+        // Vertex 2 only touches the collinear triangle: its normal stays zero.
+        assert_eq!(normals[2], Vector3::zeros());
+        assert!((normals[0].norm() - 1.0).abs() < 1e-6);
+        let adjacency = mesh.vertex_adjacency();
+        assert_eq!(adjacency.neighbours(1), &[0, 2, 3]);
+        assert!(adjacency.neighbours(1).iter().all(|&u| u != 1));
+    }
+
+    #[test]
+    fn duplicate_vertices_and_isolated_vertices() {
+        // Two coincident vertices and one unused vertex.
+        let positions =
+            vec![p(0.0, 0.0, 0.0), p(0.0, 0.0, 0.0), p(0.0, 1.0, 0.0), p(5.0, 5.0, 5.0)];
+        let mesh = TriMesh::new(positions, vec![[0, 1, 2]]).expect("accepted");
+        assert_eq!(mesh.n_degenerate_triangles(), 1);
+        assert_eq!(mesh.vertex_adjacency().neighbours(3), &[] as &[u32]);
+        assert_eq!(mesh.vertex_normals()[3], Vector3::zeros());
+    }
+
+    #[test]
+    fn icosphere_is_closed_and_outward() {
+        let mesh = icosphere(2);
+        let adjacency = mesh.vertex_adjacency();
+        // Euler: V − E + F = 2 for a closed genus-0 surface.
+        let euler =
+            mesh.n_vertices() as i64 - adjacency.n_edges() as i64 + mesh.n_triangles() as i64;
+        assert_eq!(euler, 2);
+        for (q, n) in mesh.positions().iter().zip(mesh.vertex_normals()) {
+            assert!(n.dot(&q.coords) > 0.9, "normals point outwards");
+        }
+        for v in 0..adjacency.n_vertices() {
+            let row = adjacency.neighbours(v);
+            assert!(row.windows(2).all(|w| w[0] < w[1]), "sorted and unique");
+        }
+    }
+
+    #[test]
+    fn face_grid_faces_plus_z() {
+        let mesh = face_grid(3, 2);
+        assert_eq!(mesh.n_vertices(), 12);
+        assert_eq!(mesh.n_triangles(), 12);
+        for t in 0..mesh.n_triangles() {
+            assert!(mesh.face_normal(t).z > 0.0);
+        }
+    }
+}

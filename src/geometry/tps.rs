@@ -1,0 +1,682 @@
+//! Three-dimensional thin-plate splines (TPS): the smooth landmark warp of §5.1 of the
+//! paper.
+//!
+//! Formula (Bookstein 1989; Rohr et al. 2001, "Landmark-based elastic registration using
+//! approximating thin-plate splines", IEEE TMI 20(6)): with source landmarks `p_i` and
+//! targets `q_i`,
+//!
+//! ```text
+//! f(x) = A x + t + Σ_i w_i U(|x − p_i|),      U(r) = r
+//! ```
+//!
+//! and the coefficients solve
+//!
+//! ```text
+//! [ K − λI   P ] [ W ]   [ Q ]
+//! [ Pᵀ       0 ] [ a ] = [ 0 ],     K_ij = |p_i − p_j|,  P_i = (1, x_i, y_i, z_i).
+//! ```
+//!
+//! Why `U(r) = r`: `r` is the fundamental solution of the biharmonic operator in three
+//! dimensions, so this `f` minimises the 3D bending energy. The paper prints
+//! `U = |x − p_i|²`, which is wrong in 3D: with the side conditions `PᵀW = 0` that kernel
+//! makes the non-affine part `Σ w_i |x − p_i|²` a constant, so the "spline" degenerates to
+//! an affine fit.
+//!
+//! Why `K − λI` (approximating TPS, Rohr et al. §II-B): the biharmonic Green's function in
+//! 3D is `−r`, and the smoothing term `λI` belongs on that kernel; with the `+r` kernel used
+//! here it is therefore *subtracted*. On the subspace `PᵀW = 0` the matrix `λI − K` is then
+//! positive definite for every `λ ≥ 0` (`−r` is conditionally positive definite), while
+//! `K + λI` would be indefinite and amplify noise.
+//!
+//! Conventions:
+//! - inputs are `f64`; the system is solved in `f64` by LU with partial pivoting
+//!   (nalgebra) plus one step of iterative refinement;
+//! - before solving, the source is centred on its centroid and scaled by its RMS radius,
+//!   and so is the target (separately); the coefficients are folded back, so
+//!   [`Tps::apply`], [`Tps::linear`] and [`Tps::translation`] all work in the original
+//!   coordinates;
+//! - `regularisation` is `λ` in those **normalised** units: the kernel is measured in
+//!   source RMS radii and the targets in target RMS radii, so `λ` is dimensionless and
+//!   means the same for any scale. `λ = 0` interpolates exactly; `λ ≈ 1e-3 … 1e-1` smooths
+//!   landmark noise of roughly that fraction of the face size.
+//!
+//! Invariants of a fitted [`Tps`]: at least four landmark pairs, none coincident on
+//! either side, neither side coplanar, all coefficients finite.
+//!
+//! Cost: forming the system is `O(n²)`, the LU `O(n³)` (`(n + 4)²` doubles of memory:
+//! 32 MB for 2000 centres); evaluation is `O(n)` per point. Measured `Tps::fit` times
+//! (release build, 2 shared cores, LU plus refinement): 12 ms for 500 centres, 113 ms
+//! for 1000, 0.9–1.2 s for 2000; `apply_all` of 100k points with 2000 centres: 0.18 s.
+
+use rayon::prelude::*;
+
+use crate::geometry::math::{
+    COINCIDENT_REL, COPLANAR_REL, Matrix3d, MatrixXd, Point3, Point3d, Vector3d, to_f32, to_f64,
+};
+
+/// Which landmark set an error refers to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    Source,
+    Target,
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Source => "source",
+            Self::Target => "target",
+        })
+    }
+}
+
+/// Why a thin-plate spline could not be fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TpsError {
+    #[error("a thin-plate spline needs at least {needed} landmark pairs, got {n}")]
+    TooFew { n: usize, needed: usize },
+    #[error("{n_source} source landmarks but {n_target} target landmarks")]
+    CountMismatch { n_source: usize, n_target: usize },
+    #[error("landmark pair {index} has a non-finite coordinate")]
+    NonFinite { index: usize },
+    #[error("the regularisation must be finite and non-negative, got {value}")]
+    InvalidRegularisation { value: f64 },
+    #[error("{side} landmarks {first} and {second} coincide")]
+    Coincident { side: Side, first: usize, second: usize },
+    #[error("the {side} landmarks are (nearly) coplanar, so they cannot determine a 3D map")]
+    Coplanar { side: Side },
+    #[error("the thin-plate spline system is singular")]
+    Singular,
+}
+
+/// The minimum number of landmark pairs: four non-coplanar points fix an affine map.
+const MIN_LANDMARKS: usize = 4;
+
+/// A fitted 3D thin-plate spline `f(x) = A (x − c) + b + Σ w_i |x − p_i|`.
+///
+/// # Invariants
+/// `centres`, `targets` and `weights` have the same length `n ≥ 4`; every number is
+/// finite. `c` is the source centroid (so the affine part is evaluated near its origin).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tps {
+    /// Source landmarks `p_i`, original coordinates.
+    centres: Vec<[f64; 3]>,
+    /// Target landmarks `q_i`, kept for [`Tps::residuals`].
+    targets: Vec<[f64; 3]>,
+    /// Non-affine weights `w_i` in original units.
+    weights: Vec<[f64; 3]>,
+    /// The linear part `A`.
+    linear: Matrix3d,
+    /// The source centroid `c`.
+    origin: Vector3d,
+    /// `f`'s affine part at `c`: `b`.
+    offset: Vector3d,
+    /// The regularisation the fit used (normalised units).
+    regularisation: f64,
+}
+
+/// Centroid and RMS radius of a point set.
+fn centroid_and_radius(points: &[Point3d]) -> (Vector3d, f64) {
+    let n = points.len() as f64;
+    let centroid = points.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
+    let mean_sq = points.iter().map(|p| (p.coords - centroid).norm_squared()).sum::<f64>() / n;
+    (centroid, mean_sq.sqrt())
+}
+
+/// The first pair `(i, j)`, `i < j`, closer than `tolerance` (brute force, `O(n²)`).
+fn first_coincident(points: &[Vector3d], tolerance: f64) -> Option<(usize, usize)> {
+    let t2 = tolerance * tolerance;
+    for i in 0..points.len() {
+        for j in i + 1..points.len() {
+            if (points[i] - points[j]).norm_squared() <= t2 {
+                return Some((i, j));
+            }
+        }
+    }
+    None
+}
+
+/// Whether the (normalised, centred) point set is nearly coplanar: the ratio of the
+/// smallest to the largest singular value of the stacked coordinates below
+/// [`COPLANAR_REL`].
+fn is_coplanar(points: &[Vector3d]) -> bool {
+    let covariance = points.iter().fold(Matrix3d::zeros(), |acc, p| acc + p * p.transpose());
+    let eigen = covariance.symmetric_eigenvalues();
+    let max = eigen.max();
+    let min = eigen.min().max(0.0);
+    // Singular values are square roots of the covariance eigenvalues.
+    !(max > 0.0 && (min / max).sqrt() >= COPLANAR_REL)
+}
+
+/// Normalises a point set: `(p − centroid) / rms_radius` per point.
+fn normalise(points: &[Point3d], centroid: &Vector3d, radius: f64) -> Vec<Vector3d> {
+    points.iter().map(|p| (p.coords - centroid) / radius).collect()
+}
+
+impl Tps {
+    /// Fits the spline mapping `source[i]` to `target[i]`.
+    ///
+    /// `regularisation` is `λ ≥ 0` in normalised units (see the module docs): 0
+    /// interpolates, larger values trade landmark fidelity for smoothness.
+    ///
+    /// # Errors
+    /// - [`TpsError::CountMismatch`], [`TpsError::TooFew`] (fewer than 4 pairs);
+    /// - [`TpsError::NonFinite`] naming the first bad pair,
+    ///   [`TpsError::InvalidRegularisation`];
+    /// - [`TpsError::Coincident`] (with the [`Side`]) for two landmarks closer than
+    ///   [`COINCIDENT_REL`] × their set's RMS radius; `second` is the later index, the
+    ///   one to drop when retrying;
+    /// - [`TpsError::Coplanar`] when either set is (nearly) coplanar or collinear;
+    /// - [`TpsError::Singular`] if the solve fails or gives non-finite coefficients, or the
+    ///   coordinates are so large that their squares overflow.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Point3d;
+    /// use rigtransfer::geometry::tps::Tps;
+    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
+    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
+    /// let target = source.map(|p| Point3d::new(2.0 * p.x + 1.0, p.y + 0.1 * p.z * p.z, p.z));
+    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+    /// for (p, q) in source.iter().zip(&target) {
+    ///     assert!((tps.apply(*p) - q).norm() < 1e-9);
+    /// }
+    /// ```
+    pub fn fit(
+        source: &[Point3d],
+        target: &[Point3d],
+        regularisation: f64,
+    ) -> Result<Self, TpsError> {
+        let n = source.len();
+        if n != target.len() {
+            return Err(TpsError::CountMismatch { n_source: n, n_target: target.len() });
+        }
+        if n < MIN_LANDMARKS {
+            return Err(TpsError::TooFew { n, needed: MIN_LANDMARKS });
+        }
+        if let Some(index) = (0..n).find(|&i| {
+            !source[i].coords.iter().chain(target[i].coords.iter()).all(|x| x.is_finite())
+        }) {
+            return Err(TpsError::NonFinite { index });
+        }
+        if !(regularisation.is_finite() && regularisation >= 0.0) {
+            return Err(TpsError::InvalidRegularisation { value: regularisation });
+        }
+        let (source_centroid, source_radius) = centroid_and_radius(source);
+        let (target_centroid, target_radius) = centroid_and_radius(target);
+        // Coordinates whose squares overflow cannot be solved for.
+        if !(source_radius.is_finite() && target_radius.is_finite()) {
+            return Err(TpsError::Singular);
+        }
+        // A zero radius means every point coincides: report the first pair.
+        if source_radius == 0.0 {
+            return Err(TpsError::Coincident { side: Side::Source, first: 0, second: 1 });
+        }
+        if target_radius == 0.0 {
+            return Err(TpsError::Coincident { side: Side::Target, first: 0, second: 1 });
+        }
+        let p = normalise(source, &source_centroid, source_radius);
+        let q = normalise(target, &target_centroid, target_radius);
+        // In normalised units both sets have RMS radius 1.
+        if let Some((first, second)) = first_coincident(&p, COINCIDENT_REL) {
+            return Err(TpsError::Coincident { side: Side::Source, first, second });
+        }
+        if let Some((first, second)) = first_coincident(&q, COINCIDENT_REL) {
+            return Err(TpsError::Coincident { side: Side::Target, first, second });
+        }
+        if is_coplanar(&p) {
+            return Err(TpsError::Coplanar { side: Side::Source });
+        }
+        if is_coplanar(&q) {
+            return Err(TpsError::Coplanar { side: Side::Target });
+        }
+
+        let solution = solve_normalised(&p, &q, regularisation).ok_or(TpsError::Singular)?;
+
+        // Fold the normalisation back: f(x) = c_t + s_t f̂((x − c_s) / s_s).
+        let scale = target_radius / source_radius;
+        let weights: Vec<[f64; 3]> = (0..n)
+            .map(|i| [solution[(i, 0)] * scale, solution[(i, 1)] * scale, solution[(i, 2)] * scale])
+            .collect();
+        let mut linear = Matrix3d::zeros();
+        for k in 0..3 {
+            for j in 0..3 {
+                // Row 1 + j of the affine block holds the coefficient of x̂_j for output k.
+                linear[(k, j)] = solution[(n + 1 + j, k)] * scale;
+            }
+        }
+        let offset = target_centroid
+            + Vector3d::new(solution[(n, 0)], solution[(n, 1)], solution[(n, 2)]) * target_radius;
+        let tps = Self {
+            centres: source.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            targets: target.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            weights,
+            linear,
+            origin: source_centroid,
+            offset,
+            regularisation,
+        };
+        let finite = tps.weights.iter().flatten().all(|x| x.is_finite())
+            && tps.linear.iter().all(|x| x.is_finite())
+            && tps.offset.iter().all(|x| x.is_finite());
+        if finite { Ok(tps) } else { Err(TpsError::Singular) }
+    }
+
+    /// Maps one point.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::{Point3d, Vector3d};
+    /// use rigtransfer::geometry::tps::Tps;
+    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
+    /// let target = source.map(|p| p + Vector3d::new(0.0, 0.0, 5.0));
+    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+    /// assert!((tps.apply(Point3d::new(0.3, 0.3, 0.3)) - Point3d::new(0.3, 0.3, 5.3)).norm() < 1e-9);
+    /// ```
+    #[must_use]
+    #[inline]
+    #[expect(
+        clippy::suboptimal_flops,
+        reason = "mul_add is a libm call on the baseline x86-64 target; this is the evaluation loop"
+    )]
+    pub fn apply(&self, p: Point3d) -> Point3d {
+        let [x, y, z] = [p.x, p.y, p.z];
+        let mut sum = [0.0f64; 3];
+        for (c, w) in self.centres.iter().zip(&self.weights) {
+            let (dx, dy, dz) = (x - c[0], y - c[1], z - c[2]);
+            let r = (dx * dx + dy * dy + dz * dz).sqrt();
+            sum[0] += w[0] * r;
+            sum[1] += w[1] * r;
+            sum[2] += w[2] * r;
+        }
+        let affine = self.linear * (p.coords - self.origin) + self.offset;
+        Point3d::from(affine + Vector3d::from(sum))
+    }
+
+    /// Maps every point, in parallel; `f64` inside, output in input order.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::{Point3, Point3d};
+    /// use rigtransfer::geometry::tps::Tps;
+    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
+    /// let target = source.map(|p| Point3d::from(p.coords * 3.0));
+    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+    /// let out = tps.apply_all(&[Point3::new(1.0, 2.0, 3.0)]);
+    /// assert!((out[0] - Point3::new(3.0, 6.0, 9.0)).norm() < 1e-5);
+    /// ```
+    #[must_use]
+    pub fn apply_all(&self, points: &[Point3]) -> Vec<Point3> {
+        points.par_iter().map(|p| to_f32(&self.apply(to_f64(p)))).collect()
+    }
+
+    /// The linear part `A` of the affine term, in original coordinates. Paper Eq. 5 maps a
+    /// source displacement `d` (a shape delta, say) to `A·d`, ignoring the non-affine part;
+    /// [`Tps::jacobian`] gives the full local derivative instead.
+    #[must_use]
+    pub fn linear(&self) -> Matrix3d {
+        self.linear
+    }
+
+    /// The translation `t` of the affine term, so the affine part is `A x + t`.
+    #[must_use]
+    pub fn translation(&self) -> Vector3d {
+        self.offset - self.linear * self.origin
+    }
+
+    /// The full derivative `∂f/∂x` at `p`: `A + Σ w_i (p − p_i)ᵀ / |p − p_i|`.
+    ///
+    /// At a landmark itself the kernel `|x − p_i|` has a cone tip and no derivative; that
+    /// term is taken as 0 (its subgradient's centre).
+    #[must_use]
+    pub fn jacobian(&self, p: Point3d) -> Matrix3d {
+        let mut j = self.linear;
+        for (c, w) in self.centres.iter().zip(&self.weights) {
+            let d = p.coords - Vector3d::new(c[0], c[1], c[2]);
+            let r = d.norm();
+            if r > 0.0 {
+                j += Vector3d::new(w[0], w[1], w[2]) * (d / r).transpose();
+            }
+        }
+        j
+    }
+
+    /// `|f(p_i) − q_i|` for every landmark pair: ~0 for an exact fit, growing with the
+    /// regularisation.
+    #[must_use]
+    pub fn residuals(&self) -> Vec<f64> {
+        self.centres
+            .iter()
+            .zip(&self.targets)
+            .map(|(p, q)| {
+                (self.apply(Point3d::new(p[0], p[1], p[2])) - Point3d::new(q[0], q[1], q[2])).norm()
+            })
+            .collect()
+    }
+
+    /// Number of landmark pairs (kernel centres).
+    #[must_use]
+    pub fn n_centres(&self) -> usize {
+        self.centres.len()
+    }
+
+    /// The regularisation `λ` of the fit (normalised units).
+    #[must_use]
+    pub fn regularisation(&self) -> f64 {
+        self.regularisation
+    }
+
+    /// The non-affine weight vectors `w_i` (original units), one per centre.
+    #[must_use]
+    pub fn weights(&self) -> &[[f64; 3]] {
+        &self.weights
+    }
+}
+
+/// Entry `(i, j)` of the `(n + 4)²` system matrix in normalised coordinates.
+#[inline]
+fn system_entry(p: &[Vector3d], lambda: f64, i: usize, j: usize) -> f64 {
+    let n = p.len();
+    match (i < n, j < n) {
+        (true, true) if i == j => -lambda,
+        (true, true) => (p[i] - p[j]).norm(),
+        (true, false) => affine_basis(&p[i], j - n),
+        (false, true) => affine_basis(&p[j], i - n),
+        (false, false) => 0.0,
+    }
+}
+
+/// The affine basis `(1, x, y, z)[k]` at `p`.
+#[inline]
+fn affine_basis(p: &Vector3d, k: usize) -> f64 {
+    if k == 0 { 1.0 } else { p[k - 1] }
+}
+
+/// Solves the normalised system for the `(n + 4) × 3` coefficients `[Ŵ; â]`, with one step
+/// of iterative refinement. `None` if LU fails or the result is not finite.
+fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<MatrixXd> {
+    let n = p.len();
+    let m = n + 4;
+    // Column-major fill, one column per rayon task.
+    let columns: Vec<f64> = (0..m)
+        .into_par_iter()
+        .flat_map_iter(|j| (0..m).map(move |i| system_entry(p, lambda, i, j)))
+        .collect();
+    let system = MatrixXd::from_vec(m, m, columns);
+    let mut rhs = MatrixXd::zeros(m, 3);
+    for (i, qi) in q.iter().enumerate() {
+        for k in 0..3 {
+            rhs[(i, k)] = qi[k];
+        }
+    }
+    let lu = system.lu();
+    let mut x = lu.solve(&rhs)?;
+    // Iterative refinement: r = b − M x (M re-evaluated on the fly), x += M⁻¹ r.
+    let residual = &rhs - MatrixXd::from_vec(m, 3, multiply(p, lambda, &x));
+    if let Some(dx) = lu.solve(&residual) {
+        x += dx;
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// `M x` for the system matrix `M`, column-major `(n + 4) × 3`, rows in parallel.
+fn multiply(p: &[Vector3d], lambda: f64, x: &MatrixXd) -> Vec<f64> {
+    let m = p.len() + 4;
+    let rows: Vec<[f64; 3]> = (0..m)
+        .into_par_iter()
+        .map(|i| {
+            let mut acc = [0.0f64; 3];
+            for j in 0..m {
+                let e = system_entry(p, lambda, i, j);
+                for (k, a) in acc.iter_mut().enumerate() {
+                    *a += e * x[(j, k)];
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut out = vec![0.0; m * 3];
+    for (i, r) in rows.iter().enumerate() {
+        for k in 0..3 {
+            out[k * m + i] = r[k];
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+#[expect(clippy::suboptimal_flops, reason = "test arithmetic, not a hot path")]
+mod tests {
+    use super::*;
+    use crate::geometry::test_util::Lcg;
+
+    fn random_cloud(rng: &mut Lcg, n: usize, half: f64) -> Vec<Point3d> {
+        (0..n)
+            .map(|_| {
+                Point3d::new(
+                    (rng.unit_f64() * 2.0 - 1.0) * half,
+                    (rng.unit_f64() * 2.0 - 1.0) * half,
+                    (rng.unit_f64() * 2.0 - 1.0) * half,
+                )
+            })
+            .collect()
+    }
+
+    /// A smooth non-affine test deformation.
+    fn bend(p: &Point3d) -> Point3d {
+        Point3d::new(p.x + 0.1 * (p.y * 2.0).sin(), p.y + 0.05 * p.x * p.z, p.z + 0.1 * p.x * p.x)
+    }
+
+    fn max_residual(tps: &Tps) -> f64 {
+        tps.residuals().into_iter().fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn hand_computed_translation() {
+        // Four corners of a tetrahedron moved by (1, 2, 3): the map is that translation.
+        let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            .map(|[x, y, z]| Point3d::new(x, y, z));
+        let shift = Vector3d::new(1.0, 2.0, 3.0);
+        let target = source.map(|p| p + shift);
+        let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        assert!((tps.linear() - Matrix3d::identity()).norm() < 1e-12);
+        assert!((tps.translation() - shift).norm() < 1e-12);
+        assert!(
+            (tps.apply(Point3d::new(10.0, -4.0, 2.0)) - Point3d::new(11.0, -2.0, 5.0)).norm()
+                < 1e-9
+        );
+        assert_eq!(tps.n_centres(), 4);
+    }
+
+    #[test]
+    fn reproduces_control_points_exactly() {
+        let mut rng = Lcg::new(21);
+        for &n in &[5, 12, 44, 150] {
+            let source = random_cloud(&mut rng, n, 0.1);
+            let offset = Vector3d::new(3.0, -2.0, 7.0);
+            let source: Vec<Point3d> = source.iter().map(|p| p + offset).collect();
+            let target: Vec<Point3d> = source.iter().map(bend).collect();
+            let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+            let size = 0.1;
+            assert!(max_residual(&tps) < 1e-9 * size, "n = {n}: residual {}", max_residual(&tps));
+        }
+    }
+
+    #[test]
+    fn reproduces_an_affine_map_everywhere() {
+        let mut rng = Lcg::new(5);
+        let source = random_cloud(&mut rng, 30, 1.0);
+        let a = Matrix3d::new(1.2, 0.1, -0.3, 0.05, 0.9, 0.2, -0.1, 0.3, 1.1);
+        let t = Vector3d::new(0.5, -1.0, 2.0);
+        let target: Vec<Point3d> = source.iter().map(|p| Point3d::from(a * p.coords + t)).collect();
+        let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        assert!((tps.linear() - a).norm() < 1e-9);
+        assert!((tps.translation() - t).norm() < 1e-9);
+        let w_max = tps.weights().iter().flatten().fold(0.0f64, |m, w| m.max(w.abs()));
+        assert!(w_max < 1e-9, "non-affine weights should vanish, got {w_max}");
+        for p in random_cloud(&mut rng, 50, 5.0) {
+            let expected = Point3d::from(a * p.coords + t);
+            assert!((tps.apply(p) - expected).norm() < 1e-8);
+            assert!((tps.jacobian(p) - a).norm() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn scaled_targets_scale_the_linear_part() {
+        let mut rng = Lcg::new(8);
+        let source = random_cloud(&mut rng, 20, 1.0);
+        let target: Vec<Point3d> = source.iter().map(bend).collect();
+        let scaled: Vec<Point3d> = target.iter().map(|p| Point3d::from(p.coords * 100.0)).collect();
+        let base = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        let big = Tps::fit(&source, &scaled, 0.0).expect("well-posed");
+        assert!((big.linear() - base.linear() * 100.0).norm() < 1e-9 * 100.0);
+        // Regularisation is in normalised units, so it is scale-free too.
+        let base = Tps::fit(&source, &target, 0.05).expect("well-posed");
+        let big = Tps::fit(&source, &scaled, 0.05).expect("well-posed");
+        assert!((big.linear() - base.linear() * 100.0).norm() < 1e-8 * 100.0);
+    }
+
+    #[test]
+    fn regularised_fit_is_close_and_smoother() {
+        let mut rng = Lcg::new(13);
+        let source = random_cloud(&mut rng, 60, 1.0);
+        // Noisy landmarks: a smooth map plus 1% noise.
+        let target: Vec<Point3d> = source
+            .iter()
+            .map(|p| {
+                let noise =
+                    Vector3d::new(rng.unit_f64() - 0.5, rng.unit_f64() - 0.5, rng.unit_f64() - 0.5);
+                bend(p) + noise * 0.02
+            })
+            .collect();
+        let exact = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        let mut last_residual = 0.0;
+        let mut last_bending = f64::INFINITY;
+        for &lambda in &[1e-3, 1e-2, 1e-1] {
+            let smooth = Tps::fit(&source, &target, lambda).expect("well-posed");
+            let residual = max_residual(&smooth);
+            let bending: f64 = smooth.weights().iter().flatten().map(|w| w * w).sum();
+            assert!(residual > 0.0);
+            assert!(residual > last_residual, "residual grows with λ");
+            assert!(bending < last_bending, "non-affine energy shrinks with λ");
+            // Stays close: within a few noise amplitudes of the targets.
+            assert!(residual < 0.05, "λ = {lambda}: residual {residual}");
+            for p in random_cloud(&mut rng, 20, 1.0) {
+                let d = (smooth.apply(p) - exact.apply(p)).norm();
+                assert!(d.is_finite() && d < 0.1);
+            }
+            last_residual = residual;
+            last_bending = bending;
+        }
+        let exact_bending: f64 = exact.weights().iter().flatten().map(|w| w * w).sum();
+        assert!(last_bending < exact_bending);
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let mut rng = Lcg::new(3);
+        let source = random_cloud(&mut rng, 15, 1.0);
+        let target: Vec<Point3d> = source.iter().map(bend).collect();
+        let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        let p = Point3d::new(0.2, -0.1, 0.3);
+        let h = 1e-6;
+        let j = tps.jacobian(p);
+        for axis in 0..3 {
+            let mut e = Vector3d::zeros();
+            e[axis] = h;
+            let fd = (tps.apply(p + e) - tps.apply(p - e)) / (2.0 * h);
+            assert!((j.column(axis) - fd).norm() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn degenerate_inputs_are_errors() {
+        let tetra: Vec<Point3d> =
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+                .iter()
+                .map(|&[x, y, z]| Point3d::new(x, y, z))
+                .collect();
+        assert_eq!(
+            Tps::fit(&tetra[..3], &tetra[..3], 0.0),
+            Err(TpsError::TooFew { n: 3, needed: 4 })
+        );
+        assert_eq!(Tps::fit(&[], &[], 0.0), Err(TpsError::TooFew { n: 0, needed: 4 }));
+        assert_eq!(
+            Tps::fit(&tetra, &tetra[..3], 0.0),
+            Err(TpsError::CountMismatch { n_source: 4, n_target: 3 })
+        );
+        let mut nan = tetra.clone();
+        nan[2].y = f64::NAN;
+        assert_eq!(Tps::fit(&nan, &tetra, 0.0), Err(TpsError::NonFinite { index: 2 }));
+        assert_eq!(Tps::fit(&tetra, &nan, 0.0), Err(TpsError::NonFinite { index: 2 }));
+        let mut inf = tetra.clone();
+        inf[0].x = f64::INFINITY;
+        assert_eq!(Tps::fit(&inf, &tetra, 0.0), Err(TpsError::NonFinite { index: 0 }));
+        assert_eq!(
+            Tps::fit(&tetra, &tetra, -1.0),
+            Err(TpsError::InvalidRegularisation { value: -1.0 })
+        );
+        assert!(matches!(
+            Tps::fit(&tetra, &tetra, f64::NAN),
+            Err(TpsError::InvalidRegularisation { .. })
+        ));
+        // Duplicates, on either side.
+        let mut dup = tetra.clone();
+        dup.push(tetra[1]);
+        let mut dup_target = tetra.clone();
+        dup_target.push(Point3d::new(1.0, 1.0, 1.0));
+        assert_eq!(
+            Tps::fit(&dup, &dup_target, 0.0),
+            Err(TpsError::Coincident { side: Side::Source, first: 1, second: 4 })
+        );
+        assert_eq!(
+            Tps::fit(&dup_target, &dup, 0.0),
+            Err(TpsError::Coincident { side: Side::Target, first: 1, second: 4 })
+        );
+        let huge: Vec<Point3d> = tetra.iter().map(|p| Point3d::from(p.coords * 1e200)).collect();
+        assert_eq!(Tps::fit(&huge, &tetra, 0.0), Err(TpsError::Singular));
+        let same = vec![Point3d::new(1.0, 1.0, 1.0); 5];
+        assert!(matches!(Tps::fit(&same, &dup_target, 0.0), Err(TpsError::Coincident { .. })));
+        // Coplanar and collinear sets.
+        let plane: Vec<Point3d> =
+            (0..9).map(|i| Point3d::new(f64::from(i % 3), f64::from(i / 3), 2.0)).collect();
+        let mut rng = Lcg::new(1);
+        let cloud = random_cloud(&mut rng, 9, 1.0);
+        assert_eq!(Tps::fit(&plane, &cloud, 0.0), Err(TpsError::Coplanar { side: Side::Source }));
+        assert_eq!(Tps::fit(&cloud, &plane, 0.0), Err(TpsError::Coplanar { side: Side::Target }));
+        let line: Vec<Point3d> = (0..6).map(|i| Point3d::new(f64::from(i), 0.0, 0.0)).collect();
+        assert_eq!(
+            Tps::fit(&line, &cloud[..6], 0.0),
+            Err(TpsError::Coplanar { side: Side::Source })
+        );
+        // Nearly coplanar (thickness 1e-5 of the extent) is still rejected.
+        let mut thin = plane.clone();
+        thin[4].z += 1e-5;
+        assert_eq!(Tps::fit(&thin, &cloud, 0.0), Err(TpsError::Coplanar { side: Side::Source }));
+    }
+
+    #[test]
+    fn apply_all_matches_apply() {
+        let mut rng = Lcg::new(17);
+        let source = random_cloud(&mut rng, 25, 1.0);
+        let target: Vec<Point3d> = source.iter().map(bend).collect();
+        let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        let points: Vec<Point3> = (0..100).map(|_| rng.point_in_cube(1.0)).collect();
+        let mapped = tps.apply_all(&points);
+        for (p, m) in points.iter().zip(&mapped) {
+            assert_eq!(*m, to_f32(&tps.apply(to_f64(p))));
+        }
+    }
+
+    #[test]
+    fn solve_timing_smoke() {
+        // A timing print for a mid-sized system; release-build timings for 500/1000/2000
+        // centres are in the crate report (the dev profile does not optimise this crate).
+        let mut rng = Lcg::new(99);
+        let source = random_cloud(&mut rng, 200, 1.0);
+        let target: Vec<Point3d> = source.iter().map(bend).collect();
+        let start = std::time::Instant::now();
+        let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+        println!("tps: fitted {} centres in {:?}", tps.n_centres(), start.elapsed());
+        assert!(max_residual(&tps) < 1e-9);
+    }
+}

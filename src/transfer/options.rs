@@ -1,0 +1,143 @@
+//! Transfer options: every field optional in JSON, each with a documented default.
+//!
+//! Unknown fields are rejected, so a misspelt option fails loudly instead of being
+//! silently ignored. [`Options::validate`] checks ranges once, before any stage runs.
+
+use serde::{Deserialize, Serialize};
+
+use crate::gltf_io::Limits;
+
+/// Options of one transfer. `Options::default()` is what an empty `{}` means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// Name of the skinned mesh node (or mesh) of the source to use as the skin when the
+    /// rig has several. Default: the skinned mesh with most vertices.
+    pub skin_mesh: Option<String>,
+    /// Name of the target's mesh node (or mesh) when the target file has several.
+    pub target_mesh: Option<String>,
+    /// Smoothing λ of the landmark TPS (§5.1), in normalised units (landmark sets scaled to
+    /// unit RMS radius). 0 interpolates the landmarks exactly; raise it (e.g. 0.01) for
+    /// noisy landmarks from an automatic detector.
+    pub tps_regularisation: f64,
+    /// Number of dense correspondence pairs (farthest-point samples of the skin) that
+    /// drive the TPS warping inner structures and joints (§5.4). More follows the surface
+    /// more closely; the solve is cubic in this number.
+    pub dense_centres: usize,
+    /// Smoothing λ of the dense TPS, in normalised units. A little smoothing keeps the
+    /// warp of the inner structures from copying the small wiggles of the stick step.
+    pub dense_regularisation: f64,
+    /// Umbrella smoothing steps applied to the dense displacement field (stuck − source)
+    /// over the source mesh before sampling the dense pairs; averages out the stick's
+    /// tangential jitter. 0 uses the raw stuck positions.
+    pub dense_pair_smoothing: usize,
+    /// Also pin the dense TPS at the landmark pairs (the most trusted correspondences).
+    pub dense_landmarks: bool,
+    /// Iterations of the umbrella smoothing applied to each transferred shape on the
+    /// target mesh (§6.1 step 6). 0 disables the filter.
+    pub shape_smoothing_iterations: usize,
+    /// Step of each smoothing iteration, in (0, 1], at the source's resolution (scaled down
+    /// on coarser targets so the smoothing radius stays the same on the face).
+    pub shape_smoothing_lambda: f32,
+    /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
+    pub max_influences: usize,
+    /// Custom attributes to treat as labels (nearest-corner transfer) whatever the reader
+    /// guessed.
+    pub label_attributes: Vec<String>,
+    /// Custom attributes to treat as continuous fields whatever the reader guessed.
+    pub continuous_attributes: Vec<String>,
+    /// Size limits for the input files.
+    pub limits: Limits,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            skin_mesh: None,
+            target_mesh: None,
+            tps_regularisation: 0.0,
+            dense_centres: 1000,
+            dense_regularisation: 0.01,
+            dense_landmarks: false,
+            dense_pair_smoothing: 0,
+            shape_smoothing_iterations: 2,
+            shape_smoothing_lambda: 0.5,
+            max_influences: 4,
+            label_attributes: Vec::new(),
+            continuous_attributes: Vec::new(),
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// An option value outside its allowed range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("option {field} = {value} is invalid: {reason}")]
+pub struct OptionsError {
+    pub field: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+impl Options {
+    /// Parses options JSON (`{}` gives the defaults) and validates it.
+    ///
+    /// # Errors
+    /// A message naming the field that is unknown, mistyped or out of range.
+    pub fn from_json(bytes: &[u8]) -> Result<Self, String> {
+        let options: Self = serde_json::from_slice(bytes).map_err(|e| format!("options: {e}"))?;
+        options.validate().map_err(|e| e.to_string())?;
+        Ok(options)
+    }
+
+    /// Checks every range.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), OptionsError> {
+        let bad = |field, value: String, reason| Err(OptionsError { field, value, reason });
+        if !(self.tps_regularisation.is_finite() && self.tps_regularisation >= 0.0) {
+            return bad(
+                "tps_regularisation",
+                self.tps_regularisation.to_string(),
+                "must be finite and >= 0",
+            );
+        }
+        if !(self.dense_regularisation.is_finite() && self.dense_regularisation >= 0.0) {
+            return bad(
+                "dense_regularisation",
+                self.dense_regularisation.to_string(),
+                "must be finite and >= 0",
+            );
+        }
+        if !(10..=5000).contains(&self.dense_centres) {
+            return bad(
+                "dense_centres",
+                self.dense_centres.to_string(),
+                "must be between 10 and 5000",
+            );
+        }
+        if self.shape_smoothing_iterations > 1000 {
+            return bad(
+                "shape_smoothing_iterations",
+                self.shape_smoothing_iterations.to_string(),
+                "must be <= 1000",
+            );
+        }
+        if !(self.shape_smoothing_lambda > 0.0 && self.shape_smoothing_lambda <= 1.0) {
+            return bad(
+                "shape_smoothing_lambda",
+                self.shape_smoothing_lambda.to_string(),
+                "must be in (0, 1]",
+            );
+        }
+        if !(1..=8).contains(&self.max_influences) {
+            return bad(
+                "max_influences",
+                self.max_influences.to_string(),
+                "must be between 1 and 8",
+            );
+        }
+        Ok(())
+    }
+}

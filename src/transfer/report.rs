@@ -1,0 +1,226 @@
+//! The transfer report: what was used, how well each stage did, and what looked odd.
+//!
+//! Distances are in scene units: source-side figures in the source's units, target-side
+//! figures in the target's units (the report states both unit scales through
+//! `scale.target_per_source`, the mean scale of the landmark TPS's linear part).
+
+use serde::Serialize;
+
+/// Mean, median, 95th percentile and maximum of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Summary {
+    pub count: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Summary {
+    /// Summarises a sample (all zeros for an empty one). Non-finite values are ignored.
+    #[must_use]
+    pub fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let pct = |q: f64| {
+            // Linear interpolation between order statistics, as numpy's default.
+            let pos = q * (n - 1) as f64;
+            let lo = pos.floor() as usize;
+            let hi = pos.ceil() as usize;
+            (v[hi] - v[lo]).mul_add(pos - lo as f64, v[lo])
+        };
+        Self {
+            count: n,
+            mean: v.iter().sum::<f64>() / n as f64,
+            median: pct(0.5),
+            p95: pct(0.95),
+            max: v[n - 1],
+        }
+    }
+
+    /// Summarises `f32` values.
+    #[must_use]
+    pub fn of_f32(values: &[f32]) -> Self {
+        Self::of(&values.iter().map(|&x| f64::from(x)).collect::<Vec<_>>())
+    }
+}
+
+/// A histogram with equal-width bins from 0 to `edges.last()`; the last bin also counts
+/// everything beyond.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Histogram {
+    pub edges: Vec<f64>,
+    pub counts: Vec<usize>,
+}
+
+impl Histogram {
+    /// `n_bins` equal bins over `[0, upper]`.
+    #[must_use]
+    pub fn of(values: &[f64], upper: f64, n_bins: usize) -> Self {
+        let n_bins = n_bins.max(1);
+        let upper = if upper > 0.0 && upper.is_finite() { upper } else { 1.0 };
+        let width = upper / n_bins as f64;
+        let edges = (0..=n_bins).map(|i| i as f64 * width).collect();
+        let mut counts = vec![0; n_bins];
+        for &x in values.iter().filter(|x| x.is_finite()) {
+            let bin = ((x / width).floor().max(0.0) as usize).min(n_bins - 1);
+            counts[bin] += 1;
+        }
+        Self { edges, counts }
+    }
+}
+
+/// The landmark stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct LandmarkReport {
+    pub used: Vec<String>,
+    pub ignored_source_only: Vec<String>,
+    pub ignored_target_only: Vec<String>,
+    /// |TPS(p_i) − q_i| per used landmark, target units (0 for an interpolating TPS).
+    pub tps_residual: Summary,
+}
+
+/// The STK stage (§5.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct StickReport {
+    pub n_source_vertices: usize,
+    /// Distance each warped source vertex moved to reach the target surface, target units.
+    pub projection_distance: Summary,
+    pub projection_histogram: Histogram,
+    /// Source triangles whose orientation flips between the TPS warp and the stick.
+    pub folds: usize,
+    /// Source triangles that collapse to (near) zero area after sticking.
+    pub collapsed: usize,
+}
+
+/// The correspondence used for attributes, weights and shapes (§5.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct CorrespondenceReport {
+    pub n_target_vertices: usize,
+    /// Distance of each target vertex to the stuck source surface, target units.
+    pub distance: Summary,
+}
+
+/// The dense warp of the layer structures (§5.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct LayerReport {
+    pub n_centres: usize,
+    pub regularisation: f64,
+    /// |dense TPS(source vertex) − stuck vertex| over all skin vertices, target units.
+    pub residual: Summary,
+}
+
+/// The paper's Fig. 15 figure for one influence object: the distance of each of its
+/// vertices to the skin surface, on the source and on the target.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct InfluenceReport {
+    pub name: String,
+    pub n_vertices: usize,
+    /// Per vertex, source units.
+    pub source_distance_to_skin: Vec<f32>,
+    /// Per vertex, target units.
+    pub target_distance_to_skin: Vec<f32>,
+    pub source_summary: Summary,
+    pub target_summary: Summary,
+    /// Target distances divided by the unit scale and compared with the source ones:
+    /// mean |target/scale − source|, source units. 0 means the layer kept its depth.
+    pub depth_change_mean: f64,
+}
+
+/// Skin weights on the target.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct WeightReport {
+    pub max_influences: usize,
+    /// Vertices by number of nonzero influences (index = count).
+    pub influence_count_histogram: Vec<usize>,
+    /// Target vertices whose interpolated weights were all zero (bound to the first joint).
+    pub n_unweighted: usize,
+    /// Per joint: vertices with weight > 0.5 on the source and on the target.
+    pub dominant_vertices: Vec<JointCount>,
+}
+
+/// Vertex counts of one joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct JointCount {
+    pub joint: String,
+    pub source: usize,
+    pub target: usize,
+}
+
+/// One transferred shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ShapeReport {
+    pub name: String,
+    /// Largest vertex displacement, source units.
+    pub source_max_displacement: f64,
+    /// Largest vertex displacement, target units.
+    pub target_max_displacement: f64,
+}
+
+/// One transferred custom attribute.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct AttributeReport {
+    pub name: String,
+    /// `label` (nearest corner) or `continuous` (barycentric blend).
+    pub kind: String,
+    pub components: usize,
+}
+
+/// One stage's wall time.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct StageTime {
+    pub stage: String,
+    pub ms: f64,
+}
+
+/// Units of the two sides.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ScaleReport {
+    /// Cube root of |det A| of the landmark TPS's linear part: target units per source unit.
+    pub target_per_source: f64,
+}
+
+/// Everything a transfer reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Report {
+    pub version: u32,
+    pub scale: ScaleReport,
+    pub landmarks: LandmarkReport,
+    pub stick: StickReport,
+    pub correspondence: CorrespondenceReport,
+    pub layers: LayerReport,
+    pub influence_objects: Vec<InfluenceReport>,
+    pub weights: WeightReport,
+    pub shapes: Vec<ShapeReport>,
+    pub attributes: Vec<AttributeReport>,
+    pub n_clips: usize,
+    pub timings: Vec<StageTime>,
+    pub warnings: Vec<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_matches_hand_computed_percentiles() {
+        let s = Summary::of(&[4.0, 1.0, 3.0, 2.0, f64::NAN]);
+        assert_eq!(s.count, 4);
+        assert!((s.mean - 2.5).abs() < 1e-12);
+        assert!((s.median - 2.5).abs() < 1e-12);
+        assert!((s.p95 - 3.85).abs() < 1e-12);
+        assert_eq!(s.max, 4.0);
+        assert_eq!(Summary::of(&[]), Summary::default());
+    }
+
+    #[test]
+    fn histogram_clamps_outliers_into_the_last_bin() {
+        let h = Histogram::of(&[0.0, 0.49, 0.5, 0.99, 7.0], 1.0, 2);
+        assert_eq!(h.edges, [0.0, 0.5, 1.0]);
+        assert_eq!(h.counts, [2, 3]);
+    }
+}

@@ -1,0 +1,98 @@
+//! Stage 6: shapes (§6.1, Eq. 5).
+//!
+//! For each shape, the source displacement Δx of every skin vertex is mapped by the
+//! linear part A of the landmark TPS, Δx' = A Δx (Eq. 5), so a target ten times larger
+//! gets displacements ten times larger and a turned target gets them turned. The mapped
+//! field is carried to each target vertex by the barycentric blend at its correspondence
+//! point, then smoothed on the target mesh (§6.1 step 6) with the umbrella operator
+//! Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i), `shape_smoothing_iterations` times.
+//!
+//! The filter is defined at the source's resolution: one umbrella step diffuses over about
+//! one edge length h, so on a target whose edges are longer than the source's (scaled to
+//! target units) the same λ would blur a larger patch of face. The step applied is
+//! therefore λ · min(1, (s h_source / h_target)²), s the TPS scale, which keeps the
+//! smoothing radius the same in face terms whatever the target's density.
+//! Normal deltas, when the source has them, are blended and turned by A's rotation only.
+
+use rayon::prelude::*;
+
+use crate::geometry::math::Vector3;
+use crate::geometry::mesh::TriMesh;
+use crate::geometry::smooth::smooth_vector_field;
+use crate::rig::Shape;
+use crate::transfer::correspondence::Correspondence;
+use crate::transfer::report::ShapeReport;
+use crate::transfer::sparse::SparseWarp;
+use crate::transfer::{Options, Report};
+
+/// Transfers every shape of the skin onto the target.
+#[must_use]
+pub fn transfer_shapes(
+    shapes: &[Shape],
+    corr: &Correspondence,
+    warp: &SparseWarp,
+    source_mesh: &TriMesh,
+    target_mesh: &TriMesh,
+    options: &Options,
+    report: &mut Report,
+) -> Vec<Shape> {
+    let adjacency =
+        (options.shape_smoothing_iterations > 0).then(|| target_mesh.vertex_adjacency());
+    let lambda = resolution_aware_lambda(
+        options.shape_smoothing_lambda,
+        warp.scale,
+        source_mesh,
+        target_mesh,
+    );
+    let linear = warp.linear.cast::<f32>();
+    let rotation = warp.rotation.cast::<f32>();
+    shapes
+        .iter()
+        .map(|shape| {
+            let mut deltas = carry(&shape.position_deltas, corr, &linear);
+            if let Some(adj) = &adjacency {
+                smooth_vector_field(adj, &mut deltas, options.shape_smoothing_iterations, lambda);
+            }
+            let normal_deltas = shape.normal_deltas.as_ref().map(|nd| carry(nd, corr, &rotation));
+            report.shapes.push(ShapeReport {
+                name: shape.name.clone(),
+                source_max_displacement: max_norm(&shape.position_deltas),
+                target_max_displacement: max_norm(&deltas),
+            });
+            Shape { name: shape.name.clone(), position_deltas: deltas, normal_deltas }
+        })
+        .collect()
+}
+
+/// Blends a per-source-vertex field at each target vertex's correspondence and maps it.
+fn carry(field: &[Vector3], corr: &Correspondence, map: &nalgebra::Matrix3<f32>) -> Vec<Vector3> {
+    (0..corr.hits.len())
+        .into_par_iter()
+        .map(|v| {
+            let (tri, bary) = corr.corners(v);
+            let blended = field[tri[0] as usize] * bary[0]
+                + field[tri[1] as usize] * bary[1]
+                + field[tri[2] as usize] * bary[2];
+            map * blended
+        })
+        .collect()
+}
+
+/// λ · min(1, (s h_source / h_target)²): the same smoothing radius on denser or coarser targets.
+fn resolution_aware_lambda(
+    lambda: f32,
+    scale: f64,
+    source_mesh: &TriMesh,
+    target_mesh: &TriMesh,
+) -> f32 {
+    let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
+    let h_target = f64::from(target_mesh.mean_edge_length());
+    if h_target <= 0.0 || !h_source.is_finite() {
+        return lambda;
+    }
+    lambda * ((h_source / h_target).powi(2).min(1.0) as f32)
+}
+
+fn max_norm(v: &[Vector3]) -> f64 {
+    v.iter().map(|d| f64::from(d.norm())).fold(0.0, f64::max)
+}

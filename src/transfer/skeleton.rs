@@ -1,0 +1,96 @@
+//! Stage 7: the skeleton and the node frames (§5.6, §6.3 step 4).
+//!
+//! Every node keeps its name and parent. Its world frame moves with the warp: the origin
+//! goes where the dense warp puts it (so joints land inside the target where the source
+//! had them, Fig. 7b), and its axes turn by the rotation R of the landmark TPS's linear
+//! part. Because all frames turn by the same R, a child's local rotation and scale are
+//! unchanged; only local translations change. This is what lets rotation curves carry
+//! over untouched (§6.2). The skinned mesh node becomes a root with the identity
+//! transform, and the inverse bind matrices are IBM_j = (world_j)⁻¹, so the bind pose
+//! reproduces the target mesh exactly.
+
+use crate::geometry::math::{Matrix3d, Matrix4d, Point3d, Quaternion, Vector3d};
+use crate::rig::{Node, NodeId, Rig, Trs};
+use crate::transfer::layers::DenseWarp;
+use crate::transfer::sparse::SparseWarp;
+
+/// The moved node frames.
+#[derive(Debug, Clone)]
+pub struct Frames {
+    pub nodes: Vec<Node>,
+    /// New world matrix per node.
+    pub world: Vec<Matrix4d>,
+    /// Source world matrix per node.
+    pub source_world: Vec<Matrix4d>,
+}
+
+/// Moves every node frame with the warps.
+#[must_use]
+pub fn move_nodes(source: &Rig, dense: &DenseWarp, warp: &SparseWarp) -> Frames {
+    let source_world = source.world_matrices();
+    let skin_node = source.skin.node.0;
+    let world: Vec<Matrix4d> = source_world
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            if i == skin_node {
+                Matrix4d::identity()
+            } else {
+                moved_frame(m, dense, &warp.rotation)
+            }
+        })
+        .collect();
+    let nodes = source
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, node)| {
+            let parent = if i == skin_node { None } else { node.parent };
+            let local = match parent {
+                Some(NodeId(p)) => {
+                    world[p].try_inverse().unwrap_or_else(Matrix4d::identity) * world[i]
+                }
+                None => world[i],
+            };
+            Node { name: node.name.clone(), parent, local: decompose(&local, &node.local) }
+        })
+        .collect();
+    Frames { nodes, world, source_world }
+}
+
+fn moved_frame(m: &Matrix4d, dense: &DenseWarp, rotation: &Matrix3d) -> Matrix4d {
+    let origin = Point3d::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+    let moved = dense.apply(origin);
+    let linear = rotation * m.fixed_view::<3, 3>(0, 0);
+    let mut out = Matrix4d::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&linear);
+    out[(0, 3)] = moved.x;
+    out[(1, 3)] = moved.y;
+    out[(2, 3)] = moved.z;
+    out
+}
+
+/// Splits a matrix into TRS. Scale signs follow `hint` so a mirrored source node stays
+/// mirrored the same way.
+fn decompose(m: &Matrix4d, hint: &Trs) -> Trs {
+    let translation = Vector3d::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+    let linear: Matrix3d = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let mut scale = Vector3d::from_fn(|c, _| linear.column(c).norm());
+    for c in 0..3 {
+        if hint.scale[c] < 0.0 {
+            scale[c] = -scale[c];
+        }
+    }
+    if scale.iter().any(|s| s.abs() < 1e-12) {
+        return Trs { translation, rotation: hint.rotation, scale };
+    }
+    let rot = Matrix3d::from_fn(|r, c| linear[(r, c)] / scale[c]);
+    let rotation = Quaternion::from_matrix(&rot);
+    Trs { translation, rotation, scale }
+}
+
+/// IBM_j = (world_j)⁻¹: the skinned mesh node sits at the root with the identity.
+#[must_use]
+pub fn inverse_bind_matrices(world: &[Matrix4d], joints: &[NodeId]) -> Vec<Matrix4d> {
+    joints.iter().map(|j| world[j.0].try_inverse().unwrap_or_else(Matrix4d::identity)).collect()
+}

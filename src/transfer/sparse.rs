@@ -1,0 +1,108 @@
+//! Stage 1: landmarks and the landmark thin-plate spline (§5.1–5.2, Eq. 1–3).
+//!
+//! Landmarks are resolved on their meshes and paired by name; names on one side only are
+//! reported and ignored. The TPS maps source landmarks onto target landmarks with the 3D
+//! biharmonic kernel U(r) = |r| (see [`crate::geometry::tps`] for why not the |r|² the
+//! paper prints), and warps every skin vertex: R'_S = TPS(R_S).
+//!
+//! The linear part A of the TPS's affine term is kept: Eq. 5 maps shape displacements
+//! with it, and its rotation (polar decomposition) turns the joint frames.
+
+use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
+use crate::geometry::mesh::TriMesh;
+use crate::geometry::smooth::polar_rotation;
+use crate::geometry::tps::Tps;
+use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
+use crate::transfer::report::Summary;
+use crate::transfer::{Input, Options, Report, Side, TransferError};
+
+/// Fewest landmarks that pin down a 3D affine map.
+pub const MIN_SHARED_LANDMARKS: usize = 4;
+
+/// The landmark warp and what later stages derive from it.
+#[derive(Debug, Clone)]
+pub struct SparseWarp {
+    pub tps: Tps,
+    /// Linear part A of the affine term (Eq. 5).
+    pub linear: Matrix3d,
+    /// Rotation part of A (polar decomposition): how the target is turned.
+    pub rotation: Matrix3d,
+    /// Target units per source unit: cube root of |det A|.
+    pub scale: f64,
+    /// TPS(r) for every skin vertex, in target scene space.
+    pub warped: Vec<Point3>,
+}
+
+/// Resolves both landmark sets and pairs them by name.
+///
+/// # Errors
+/// Bad landmark indices, or fewer than [`MIN_SHARED_LANDMARKS`] shared names.
+pub fn pair_landmarks(
+    input: &Input<'_>,
+    report: &mut Report,
+) -> Result<LandmarkPairs, TransferError> {
+    let skin = &input.source.skin.surface;
+    let source = input
+        .source_landmarks
+        .resolve(&skin.positions, &skin.triangles, "source skin")
+        .map_err(|source| TransferError::Landmarks { side: Side::Source, source })?;
+    let target = input
+        .target_landmarks
+        .resolve(&input.target.positions, &input.target.triangles, "target")
+        .map_err(|source| TransferError::Landmarks { side: Side::Target, source })?;
+    let pairs = pair_by_name(&source, &target);
+    if pairs.names.len() < MIN_SHARED_LANDMARKS {
+        return Err(TransferError::TooFewSharedLandmarks {
+            shared: pairs.names.len(),
+            needed: MIN_SHARED_LANDMARKS,
+            source_only: pairs.source_only,
+            target_only: pairs.target_only,
+        });
+    }
+    if !pairs.source_only.is_empty() {
+        report.warnings.push(format!(
+            "{} source landmarks have no target counterpart and were ignored",
+            pairs.source_only.len()
+        ));
+    }
+    if !pairs.target_only.is_empty() {
+        report.warnings.push(format!(
+            "{} target landmarks have no source counterpart and were ignored: {:?}",
+            pairs.target_only.len(),
+            pairs.target_only
+        ));
+    }
+    report.landmarks.used = pairs.names.clone();
+    report.landmarks.ignored_source_only = pairs.source_only.clone();
+    report.landmarks.ignored_target_only = pairs.target_only.clone();
+    Ok(pairs)
+}
+
+/// Fits the landmark TPS and warps the skin.
+///
+/// # Errors
+/// Degenerate landmark sets (coincident, coplanar) from the TPS fit.
+pub fn fit(
+    pairs: &LandmarkPairs,
+    source_mesh: &TriMesh,
+    options: &Options,
+    report: &mut Report,
+) -> Result<SparseWarp, TransferError> {
+    let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
+    let q: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
+    let tps = Tps::fit(&p, &q, options.tps_regularisation).map_err(TransferError::LandmarkTps)?;
+    report.landmarks.tps_residual = Summary::of(&tps.residuals());
+    let linear = tps.linear();
+    let det = linear.determinant();
+    if det < 0.0 {
+        report.warnings.push(
+            "the landmark map mirrors the face (negative determinant): are left and right landmarks swapped?"
+                .into(),
+        );
+    }
+    let rotation = polar_rotation(&linear).unwrap_or_else(Matrix3d::identity);
+    let scale = det.abs().cbrt();
+    report.scale.target_per_source = scale;
+    let warped = tps.apply_all(source_mesh.positions());
+    Ok(SparseWarp { tps, linear, rotation, scale, warped })
+}

@@ -1,0 +1,83 @@
+//! Stage 2: STK, the dense correspondence of §5.3 (Eq. 4): r|_F = STK_F(TPS(r)).
+//!
+//! Every warped skin vertex moves to its closest point on the target surface (exact
+//! point-to-triangle distance over a BVH). A source triangle *folds* when its normal
+//! after sticking points against its normal after the TPS; it *collapses* when sticking
+//! shrinks its area below [`COLLAPSE_RATIO`] of the warped area.
+
+use rayon::prelude::*;
+
+use crate::geometry::bvh::MeshBvh;
+use crate::geometry::math::Point3;
+use crate::geometry::mesh::TriMesh;
+use crate::transfer::Report;
+use crate::transfer::report::{Histogram, Summary};
+
+/// Area ratio under which a stuck triangle counts as collapsed.
+pub const COLLAPSE_RATIO: f32 = 1e-4;
+
+/// The stuck skin and the target index reused by later stages.
+pub struct Stuck {
+    /// STK(TPS(r)) per skin vertex, on the target surface.
+    pub positions: Vec<Point3>,
+    /// Distance moved by the stick, per skin vertex (target units).
+    pub distances: Vec<f32>,
+    pub target_bvh: MeshBvh,
+}
+
+/// Sticks the warped skin onto the target.
+#[must_use]
+pub fn stick(
+    source_mesh: &TriMesh,
+    warped: &[Point3],
+    target_mesh: &TriMesh,
+    report: &mut Report,
+) -> Stuck {
+    let target_bvh = MeshBvh::build(target_mesh);
+    let hits = target_bvh.closest_points(target_mesh, warped);
+    let positions: Vec<Point3> = hits.iter().map(|h| h.point).collect();
+    let distances: Vec<f32> = hits.iter().map(|h| h.distance).collect();
+    let (folds, collapsed) = count_folds(source_mesh.triangles(), warped, &positions);
+    let d64: Vec<f64> = distances.iter().map(|&d| f64::from(d)).collect();
+    let summary = Summary::of(&d64);
+    report.stick.n_source_vertices = warped.len();
+    report.stick.projection_distance = summary;
+    report.stick.projection_histogram = Histogram::of(&d64, summary.max, 20);
+    report.stick.folds = folds;
+    report.stick.collapsed = collapsed;
+    if folds > 0 {
+        report.warnings.push(format!(
+            "{folds} source triangles fold over after sticking to the target (§5.3); \
+             more landmarks near them usually help"
+        ));
+    }
+    Stuck { positions, distances, target_bvh }
+}
+
+/// Counts triangles whose orientation flips, and those that collapse, between two
+/// embeddings of the same topology.
+#[must_use]
+pub fn count_folds(triangles: &[[u32; 3]], before: &[Point3], after: &[Point3]) -> (usize, usize) {
+    let normal = |p: &[Point3], t: &[u32; 3]| {
+        let [a, b, c] = t.map(|i| p[i as usize]);
+        (b - a).cross(&(c - a))
+    };
+    triangles
+        .par_iter()
+        .map(|t| {
+            let n0 = normal(before, t);
+            let n1 = normal(after, t);
+            let area0 = n0.norm();
+            let area1 = n1.norm();
+            if area0 == 0.0 {
+                (0, 0)
+            } else if area1 <= COLLAPSE_RATIO * area0 {
+                (0, 1)
+            } else if n0.dot(&n1) < 0.0 {
+                (1, 0)
+            } else {
+                (0, 0)
+            }
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+}

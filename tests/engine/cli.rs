@@ -1,0 +1,208 @@
+//! The CLI on bad input: a non-zero exit, one readable line, and no partial output.
+
+use std::path::Path;
+
+use crate::helpers::{ict, rigtransfer};
+
+struct Case<'a> {
+    source: &'a Path,
+    source_lm: &'a Path,
+    target: &'a Path,
+    target_lm: &'a Path,
+    options: Option<&'a Path>,
+}
+
+fn run_case(c: &Case<'_>, out_dir: &Path) -> (i32, String, bool) {
+    let output = out_dir.join("out.glb");
+    let report = out_dir.join("out.json");
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "transfer".as_ref(),
+        "--source".as_ref(),
+        c.source.as_os_str(),
+        "--source-landmarks".as_ref(),
+        c.source_lm.as_os_str(),
+        "--target".as_ref(),
+        c.target.as_os_str(),
+        "--target-landmarks".as_ref(),
+        c.target_lm.as_os_str(),
+        "--output".as_ref(),
+        output.as_os_str(),
+        "--report".as_ref(),
+        report.as_os_str(),
+        "--quiet".as_ref(),
+    ];
+    if let Some(o) = c.options {
+        args.push("--options".as_ref());
+        args.push(o.as_os_str());
+    }
+    let out = rigtransfer(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status.code().unwrap_or(-1), stderr, output.exists() || report.exists())
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> std::path::PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let source = ict("source_rig.glb");
+    let source_lm = ict("source_landmarks.json");
+    let target = ict("target_dev_decimated.glb");
+    let target_lm = ict("target_dev_decimated_landmarks.json");
+    let not_gltf = write(d, "hello.glb", b"hello world, I am not a mesh");
+    let truncated = {
+        let bytes = std::fs::read(&target).unwrap();
+        write(d, "truncated.glb", &bytes[..bytes.len() / 2])
+    };
+    let three = write(
+        d,
+        "three.json",
+        br#"{"landmarks":[{"name":"eye_r_0","position":[0,0,0]},{"name":"eye_l_0","position":[1,0,0]},{"name":"jaw_08","position":[0,1,0]}]}"#,
+    );
+    let coplanar = write(
+        d,
+        "coplanar.json",
+        br#"{"landmarks":[{"name":"eye_r_0","position":[0,0,0.1]},{"name":"eye_l_0","position":[0.1,0,0.1]},{"name":"jaw_08","position":[0,0.1,0.1]},{"name":"nose_bridge_3","position":[0.1,0.1,0.1]},{"name":"lip_outer_00","position":[0.05,0.02,0.1]}]}"#,
+    );
+    let duplicate =
+        write(d, "dup.json", br#"{"landmarks":[{"name":"a","vertex":1},{"name":"a","vertex":2}]}"#);
+    let out_of_range =
+        write(d, "oor.json", br#"{"landmarks":[{"name":"jaw_00","vertex":99999999}]}"#);
+    let bad_options = write(d, "options.json", br#"{"dense_centres": 5}"#);
+    let unknown_option = write(d, "options2.json", br#"{"dense_centers": 500}"#);
+    let missing = d.join("does-not-exist.glb");
+    let cases: Vec<(Case<'_>, &str)> = vec![
+        (
+            Case {
+                source: &missing,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "does-not-exist.glb",
+        ),
+        (
+            Case {
+                source: &not_gltf,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "not a glTF",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &truncated,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "truncated.glb",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &three,
+                options: None,
+            },
+            "only 3 landmark names",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &coplanar,
+                options: None,
+            },
+            "coplanar",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &duplicate,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "appears twice",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &out_of_range,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "vertex 99999999",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &target_lm,
+                options: Some(&bad_options),
+            },
+            "dense_centres",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &target_lm,
+                options: Some(&unknown_option),
+            },
+            "unknown field",
+        ),
+        (
+            Case {
+                source: &target,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "no skinned mesh",
+        ),
+    ];
+    for (case, expect) in &cases {
+        let (code, stderr, wrote) = run_case(case, d);
+        assert_eq!(code, 2, "expected exit 2 for {expect:?}, got {code}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "one line expected: {stderr}");
+        assert!(stderr.starts_with("rigtransfer: error: "), "{stderr}");
+        assert!(stderr.contains(expect), "{stderr:?} should mention {expect:?}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!wrote, "no output may be written on failure ({expect})");
+    }
+}
+
+#[test]
+fn issue_2_failure_leaves_an_existing_output_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("out.glb"), b"previous result").unwrap();
+    let not_gltf = write(d, "x.glb", b"garbage");
+    let case = Case {
+        source: &not_gltf,
+        source_lm: &ict("source_landmarks.json"),
+        target: &ict("target_dev_decimated.glb"),
+        target_lm: &ict("target_dev_decimated_landmarks.json"),
+        options: None,
+    };
+    let (code, _, _) = run_case(&case, d);
+    assert_eq!(code, 2);
+    assert_eq!(std::fs::read(d.join("out.glb")).unwrap(), b"previous result");
+}

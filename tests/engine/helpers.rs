@@ -1,0 +1,61 @@
+//! Shared paths and runners for the engine tests.
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+/// `../shared/data/ict/<name>`.
+pub fn ict(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ict").join(name)
+}
+
+/// Runs the CLI binary with arguments.
+pub fn rigtransfer(args: &[&std::ffi::OsStr]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_rigtransfer"))
+        .args(args)
+        .output()
+        .expect("run rigtransfer")
+}
+
+/// The arguments of a `transfer` run onto one ICT development target, writing into `dir`.
+pub struct Run {
+    pub output: PathBuf,
+    pub report: PathBuf,
+    pub status: std::process::ExitStatus,
+    pub stderr: String,
+}
+
+/// Transfers the ICT source rig onto `target_dev_<name>.glb`.
+pub fn transfer_ict(name: &str, dir: &Path, options: Option<&Path>) -> Run {
+    let output = dir.join(format!("{name}.glb"));
+    let report = dir.join(format!("{name}.json"));
+    let target = ict(&format!("target_dev_{name}.glb"));
+    let target_lm = ict(&format!("target_dev_{name}_landmarks.json"));
+    let source = ict("source_rig.glb");
+    let source_lm = ict("source_landmarks.json");
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "transfer".as_ref(),
+        "--source".as_ref(),
+        source.as_os_str(),
+        "--source-landmarks".as_ref(),
+        source_lm.as_os_str(),
+        "--target".as_ref(),
+        target.as_os_str(),
+        "--target-landmarks".as_ref(),
+        target_lm.as_os_str(),
+        "--output".as_ref(),
+        output.as_os_str(),
+        "--report".as_ref(),
+        report.as_os_str(),
+    ];
+    if let Some(o) = options {
+        args.push("--options".as_ref());
+        args.push(o.as_os_str());
+    }
+    let out = rigtransfer(&args);
+    Run {
+        output,
+        report,
+        status: out.status,
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}

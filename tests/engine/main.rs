@@ -1,0 +1,15 @@
+//! End-to-end tests of the transfer engine and the CLI, without HTTP.
+//!
+//! The ICT data in `../shared/data/ict` is ground truth; tests that need it are part of
+//! the suite (CI has `../shared` beside the clone).
+
+#![expect(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+#[path = "../common/external.rs"]
+mod external;
+
+mod cli;
+mod helpers;
+mod ict;
+mod self_transfer;
+mod tidy;

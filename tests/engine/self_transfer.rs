@@ -1,0 +1,112 @@
+//! Properties of the pipeline on the ICT source itself: transferring a rig onto its own
+//! skin reproduces it, and onto a scaled, turned copy reproduces it scaled and turned.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rigtransfer::geometry::math::Point3;
+use rigtransfer::gltf_io::{self, Limits};
+use rigtransfer::rig::landmarks::Landmarks;
+use rigtransfer::rig::{Rig, SurfaceMesh};
+use rigtransfer::transfer::{self, Hooks, Input, Options};
+
+use crate::helpers::ict;
+
+fn source() -> (Rig, Landmarks) {
+    let bytes = std::fs::read(ict("source_rig.glb")).unwrap();
+    let (rig, _) = gltf_io::read_rig(&bytes, None, &Limits::default()).unwrap();
+    let lm = Landmarks::from_json(&std::fs::read(ict("source_landmarks.json")).unwrap()).unwrap();
+    (rig, lm)
+}
+
+fn options() -> Options {
+    Options { shape_smoothing_iterations: 0, ..Options::default() }
+}
+
+fn run(rig: &Rig, lm: &Landmarks, target: &SurfaceMesh, target_lm: &Landmarks) -> transfer::Output {
+    let input = Input { source: rig, source_landmarks: lm, target, target_landmarks: target_lm };
+    transfer::run(input, &options(), Hooks::default()).unwrap()
+}
+
+#[test]
+fn transfer_onto_itself_reproduces_the_rig() {
+    let (rig, lm) = source();
+    let out = run(&rig, &lm, &rig.skin.surface, &lm);
+    let srcpos = out.rig.skin.attributes.iter().find(|a| a.name == "_SRCPOS").unwrap();
+    let worst = rig
+        .skin
+        .surface
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            (Vector3::from_column_slice(&srcpos.values[v * 3..v * 3 + 3]) - p.coords).norm()
+        })
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "_SRCPOS off by {worst}");
+    for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
+        assert_eq!(a.name, b.name);
+        let err = a
+            .position_deltas
+            .iter()
+            .zip(&b.position_deltas)
+            .map(|(x, y)| (x - y).norm())
+            .fold(0.0, f32::max);
+        assert!(err < 1e-5, "shape {} off by {err}", a.name);
+    }
+    let (w_in, w_out) = (&rig.skin.weights, &out.rig.skin.weights);
+    for v in 0..rig.skin.n_vertices() {
+        let dense = |w: &rigtransfer::rig::SkinWeights| {
+            let mut d = [0.0f32; 16];
+            for (j, x) in w.vertex(v) {
+                d[usize::from(j)] += x;
+            }
+            d
+        };
+        let (a, b) = (dense(w_in), dense(w_out));
+        let tv: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>() / 2.0;
+        assert!(tv < 1e-3, "vertex {v}: weights {a:?} became {b:?}");
+    }
+    let world_in = rig.world_matrices();
+    let world_out = out.rig.world_matrices();
+    for name in ["Jaw", "Eye_L", "Eye_R", "Head"] {
+        let (i, o) = (rig.node_named(name).unwrap().0, out.rig.node_named(name).unwrap().0);
+        let d = (world_in[i].column(3) - world_out[o].column(3)).norm();
+        assert!(d < 1e-4, "{name} moved by {d}");
+    }
+}
+
+#[test]
+fn a_hundred_times_larger_turned_target_gets_shapes_a_hundred_times_larger_and_turned() {
+    let (rig, lm) = source();
+    let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians());
+    let t = Vector3::new(4.0, -2.5, 7.5);
+    let map = |p: &Point3| Point3::from(r * (p.coords * 100.0) + t);
+    let mut target = rig.skin.surface.clone();
+    target.positions = target.positions.iter().map(map).collect();
+    target.normals = None;
+    let out = run(&rig, &lm, &target, &lm);
+    let linear: Matrix3<f32> = r.matrix() * 100.0;
+    for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
+        let scale = a.position_deltas.iter().map(|x| x.norm()).fold(0.0, f32::max).max(1e-9);
+        let err = a
+            .position_deltas
+            .iter()
+            .zip(&b.position_deltas)
+            .map(|(x, y)| (linear * x - y).norm())
+            .fold(0.0, f32::max);
+        assert!(
+            err < 1e-3 * 100.0 * scale,
+            "shape {}: error {err} vs size {}",
+            a.name,
+            100.0 * scale
+        );
+    }
+    for (a, b) in rig.influences.iter().zip(&out.rig.influences) {
+        let err = a.primitives[0]
+            .positions
+            .iter()
+            .zip(&b.primitives[0].positions)
+            .map(|(x, y)| (map(x) - y).norm())
+            .fold(0.0f32, f32::max);
+        assert!(err < 0.01, "{}: inner structure off by {err} cm", a.mesh_name);
+    }
+}
