@@ -30,7 +30,7 @@
 //!
 //! Conventions:
 //! - inputs are `f64`; the system is solved in `f64` by LU with partial pivoting
-//!   (nalgebra) plus one step of iterative refinement;
+//!   (faer's blocked LU) plus one step of iterative refinement;
 //! - before solving, the source is centred on its centroid and scaled by its RMS radius,
 //!   and so is the target (separately); the coefficients are folded back, so
 //!   [`Tps::apply`], [`Tps::linear`] and [`Tps::translation`] all work in the original
@@ -48,6 +48,7 @@
 //! (release build, 2 shared cores, LU plus refinement): 12 ms for 500 centres, 113 ms
 //! for 1000, 0.9–1.2 s for 2000; `apply_all` of 100k points with 2000 centres: 0.18 s.
 
+use faer::linalg::solvers::Solve as _;
 use rayon::prelude::*;
 
 use crate::geometry::math::{
@@ -401,19 +402,23 @@ fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<Matri
         .into_par_iter()
         .flat_map_iter(|j| (0..m).map(move |i| system_entry(p, lambda, i, j)))
         .collect();
-    let system = MatrixXd::from_vec(m, m, columns);
-    let mut rhs = MatrixXd::zeros(m, 3);
-    for (i, qi) in q.iter().enumerate() {
-        for k in 0..3 {
-            rhs[(i, k)] = qi[k];
-        }
-    }
-    let lu = system.lu();
-    let mut x = lu.solve(&rhs)?;
+    let system = faer::Mat::<f64>::from_fn(m, m, |i, j| columns[j * m + i]);
+    drop(columns);
+    let rhs = faer::Mat::<f64>::from_fn(m, 3, |i, k| if i < n { q[i][k] } else { 0.0 });
+    // faer's blocked LU: about ten times faster than nalgebra's unblocked one at n ≈ 1000,
+    // where the dense warp of the layer structures spends most of its time.
+    let lu = system.partial_piv_lu();
+    let mut solved = rhs.clone();
+    lu.solve_in_place(&mut solved);
+    let mut x = MatrixXd::from_fn(m, 3, |i, k| solved[(i, k)]);
     // Iterative refinement: r = b − M x (M re-evaluated on the fly), x += M⁻¹ r.
-    let residual = &rhs - MatrixXd::from_vec(m, 3, multiply(p, lambda, &x));
-    if let Some(dx) = lu.solve(&residual) {
-        x += dx;
+    let mx = multiply(p, lambda, &x);
+    let mut residual = faer::Mat::<f64>::from_fn(m, 3, |i, k| rhs[(i, k)] - mx[k * m + i]);
+    lu.solve_in_place(&mut residual);
+    for i in 0..m {
+        for k in 0..3 {
+            x[(i, k)] += residual[(i, k)];
+        }
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
