@@ -50,7 +50,11 @@ fn geometry_uses_no_serde_and_glam_only_in_the_bvh() {
         for line in text.lines().map(|l| l.split("//").next().unwrap_or("")) {
             assert!(!line.contains("serde"), "{} uses serde: {line}", file.display());
             if !file.ends_with("bvh.rs") {
-                assert!(!line.contains("glam::"), "{} uses glam outside bvh.rs: {line}", file.display());
+                assert!(
+                    !line.contains("glam::"),
+                    "{} uses glam outside bvh.rs: {line}",
+                    file.display()
+                );
             }
         }
     }
