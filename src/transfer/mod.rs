@@ -38,6 +38,7 @@ pub use options::Options;
 pub use report::Report;
 
 use crate::geometry::mesh::{MeshError, TriMesh};
+pub use crate::geometry::tps::Side;
 use crate::geometry::tps::TpsError;
 use crate::rig::landmarks::{LandmarkError, Landmarks};
 use crate::rig::{Rig, RigError, SurfaceMesh};
@@ -91,22 +92,6 @@ impl Stage {
     pub fn start_fraction(self) -> f32 {
         let idx = Stage::ALL.iter().position(|&s| s == self).unwrap_or(0);
         idx as f32 / Stage::ALL.len() as f32
-    }
-}
-
-/// Which side of the transfer an input belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Side {
-    Source,
-    Target,
-}
-
-impl std::fmt::Display for Side {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Side::Source => "source",
-            Side::Target => "target",
-        })
     }
 }
 
