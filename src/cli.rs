@@ -1,4 +1,5 @@
-//! The command-line front end: `rigtransfer transfer ...`.
+//! The command-line front end: `rigtransfer transfer ...`, and the job service's
+//! `rigtransfer serve`, `rigtransfer worker` and `rigtransfer demo`.
 //!
 //! This is the imperative shell around the pure pipeline: it reads files (after checking
 //! their size against the limits), calls [`gltf_io`] and [`transfer::run`], and writes the
@@ -35,6 +36,20 @@ pub struct Cli {
 pub enum Command {
     /// Transfer a rig from a source glTF onto a target mesh (glTF or OBJ).
     Transfer(TransferArgs),
+    /// Run the job service: the HTTP API and (unless --no-worker) a worker.
+    Serve(crate::config::ServeArgs),
+    /// Run a worker only, sharing the database and storage of `serve --no-worker` nodes.
+    Worker(WorkerArgs),
+    /// Start the service in-process, run the bundled example through it and download the
+    /// result.
+    Demo(crate::demo::DemoArgs),
+}
+
+/// Arguments of `rigtransfer worker`.
+#[derive(Debug, clap::Args)]
+pub struct WorkerArgs {
+    #[command(flatten)]
+    pub service: crate::config::ServiceArgs,
 }
 
 /// Arguments of `rigtransfer transfer`.
@@ -76,6 +91,11 @@ pub struct BadInput(pub String);
 pub fn main_with_args(cli: Cli) -> i32 {
     let result = match cli.command {
         Command::Transfer(args) => run_transfer(&args),
+        Command::Serve(args) => crate::config::Config::for_serve(&args).and_then(run_service),
+        Command::Worker(args) => {
+            crate::config::Config::for_worker(&args.service).and_then(run_service)
+        }
+        Command::Demo(args) => async_runtime().and_then(|rt| rt.block_on(crate::demo::run(&args))),
     };
     match result {
         Ok(()) => 0,
@@ -85,6 +105,59 @@ pub fn main_with_args(cli: Cli) -> i32 {
             if err.chain().any(|e| e.is::<BadInput>()) { 2 } else { 1 }
         }
     }
+}
+
+fn async_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// `rigtransfer serve` and `rigtransfer worker`: logs the configuration, builds the app
+/// and runs it until SIGINT or SIGTERM.
+fn run_service(config: crate::config::Config) -> anyhow::Result<()> {
+    crate::telemetry::init(config.log_format);
+    let rt = async_runtime()?;
+    rt.block_on(async move {
+        for line in config.summary().lines() {
+            tracing::info!("config: {line}");
+        }
+        let app = crate::App::build(config.clone()).await?;
+        if let Some(path) = app.token_file() {
+            tracing::info!(
+                "no RIGTRANSFER_API_TOKENS given: tenant \"default\" uses the token in {}",
+                path.display()
+            );
+        }
+        if config.role != crate::config::Role::Worker {
+            tracing::info!("listening on http://{}", app.local_addr());
+        }
+        app.run_until_stopped(shutdown_signal()).await
+    })
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {}
+        () = term => {}
+    }
+    tracing::info!("shutdown signal received; stopping");
 }
 
 fn bad(e: impl std::fmt::Display) -> anyhow::Error {

@@ -1,0 +1,545 @@
+openapi: 3.1.0
+info:
+  title: rigtransfer job service
+  version: 0.1.0
+  summary: Durable rig-transfer jobs over HTTP.
+  description: |
+    Submit a transfer job (a rigged source glTF, a target face mesh and a landmark file for
+    each), follow its progress, and download the rigged result and the report.
+
+    Everything under `/v1` needs `Authorization: Bearer <token>`. Tokens map to tenants; a
+    tenant sees only its own jobs and assets, and another tenant's ids answer 404.
+
+    Every error is an RFC 9457 `application/problem+json` body (`Problem`). Its `type` is
+    `urn:rigtransfer:problem:<code>` and `code` is one of the stable codes listed in
+    `Problem.code`.
+  license:
+    name: MIT
+    identifier: MIT
+servers:
+  - url: http://127.0.0.1:8080
+security:
+  - bearer: []
+tags:
+  - name: jobs
+  - name: assets
+  - name: operations
+paths:
+  /v1/assets:
+    post:
+      tags: [assets]
+      operationId: createAsset
+      summary: Upload one file (the raw request body), stored content-addressed.
+      description: |
+        The id is `sha256:<hex>` of the bytes. Uploading the same bytes again stores nothing
+        new and answers 200 with the same id. Name the asset in a job part by sending the
+        part's whole content as `asset:<id>`.
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: { type: string, contentMediaType: application/octet-stream }
+          model/gltf-binary:
+            schema: { type: string, contentMediaType: model/gltf-binary }
+          application/json:
+            schema: { type: string }
+          '*/*':
+            schema: { type: string }
+      responses:
+        '201':
+          description: Stored, new for this tenant.
+          headers:
+            Location: { $ref: '#/components/headers/Location' }
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Asset' }
+        '200':
+          description: This tenant had uploaded these bytes before.
+          headers:
+            Location: { $ref: '#/components/headers/Location' }
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Asset' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '413': { $ref: '#/components/responses/Problem' }
+        '422': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/assets/{id}:
+    get:
+      tags: [assets]
+      operationId: getAsset
+      summary: An uploaded asset.
+      parameters:
+        - name: id
+          in: path
+          required: true
+          schema: { type: string, pattern: '^sha256:[0-9a-f]{64}$' }
+      responses:
+        '200':
+          description: The asset.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Asset' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/jobs:
+    post:
+      tags: [jobs]
+      operationId: createJob
+      summary: Submit a transfer job.
+      description: |
+        Parts stream to disk under the per-part and per-request limits (413 beyond them).
+        Cheap checks answer 422 at once (missing, unknown or repeated parts, options and
+        landmark JSON, glTF/GLB headers); everything else is checked by the engine, and bad
+        input then fails the job with the engine's message in `error`.
+
+        With `Idempotency-Key`, a retry with the same key and the same part contents
+        answers the same job (header `Idempotent-Replayed: true`); the same key with
+        different contents answers 422 `idempotency_key_reused`. Contents are compared by
+        SHA-256, so multipart boundaries, file names and sending an asset reference instead
+        of the same bytes do not matter.
+      parameters:
+        - name: Idempotency-Key
+          in: header
+          required: false
+          schema: { type: string, minLength: 1, maxLength: 255 }
+      requestBody:
+        required: true
+        content:
+          multipart/form-data:
+            schema: { $ref: '#/components/schemas/JobSubmission' }
+      responses:
+        '202':
+          description: Accepted (or, for a replayed idempotent request, the same job again).
+          headers:
+            Location: { $ref: '#/components/headers/Location' }
+            Retry-After: { $ref: '#/components/headers/RetryAfter' }
+            Idempotent-Replayed:
+              description: '`true` when this answers an earlier request with the same key.'
+              schema: { type: string, enum: ['true'] }
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Job' }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '413': { $ref: '#/components/responses/Problem' }
+        '415': { $ref: '#/components/responses/Problem' }
+        '422': { $ref: '#/components/responses/Problem' }
+        '503': { $ref: '#/components/responses/Unavailable' }
+        default: { $ref: '#/components/responses/Problem' }
+    get:
+      tags: [jobs]
+      operationId: listJobs
+      summary: The caller's jobs, newest first.
+      parameters:
+        - name: state
+          in: query
+          required: false
+          schema: { $ref: '#/components/schemas/JobState' }
+        - name: limit
+          in: query
+          required: false
+          schema: { type: integer, minimum: 1, maximum: 100, default: 20 }
+        - name: cursor
+          in: query
+          required: false
+          description: The `next_cursor` of the previous page.
+          schema: { type: string }
+      responses:
+        '200':
+          description: One page.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/JobPage' }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/jobs/{id}:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [jobs]
+      operationId: getJob
+      summary: A job's state, progress, attempts, error and links.
+      responses:
+        '200':
+          description: The job.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Job' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+    delete:
+      tags: [jobs]
+      operationId: deleteJob
+      summary: Cancel a queued or running job, or delete a finished one and its outputs.
+      description: |
+        A queued job is canceled at once (200). A running job gets its cancellation flag
+        set and stops at the engine's next stage (202, `cancel_requested: true`). A finished
+        job (succeeded, failed or canceled) is deleted with its outputs, and its inputs
+        unless another job or an asset uses them (204).
+      responses:
+        '200':
+          description: The queued job, now canceled.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Job' }
+        '202':
+          description: The running job, asked to stop.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Job' }
+        '204':
+          description: Deleted.
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        '409': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/jobs/{id}/result:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [jobs]
+      operationId: getJobResult
+      summary: The rigged target (GLB).
+      description: &download |
+        Outputs are immutable once the job has succeeded: strong `ETag` (the quoted SHA-256
+        of the bytes), `Cache-Control: private, max-age=31536000, immutable`,
+        `Accept-Ranges: bytes`. `If-None-Match` answers 304, a failing `If-Match` 412. One
+        `Range: bytes=` range answers 206 with `Content-Range` (416 outside the file);
+        `If-Range` with a different ETag, or a multi-range request, gets the whole file.
+      parameters: &downloadParams
+        - { name: Range, in: header, required: false, schema: { type: string, examples: ['bytes=0-1048575'] } }
+        - { name: If-Range, in: header, required: false, schema: { type: string } }
+        - { name: If-None-Match, in: header, required: false, schema: { type: string } }
+        - { name: If-Match, in: header, required: false, schema: { type: string } }
+      responses:
+        '200':
+          description: The whole file.
+          headers: &downloadHeaders
+            ETag: { $ref: '#/components/headers/ETag' }
+            Cache-Control: { $ref: '#/components/headers/CacheControl' }
+            Content-Length: { $ref: '#/components/headers/ContentLength' }
+            Accept-Ranges: { schema: { type: string, enum: [bytes] } }
+          content:
+            model/gltf-binary:
+              schema: { type: string, contentMediaType: model/gltf-binary }
+        '206':
+          description: The requested range.
+          headers:
+            ETag: { $ref: '#/components/headers/ETag' }
+            Cache-Control: { $ref: '#/components/headers/CacheControl' }
+            Content-Length: { $ref: '#/components/headers/ContentLength' }
+            Content-Range: { schema: { type: string, examples: ['bytes 0-1048575/6791272'] } }
+          content:
+            model/gltf-binary:
+              schema: { type: string, contentMediaType: model/gltf-binary }
+        '304':
+          description: Not modified (If-None-Match matched).
+          headers:
+            ETag: { $ref: '#/components/headers/ETag' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        '409': { $ref: '#/components/responses/Problem' }
+        '412': { $ref: '#/components/responses/Problem' }
+        '416': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/jobs/{id}/report:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [jobs]
+      operationId: getJobReport
+      summary: The transfer report (JSON), with the same download semantics as the result.
+      description: *download
+      parameters: *downloadParams
+      responses:
+        '200':
+          description: The whole report.
+          headers: *downloadHeaders
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/Report' }
+        '206':
+          description: The requested range.
+          headers:
+            ETag: { $ref: '#/components/headers/ETag' }
+            Content-Range: { schema: { type: string } }
+          content:
+            application/json:
+              schema: { type: string }
+        '304':
+          description: Not modified.
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        '409': { $ref: '#/components/responses/Problem' }
+        '412': { $ref: '#/components/responses/Problem' }
+        '416': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /v1/jobs/{id}/events:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [jobs]
+      operationId: getJobEvents
+      summary: Server-sent events of the job's state and progress.
+      description: |
+        Each event is `event: job` with `data:` the job (as `GET /v1/jobs/{id}`). The first
+        is sent at once, then one per change of state, stage, progress or attempt; the
+        stream ends after the event with a final state (succeeded, failed, canceled).
+      responses:
+        '200':
+          description: The event stream.
+          content:
+            text/event-stream:
+              schema: { type: string }
+              itemSchema: { $ref: '#/components/schemas/Job' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+        default: { $ref: '#/components/responses/Problem' }
+  /healthz:
+    get:
+      tags: [operations]
+      operationId: healthz
+      summary: The process answers.
+      security: []
+      responses:
+        '200':
+          description: Alive.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [status]
+                properties:
+                  status: { type: string, enum: [ok] }
+  /readyz:
+    get:
+      tags: [operations]
+      operationId: readyz
+      summary: The database and the blob store are reachable.
+      security: []
+      responses:
+        '200':
+          description: Ready.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [status, database]
+                properties:
+                  status: { type: string, enum: [ready] }
+                  database: { type: string, enum: [sqlite, postgres] }
+                  storage: { type: string }
+        '503': { $ref: '#/components/responses/Unavailable' }
+  /metrics:
+    get:
+      tags: [operations]
+      operationId: metrics
+      summary: Prometheus metrics.
+      description: |
+        `rigtransfer_jobs{state}` and `rigtransfer_queue_depth` (from the database, the same
+        on every node); this process's `rigtransfer_upload_bytes_total`,
+        `rigtransfer_jobs_submitted_total`, `rigtransfer_job_attempts_total{outcome}`,
+        `rigtransfer_job_duration_seconds` and `rigtransfer_stage_duration_seconds{stage}`
+        histograms.
+      security: []
+      responses:
+        '200':
+          description: Prometheus text exposition format 0.0.4.
+          content:
+            text/plain:
+              schema: { type: string }
+        default: { $ref: '#/components/responses/Problem' }
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: A token from RIGTRANSFER_API_TOKENS (tenant:token,...), or the generated DATA_DIR/api-token.
+  parameters:
+    JobId:
+      name: id
+      in: path
+      required: true
+      schema: { type: string, pattern: '^job_[0-9a-f]{32}$' }
+  headers:
+    Location:
+      description: The created or existing resource.
+      schema: { type: string }
+    RetryAfter:
+      description: Seconds to wait before polling or retrying.
+      schema: { type: integer, minimum: 0 }
+    ETag:
+      description: The quoted SHA-256 of the bytes.
+      schema: { type: string }
+    CacheControl:
+      schema: { type: string, examples: ['private, max-age=31536000, immutable'] }
+    ContentLength:
+      schema: { type: integer, minimum: 0 }
+  responses:
+    Problem:
+      description: An error (RFC 9457).
+      content:
+        application/problem+json:
+          schema: { $ref: '#/components/schemas/Problem' }
+    Unavailable:
+      description: The queue is full, or the service is not ready; retry after the given seconds.
+      headers:
+        Retry-After: { $ref: '#/components/headers/RetryAfter' }
+      content:
+        application/problem+json:
+          schema: { $ref: '#/components/schemas/Problem' }
+  schemas:
+    Problem:
+      type: object
+      description: RFC 9457 problem details.
+      required: [type, title, status, detail, code]
+      properties:
+        type: { type: string, format: uri, examples: ['urn:rigtransfer:problem:invalid_landmarks'] }
+        title: { type: string }
+        status: { type: integer, minimum: 100, maximum: 599 }
+        detail:
+          type: string
+          description: Written for the client; names the part, field or header at fault.
+        code:
+          type: string
+          enum:
+            - unauthorized
+            - not_found
+            - method_not_allowed
+            - invalid_request
+            - invalid_multipart
+            - unsupported_media_type
+            - missing_part
+            - unknown_part
+            - duplicate_part
+            - unknown_asset
+            - invalid_source
+            - invalid_target
+            - invalid_landmarks
+            - invalid_options
+            - transfer_failed
+            - io_error
+            - worker_lost
+            - idempotency_key_reused
+            - payload_too_large
+            - job_not_finished
+            - job_busy
+            - precondition_failed
+            - range_not_satisfiable
+            - queue_full
+            - not_ready
+            - internal
+    JobSubmission:
+      type: object
+      description: |
+        Each file part carries the file, or the whole content `asset:sha256:<hex>` naming an
+        uploaded asset. Client file names are ignored.
+      required: [source, source_landmarks, target, target_landmarks]
+      properties:
+        source:
+          type: string
+          contentMediaType: model/gltf-binary
+          description: The rigged source, GLB or glTF with embedded data URIs (external URIs are refused).
+        source_landmarks:
+          type: string
+          contentMediaType: application/json
+          description: Landmarks on the source skin.
+        target:
+          type: string
+          contentMediaType: model/gltf-binary
+          description: The face to rig, GLB, glTF or OBJ.
+        target_landmarks:
+          type: string
+          contentMediaType: application/json
+          description: Landmarks on the target.
+        options:
+          type: string
+          contentMediaType: application/json
+          description: Transfer options (JSON object; every field optional, unknown fields refused).
+    JobState:
+      type: string
+      enum: [queued, running, succeeded, failed, canceled]
+    Job:
+      type: object
+      required: [id, state, progress, attempts, max_attempts, cancel_requested, created_at, updated_at, started_at, finished_at, error, result, report, links]
+      properties:
+        id: { type: string, pattern: '^job_[0-9a-f]{32}$' }
+        state: { $ref: '#/components/schemas/JobState' }
+        progress:
+          type: object
+          required: [stage, fraction]
+          properties:
+            stage:
+              type: [string, 'null']
+              description: claimed, reading, landmarks, tps, stk, correspondence, layers, attributes, shapes, skeleton, animation, writing, storing, done.
+            fraction: { type: number, minimum: 0, maximum: 1 }
+        attempts: { type: integer, minimum: 0 }
+        max_attempts: { type: integer, minimum: 1 }
+        cancel_requested: { type: boolean }
+        created_at: { type: string, format: date-time }
+        updated_at: { type: string, format: date-time }
+        started_at: { type: [string, 'null'], format: date-time }
+        finished_at: { type: [string, 'null'], format: date-time }
+        error:
+          description: Why the job failed (while queued for a retry, why the last attempt did).
+          oneOf:
+            - { $ref: '#/components/schemas/Problem' }
+            - { type: 'null' }
+        result:
+          oneOf:
+            - { $ref: '#/components/schemas/Output' }
+            - { type: 'null' }
+        report:
+          oneOf:
+            - { $ref: '#/components/schemas/Output' }
+            - { type: 'null' }
+        links:
+          type: object
+          required: [self, events]
+          properties:
+            self: { type: string }
+            events: { type: string }
+            result: { type: string }
+            report: { type: string }
+    Output:
+      type: object
+      required: [href, size, sha256]
+      properties:
+        href: { type: string }
+        size: { type: integer, minimum: 0 }
+        sha256: { type: string, pattern: '^[0-9a-f]{64}$' }
+    JobPage:
+      type: object
+      required: [jobs, next_cursor]
+      properties:
+        jobs:
+          type: array
+          items: { $ref: '#/components/schemas/Job' }
+        next_cursor: { type: [string, 'null'] }
+    Asset:
+      type: object
+      required: [id, sha256, size, created_at]
+      properties:
+        id: { type: string, pattern: '^sha256:[0-9a-f]{64}$' }
+        sha256: { type: string, pattern: '^[0-9a-f]{64}$' }
+        size: { type: integer, minimum: 1 }
+        created_at: { type: string, format: date-time }
+    Report:
+      type: object
+      description: The engine's transfer report (see transfer::report); key fields listed.
+      required: [version, warnings, timings]
+      properties:
+        version: { type: integer }
+        warnings: { type: array, items: { type: string } }
+        timings:
+          type: array
+          items:
+            type: object
+            properties:
+              stage: { type: string }
+              ms: { type: number }
+      additionalProperties: true
