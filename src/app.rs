@@ -8,6 +8,7 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::Context as _;
 use secrecy::{ExposeSecret as _, SecretString};
@@ -41,13 +42,17 @@ impl App {
         std::fs::create_dir_all(&config.data_dir)
             .with_context(|| format!("creating the data folder {}", config.data_dir.display()))?;
         let tmp_dir = config.data_dir.join("tmp");
-        let removed = api::upload::clean_tmp_dir(&tmp_dir)?;
+        // The embedded single process owns its data folder, so every leftover upload is
+        // from a killed run; nodes that may share a folder only remove old leftovers.
+        let embedded = config.role == Role::All && !config.is_postgres();
+        let min_age = if embedded { Duration::ZERO } else { Duration::from_secs(3600) };
+        let removed = api::upload::clean_tmp_dir(&tmp_dir, min_age)?;
         if removed > 0 {
             tracing::info!(uploads.n_removed = removed, "removed unfinished uploads");
         }
         let store = Store::connect(&config.database_url).await?;
         store.migrate().await?;
-        if store.kind() == "sqlite" && config.role == Role::All {
+        if embedded {
             let n = store.expire_all_leases(crate::jobs::now_ms()).await?;
             if n > 0 {
                 tracing::info!(jobs.n_orphaned = n, "jobs of a previous run will be retried");

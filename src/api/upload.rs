@@ -144,11 +144,12 @@ pub fn spool_error<E: std::fmt::Display>(
     }
 }
 
-/// Removes leftover temporary uploads (from a process that was killed mid-upload).
+/// Removes leftover temporary uploads (from a process that was killed mid-upload) at least
+/// `min_age` old.
 ///
 /// # Errors
 /// The folder cannot be created or listed.
-pub fn clean_tmp_dir(tmp_dir: &Path) -> anyhow::Result<usize> {
+pub fn clean_tmp_dir(tmp_dir: &Path, min_age: std::time::Duration) -> anyhow::Result<usize> {
     std::fs::create_dir_all(tmp_dir)
         .with_context(|| format!("creating the upload folder {}", tmp_dir.display()))?;
     let mut n = 0;
@@ -156,7 +157,14 @@ pub fn clean_tmp_dir(tmp_dir: &Path) -> anyhow::Result<usize> {
         .with_context(|| format!("listing the upload folder {}", tmp_dir.display()))?
     {
         let entry = entry.with_context(|| format!("listing {}", tmp_dir.display()))?;
+        let old_enough = entry
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age >= min_age);
         if entry.file_name().to_string_lossy().starts_with("upload-")
+            && old_enough
             && std::fs::remove_file(entry.path()).is_ok()
         {
             n += 1;

@@ -16,28 +16,37 @@ struct Server {
 
 /// Starts `rigtransfer serve` on a random port over `dir`; answers once it listens.
 fn serve(dir: &Path, extra: &[&str]) -> Server {
+    let mut args = vec!["serve", "--listen", "127.0.0.1:0", "--data-dir", dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    start(&args, "listening on http://")
+}
+
+/// Starts the binary with `args`; answers once a log line contains `ready` (and the URL
+/// that line names, if any).
+fn start(args: &[&str], ready: &str) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_rigtransfer"))
-        .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
-        .arg(dir)
-        .args(extra)
+        .args(args)
         .env("RIGTRANSFER_API_TOKENS", format!("tenant-a:{TOKEN_A}-long"))
+        .env("RIGTRANSFER_POLL_INTERVAL_MS", "100")
+        .env("RIGTRANSFER_LEASE_SECS", "3")
         .env("RUST_LOG", "info")
         .env("NO_COLOR", "1")
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("start rigtransfer serve");
+        .expect("start rigtransfer");
     let stderr = child.stderr.take().unwrap();
     let mut lines = BufReader::new(stderr).lines();
     let base = loop {
-        let line = lines.next().expect("serve exited before listening").unwrap();
-        if let Some(at) = line.find("listening on http://") {
-            let rest = &line[at + "listening on ".len()..];
+        let line = lines.next().expect("rigtransfer exited before it was ready").unwrap();
+        if line.contains(ready) {
+            let Some(at) = line.find("http://") else { break String::new() };
+            let rest = &line[at..];
             let end = rest.find(|c: char| c.is_whitespace() || c == '\u{1b}').unwrap_or(rest.len());
             break rest[..end].to_owned();
         }
     };
-    // Keep draining the logs so the server never blocks on a full pipe.
+    // Keep draining the logs so the process never blocks on a full pipe.
     std::thread::spawn(move || for _ in lines {});
     Server { child, base }
 }
@@ -151,4 +160,86 @@ async fn sigterm_hands_the_running_job_back_and_exits_cleanly() {
     assert_eq!(job["attempts"], 0, "a hand-back does not use up an attempt: {job}");
     api_only.child.kill().unwrap();
     api_only.child.wait().unwrap();
+}
+
+/// Two `worker` processes and one `serve --no-worker` API node on PostgreSQL with shared
+/// blob storage: every job runs to completion once, and killing the worker that holds a
+/// job lets the other finish it once the lease expires.
+#[tokio::test]
+async fn two_workers_share_postgresql_and_one_finishes_what_the_other_dropped() {
+    let Some((admin, db, url)) = crate::store::postgres_url().await else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let storage = dir.path().join("shared-blobs");
+    let storage = storage.to_str().unwrap();
+    let node = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    let (d0, d1, d2) = (node("api"), node("w1"), node("w2"));
+    let mut api = start(
+        &[
+            "serve",
+            "--no-worker",
+            "--listen",
+            "127.0.0.1:0",
+            "--data-dir",
+            &d0,
+            "--database-url",
+            &url,
+            "--storage",
+            storage,
+        ],
+        "listening on http://",
+    );
+    let worker_args = |d: &str| -> Vec<String> {
+        ["worker", "--data-dir", d, "--database-url", &url, "--storage", storage]
+            .iter()
+            .map(|s| (*s).to_owned())
+            .collect()
+    };
+    let w1_args = worker_args(&d1);
+    let w2_args = worker_args(&d2);
+    let mut workers = vec![
+        start(&w1_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started"),
+        start(&w2_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started"),
+    ];
+    let http = reqwest::Client::new();
+    let base = api.base.clone();
+
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        ids.push(submit(&http, &base).await);
+    }
+    for id in &ids {
+        let done = follow(&http, &base, id, |_| false).await;
+        assert_eq!(done["state"], "succeeded", "{done}");
+        assert_eq!(done["attempts"], 1, "each job runs once: {done}");
+    }
+
+    // Kill whichever worker holds the next job while it runs.
+    let id = submit(&http, &base).await;
+    let running = follow(&http, &base, &id, |j| j["state"] == "running").await;
+    assert_eq!(running["state"], "running");
+    let pool = sqlx::PgPool::connect(&url).await.unwrap();
+    let (owner,): (Option<String>,) = sqlx::query_as("SELECT lease_owner FROM jobs WHERE id = $1")
+        .bind(&id)
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    pool.close().await;
+    let owner = owner.expect("a running job has an owner");
+    let pid: u32 = owner.rsplit('-').nth(1).unwrap().parse().unwrap();
+    let victim = workers.iter().position(|w| w.child.id() == pid).expect("owner is one of ours");
+    let mut dead = workers.remove(victim);
+    dead.child.kill().unwrap();
+    dead.child.wait().unwrap();
+    let done = follow(&http, &base, &id, |_| false).await;
+    assert_eq!(done["state"], "succeeded", "the other worker finished it: {done}");
+    assert_eq!(done["attempts"], 2, "{done}");
+
+    for mut w in workers {
+        w.child.kill().unwrap();
+        w.child.wait().unwrap();
+    }
+    api.child.kill().unwrap();
+    api.child.wait().unwrap();
+    let sql = format!("DROP DATABASE IF EXISTS {db} WITH (FORCE)");
+    let _ = sqlx::Executor::execute(&admin, sqlx::AssertSqlSafe(sql)).await;
 }

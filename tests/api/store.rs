@@ -37,7 +37,7 @@ async fn sqlite() -> Backend {
 }
 
 /// A fresh PostgreSQL database, or `None` when no server is configured or answering.
-pub async fn postgres_url() -> Option<(sqlx::PgPool, String, String)> {
+pub(crate) async fn postgres_url() -> Option<(sqlx::PgPool, String, String)> {
     let given = std::env::var("TEST_POSTGRES_URL").ok();
     let server =
         given.clone().unwrap_or_else(|| "postgres://postgres@127.0.0.1:5432/postgres".into());
