@@ -115,11 +115,22 @@ impl BlobStore {
         }
     }
 
+    /// A store in an S3-compatible bucket, under `prefix`. Credentials, region and
+    /// endpoint come from the standard variables, read once here at startup:
+    /// `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_REGION`, `AWS_ENDPOINT_URL` (for
+    /// MinIO, moto, …) and `AWS_ALLOW_HTTP=true` for a plain-HTTP endpoint.
     fn s3(bucket: &str, prefix: &str) -> anyhow::Result<Self> {
-        anyhow::bail!(
-            "storage s3://{bucket}/{prefix}: this build of rigtransfer has no S3 support yet; \
-             use a local folder"
-        )
+        let s3 = object_store::aws::AmazonS3Builder::from_env()
+            .with_bucket_name(bucket)
+            .build()
+            .with_context(|| format!("configuring storage s3://{bucket}/{prefix}"))?;
+        let description = format!("s3://{bucket}/{prefix}");
+        let inner: Arc<dyn ObjectStore> = if prefix.is_empty() {
+            Arc::new(s3)
+        } else {
+            Arc::new(object_store::prefix::PrefixStore::new(s3, prefix))
+        };
+        Ok(Self { inner, description })
     }
 
     /// What the store is, for logs.

@@ -12,5 +12,6 @@ mod health;
 mod helpers;
 mod jobs;
 mod process;
+mod s3;
 mod store;
 mod tidy;

@@ -9,23 +9,24 @@ use futures::StreamExt as _;
 
 use crate::helpers::{Parts, TOKEN_A};
 
-struct Server {
-    child: Child,
-    base: String,
+pub(crate) struct Server {
+    pub child: Child,
+    pub base: String,
 }
 
 /// Starts `rigtransfer serve` on a random port over `dir`; answers once it listens.
 fn serve(dir: &Path, extra: &[&str]) -> Server {
     let mut args = vec!["serve", "--listen", "127.0.0.1:0", "--data-dir", dir.to_str().unwrap()];
     args.extend_from_slice(extra);
-    start(&args, "listening on http://")
+    start(&args, "listening on http://", &[])
 }
 
 /// Starts the binary with `args`; answers once a log line contains `ready` (and the URL
 /// that line names, if any).
-fn start(args: &[&str], ready: &str) -> Server {
+pub(crate) fn start(args: &[&str], ready: &str, env: &[(&str, &str)]) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_rigtransfer"))
         .args(args)
+        .envs(env.iter().copied())
         .env("RIGTRANSFER_API_TOKENS", format!("tenant-a:{TOKEN_A}-long"))
         .env("RIGTRANSFER_POLL_INTERVAL_MS", "100")
         .env("RIGTRANSFER_LEASE_SECS", "3")
@@ -51,11 +52,11 @@ fn start(args: &[&str], ready: &str) -> Server {
     Server { child, base }
 }
 
-fn token() -> String {
+pub(crate) fn token() -> String {
     format!("{TOKEN_A}-long")
 }
 
-async fn submit(http: &reqwest::Client, base: &str) -> String {
+pub(crate) async fn submit(http: &reqwest::Client, base: &str) -> String {
     let resp = http
         .post(format!("{base}/v1/jobs"))
         .bearer_auth(token())
@@ -69,7 +70,7 @@ async fn submit(http: &reqwest::Client, base: &str) -> String {
 
 /// Follows the job's events until `stop(job)` holds or the stream ends; answers the last
 /// job seen.
-async fn follow(
+pub(crate) async fn follow(
     http: &reqwest::Client,
     base: &str,
     id: &str,
@@ -187,6 +188,7 @@ async fn two_workers_share_postgresql_and_one_finishes_what_the_other_dropped() 
             storage,
         ],
         "listening on http://",
+        &[],
     );
     let worker_args = |d: &str| -> Vec<String> {
         ["worker", "--data-dir", d, "--database-url", &url, "--storage", storage]
@@ -197,8 +199,8 @@ async fn two_workers_share_postgresql_and_one_finishes_what_the_other_dropped() 
     let w1_args = worker_args(&d1);
     let w2_args = worker_args(&d2);
     let mut workers = vec![
-        start(&w1_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started"),
-        start(&w2_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started"),
+        start(&w1_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started", &[]),
+        start(&w2_args.iter().map(String::as_str).collect::<Vec<_>>(), "worker started", &[]),
     ];
     let http = reqwest::Client::new();
     let base = api.base.clone();
