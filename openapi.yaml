@@ -263,13 +263,13 @@ paths:
             application/json:
               schema: { $ref: '#/components/schemas/Report' }
         '206':
-          description: The requested range.
+          description: The requested range (a slice of the JSON text, not JSON itself).
           headers:
             ETag: { $ref: '#/components/headers/ETag' }
             Content-Range: { schema: { type: string } }
           content:
             application/json:
-              schema: { type: string }
+              schema: {}
         '304':
           description: Not modified.
         '401': { $ref: '#/components/responses/Problem' }
@@ -294,8 +294,15 @@ paths:
           description: The event stream.
           content:
             text/event-stream:
-              schema: { type: string }
-              itemSchema: { $ref: '#/components/schemas/Job' }
+              itemSchema:
+                type: object
+                required: [event, data]
+                properties:
+                  event: { type: string, const: job }
+                  data:
+                    type: string
+                    contentMediaType: application/json
+                    contentSchema: { $ref: '#/components/schemas/Job' }
         '401': { $ref: '#/components/responses/Problem' }
         '404': { $ref: '#/components/responses/Problem' }
         default: { $ref: '#/components/responses/Problem' }

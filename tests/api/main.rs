@@ -11,6 +11,7 @@ mod events;
 mod health;
 mod helpers;
 mod jobs;
+mod openapi;
 mod process;
 mod s3;
 mod store;

@@ -1,7 +1,7 @@
 //! The S3 path: `serve --storage s3://bucket/prefix` against a local S3-compatible server
 //! (moto's `moto_server`, from PyPI). `RIGTRANSFER_MOTO_SERVER` names the program (CI
 //! sets it; default `moto_server` on PATH). Without it the test reports itself skipped
-//! on stderr, unless `RIGTRANSFER_REQUIRE_S3` is set, as in CI.
+//! on stderr, unless `RIGTRANSFER_REQUIRE_SERVICE_TOOLS` is set, as in CI.
 
 use std::io::{BufRead as _, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -30,8 +30,8 @@ fn moto() -> Option<(Moto, String)> {
         Ok(c) => c,
         Err(e) => {
             assert!(
-                std::env::var_os("RIGTRANSFER_REQUIRE_S3").is_none(),
-                "RIGTRANSFER_REQUIRE_S3 is set but {program} cannot start: {e}"
+                std::env::var_os("RIGTRANSFER_REQUIRE_SERVICE_TOOLS").is_none(),
+                "RIGTRANSFER_REQUIRE_SERVICE_TOOLS is set but {program} cannot start: {e}"
             );
             eprintln!("skipped: S3 storage test ({program} not available: {e})");
             return None;
