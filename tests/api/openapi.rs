@@ -18,6 +18,8 @@ async fn openapi_yaml_matches_the_running_server() {
         std::env::var("RIGTRANSFER_SCHEMATHESIS").unwrap_or_else(|_| "schemathesis".into());
     let spec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi.yaml");
     let base = app.base.clone();
+    // Schemathesis keeps a cache in its working folder: use the app's temporary one.
+    let cwd = app.dir.clone();
     let run = tokio::task::spawn_blocking(move || {
         Command::new(&program)
             .args(["run", spec.to_str().unwrap(), "--url", &base])
@@ -29,6 +31,7 @@ async fn openapi_yaml_matches_the_running_server() {
                  response_headers_conformance,response_schema_conformance",
             ])
             .env("NO_COLOR", "1")
+            .current_dir(&cwd)
             .output()
             .map_err(|e| (program, e))
     })
