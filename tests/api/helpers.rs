@@ -105,6 +105,33 @@ impl Parts {
     }
 }
 
+impl Drop for TestApp {
+    /// A forgotten job fails the test instead of hiding: none may be left queued or running.
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            return;
+        }
+        let url = rigtransfer::config::sqlite_url(&self.dir.join("rigtransfer.db"));
+        let counts = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+            rt.block_on(async {
+                let store = rigtransfer::store::Store::connect(&url.into()).await.unwrap();
+                let counts = store.counts_by_state().await.unwrap();
+                store.close().await;
+                counts
+            })
+        })
+        .join()
+        .unwrap();
+        for (state, n) in counts {
+            assert!(
+                !(n > 0 && (state == "queued" || state == "running")),
+                "the test left {n} job(s) {state}; run them with run_pending_jobs()"
+            );
+        }
+    }
+}
+
 impl TestApp {
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
