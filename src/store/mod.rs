@@ -3,7 +3,7 @@
 //!
 //! Both backends run the same SQL text: sqlx's SQLite driver accepts PostgreSQL's `$N`
 //! placeholders, nullable parameters are written `CAST($N AS TYPE)`, and every integer is
-//! a 64-bit `BIGINT`/`INTEGER`, so one [`JobRow`] decodes from either. The [`with_pool!`]
+//! a 64-bit `BIGINT`/`INTEGER`, so one [`JobRow`] decodes from either. The `with_pool!`
 //! macro instantiates each method's body once per backend, so each is checked and compiled
 //! against its own driver (runtime `query_as`, no compile-time database). The one place the
 //! backends differ is the claim ([`sqlite`] and [`postgres`] hold it).
