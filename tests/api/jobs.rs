@@ -282,3 +282,18 @@ async fn a_full_queue_answers_503_with_retry_after() {
     assert_problem(resp, 503, "queue_full").await;
     app.run_pending_jobs().await;
 }
+
+#[tokio::test]
+async fn an_io_failure_is_retried_up_to_max_attempts_then_fails_the_job() {
+    let app = spawn_app().await;
+    let id = app.submit_example().await;
+    // Lose the stored inputs: every attempt now fails on I/O, which is retried (the test
+    // configuration has no back-off) until the attempts run out.
+    std::fs::remove_dir_all(app.dir.join("blobs/sha256")).unwrap();
+    assert_eq!(app.run_pending_jobs().await, 3);
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    assert_eq!(job["attempts"], 3);
+    assert_eq!(job["error"]["code"], "io_error");
+    assert!(job["error"]["detail"].as_str().unwrap().contains("loading input"), "{job}");
+}
