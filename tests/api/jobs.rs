@@ -297,3 +297,53 @@ async fn an_io_failure_is_retried_up_to_max_attempts_then_fails_the_job() {
     assert_eq!(job["error"]["code"], "io_error");
     assert!(job["error"]["detail"].as_str().unwrap().contains("loading input"), "{job}");
 }
+
+#[tokio::test]
+async fn an_upload_cut_off_half_way_leaves_nothing_behind_and_no_job() {
+    use tokio::io::AsyncWriteExt as _;
+    let app = spawn_app().await;
+    let source = example("source_rig.glb");
+    let landmarks = example("source_landmarks.json");
+    let boundary = "cutoffboundary";
+    let mut head = Vec::new();
+    head.extend_from_slice(
+        format!(
+            "--{boundary}\r\nContent-Disposition: form-data; name=\"source_landmarks\"; filename=\"s.json\"\r\n\r\n"
+        )
+        .as_bytes(),
+    );
+    head.extend_from_slice(&landmarks);
+    head.extend_from_slice(
+        format!(
+            "\r\n--{boundary}\r\nContent-Disposition: form-data; name=\"source\"; filename=\"s.glb\"\r\n\r\n"
+        )
+        .as_bytes(),
+    );
+    // Announce the whole body, send a part of it, then hang up as a crashing client would.
+    let announced = head.len() + source.len() + 1000;
+    let addr = app.base.trim_start_matches("http://").to_owned();
+    let mut stream = tokio::net::TcpStream::connect(&addr).await.unwrap();
+    let request = format!(
+        "POST /v1/jobs HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {TOKEN_A}\r\n\
+         Content-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {announced}\r\n\r\n"
+    );
+    stream.write_all(request.as_bytes()).await.unwrap();
+    stream.write_all(&head).await.unwrap();
+    stream.write_all(&source[..source.len() / 2]).await.unwrap();
+    stream.flush().await.unwrap();
+    drop(stream);
+    // The server notices the hang-up on its own schedule; wait for that event, bounded.
+    let mut left = usize::MAX;
+    for _ in 0..500 {
+        left = walk(&app.dir.join("tmp"));
+        if left == 0 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    assert_eq!(left, 0, "the partial upload's temporary files are removed");
+    let list: serde_json::Value = app.get("/v1/jobs", TOKEN_A).await.json().await.unwrap();
+    assert_eq!(list["jobs"].as_array().map(Vec::len), Some(0), "no job is created: {list}");
+    assert_eq!(walk(&app.dir.join("blobs/sha256")), 0, "no blob is kept");
+    assert_eq!(app.run_pending_jobs().await, 0);
+}
