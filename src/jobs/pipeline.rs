@@ -107,16 +107,7 @@ pub fn transfer(
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
     let glb = gltf_io::write_glb(&out.rig, &extras).map_err(|e| permanent("internal", e))?;
     let mut report = out.report;
-    let mut warnings: Vec<String> =
-        source_warnings.into_iter().map(|w| format!("source: {w}")).collect();
-    warnings.extend(target_warnings.into_iter().map(|w| format!("target: {w}")));
-    warnings.append(&mut report.warnings);
-    report.warnings = warnings;
-    report.timings.insert(0, transfer::report::StageTime { stage: "read".into(), ms: read_ms });
-    report.timings.push(transfer::report::StageTime {
-        stage: "write".into(),
-        ms: t_write.elapsed().as_secs_f64() * 1e3,
-    });
+    report.add_io(source_warnings, target_warnings, read_ms, t_write.elapsed().as_secs_f64() * 1e3);
     let report_json = serde_json::to_vec_pretty(&report).map_err(|e| permanent("internal", e))?;
     let summary = format!(
         "{} target vertices, {} shapes, {} joints, {} influence objects, {} clips; \

@@ -202,6 +202,26 @@ pub struct Report {
     pub warnings: Vec<String>,
 }
 
+impl Report {
+    /// Adds what the shell measured around the pipeline: the readers' warnings (first,
+    /// prefixed by their side) and the read and write times (first and last stage).
+    pub fn add_io(
+        &mut self,
+        source_warnings: Vec<String>,
+        target_warnings: Vec<String>,
+        read_ms: f64,
+        write_ms: f64,
+    ) {
+        let mut warnings: Vec<String> =
+            source_warnings.into_iter().map(|w| format!("source: {w}")).collect();
+        warnings.extend(target_warnings.into_iter().map(|w| format!("target: {w}")));
+        warnings.append(&mut self.warnings);
+        self.warnings = warnings;
+        self.timings.insert(0, StageTime { stage: "read".into(), ms: read_ms });
+        self.timings.push(StageTime { stage: "write".into(), ms: write_ms });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
