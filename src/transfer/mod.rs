@@ -202,7 +202,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
     let target_mesh = TriMesh::new(input.target.positions.clone(), input.target.triangles.clone())
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
-    let pairs = sparse::pair_landmarks(&input, &mut report)?;
+    let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
 
     clock.enter(Stage::Tps)?;
     let warp = sparse::fit(&pairs, &source_mesh, options, &mut report)?;
@@ -250,10 +250,6 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     let clips = animation::adapt_clips(input.source, &frames, &warp, &mut report);
     report.n_clips = clips.len();
 
-    let target_landmarks = input
-        .target_landmarks
-        .resolve(&input.target.positions, &input.target.triangles, "target")
-        .map_err(|source| TransferError::Landmarks { side: Side::Target, source })?;
     let source = input.source;
     let skin = crate::rig::Skin {
         node: source.skin.node,

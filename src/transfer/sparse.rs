@@ -12,6 +12,7 @@ use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::Tps;
+use crate::rig::NamedPoint;
 use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
 use crate::transfer::report::Summary;
 use crate::transfer::{Input, Options, Report, Side, TransferError};
@@ -33,14 +34,15 @@ pub struct SparseWarp {
     pub warped: Vec<Point3>,
 }
 
-/// Resolves both landmark sets and pairs them by name.
+/// Resolves both landmark sets and pairs them by name; also returns the resolved target
+/// landmarks, which the output rig carries.
 ///
 /// # Errors
 /// Bad landmark indices, or fewer than [`MIN_SHARED_LANDMARKS`] shared names.
 pub fn pair_landmarks(
     input: &Input<'_>,
     report: &mut Report,
-) -> Result<LandmarkPairs, TransferError> {
+) -> Result<(LandmarkPairs, Vec<NamedPoint>), TransferError> {
     let skin = &input.source.skin.surface;
     let source = input
         .source_landmarks
@@ -75,7 +77,7 @@ pub fn pair_landmarks(
     report.landmarks.used = pairs.names.clone();
     report.landmarks.ignored_source_only = pairs.source_only.clone();
     report.landmarks.ignored_target_only = pairs.target_only.clone();
-    Ok(pairs)
+    Ok((pairs, target))
 }
 
 /// Fits the landmark TPS and warps the skin.

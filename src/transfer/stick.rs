@@ -20,8 +20,6 @@ pub const COLLAPSE_RATIO: f32 = 1e-4;
 pub struct Stuck {
     /// STK(TPS(r)) per skin vertex, on the target surface.
     pub positions: Vec<Point3>,
-    /// Distance moved by the stick, per skin vertex (target units).
-    pub distances: Vec<f32>,
     pub target_bvh: MeshBvh,
 }
 
@@ -36,9 +34,8 @@ pub fn stick(
     let target_bvh = MeshBvh::build(target_mesh);
     let hits = target_bvh.closest_points(target_mesh, warped);
     let positions: Vec<Point3> = hits.iter().map(|h| h.point).collect();
-    let distances: Vec<f32> = hits.iter().map(|h| h.distance).collect();
     let (folds, collapsed) = count_folds(source_mesh.triangles(), warped, &positions);
-    let d64: Vec<f64> = distances.iter().map(|&d| f64::from(d)).collect();
+    let d64: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
     let summary = Summary::of(&d64);
     report.stick.n_source_vertices = warped.len();
     report.stick.projection_distance = summary;
@@ -51,7 +48,7 @@ pub fn stick(
              more landmarks near them usually help"
         ));
     }
-    Stuck { positions, distances, target_bvh }
+    Stuck { positions, target_bvh }
 }
 
 /// Counts triangles whose orientation flips, and those that collapse, between two
