@@ -41,7 +41,7 @@ impl AssetView {
 /// Where a job is.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ProgressView {
-    /// The stage running (`claimed`, `reading`, `landmarks`, `tps`, `stk`,
+    /// The stage running (`claimed`, `reading`, `landmarks`, `tps`, `refine`, `stk`,
     /// `correspondence`, `layers`, `attributes`, `shapes`, `skeleton`, `animation`,
     /// `writing`, `storing`, `done`), or null before the job starts.
     pub stage: Option<String>,

@@ -71,7 +71,7 @@ fn combine(a: &Point3, b: &Point3, c: &Point3, bary: [f32; 3]) -> Point3 {
 /// Closest point on the segment `a b` to `p`: `(t, squared distance)` with the point at
 /// `a + t (b − a)`, `t ∈ [0, 1]`; `t = 0` for a zero-length segment.
 #[inline]
-fn closest_on_segment(p: &Point3, a: &Point3, b: &Point3) -> (f32, f32) {
+pub fn closest_on_segment(p: &Point3, a: &Point3, b: &Point3) -> (f32, f32) {
     let ab = b - a;
     let t = unit_ratio((p - a).dot(&ab), ab.norm_squared());
     let q = Point3::from(a.coords * (1.0 - t) + b.coords * t);

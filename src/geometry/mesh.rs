@@ -16,7 +16,7 @@
 //! accepted because real scans contain them; every query handles them, and
 //! [`TriMesh::n_degenerate_triangles`] counts them so a caller can report them.
 
-use crate::geometry::closest::is_degenerate_triangle;
+use crate::geometry::closest::{SurfacePoint, is_degenerate_triangle};
 use crate::geometry::math::{MAX_COORDINATE_ABS, Point3, Vector3};
 
 /// Why a mesh was rejected.
@@ -380,6 +380,125 @@ impl TriMesh {
             }
         }
         if count == 0 { 0.0 } else { (sum / count as f64) as f32 }
+    }
+
+    /// Which edges lie on the open border of the surface: bit `k` of entry `t` is set when
+    /// the edge from corner `k` to corner `k + 1` of triangle `t` belongs to no other
+    /// triangle. A closed surface has none; a scan cropped at the neck has a ring of them.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(1, 1); // one cell, two triangles sharing the diagonal
+    /// let border: u32 = grid.boundary_edges().iter().map(|m| m.count_ones()).sum();
+    /// assert_eq!(border, 4);
+    /// ```
+    #[must_use]
+    pub fn boundary_edges(&self) -> Vec<u8> {
+        let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
+        let mut edges: Vec<((u32, u32), u32)> = Vec::with_capacity(self.triangles.len() * 3);
+        for (t, tri) in self.triangles.iter().enumerate() {
+            for k in 0..3 {
+                let edge = key(tri[k], tri[(k + 1) % 3]);
+                // The constructor bounds the triangle count by u32.
+                edges.push((edge, (t as u32) * 3 + k as u32));
+            }
+        }
+        edges.sort_unstable();
+        let mut mask = vec![0u8; self.triangles.len()];
+        let mut i = 0;
+        while i < edges.len() {
+            let mut j = i + 1;
+            while j < edges.len() && edges[j].0 == edges[i].0 {
+                j += 1;
+            }
+            if j - i == 1 {
+                let slot = edges[i].1 as usize;
+                mask[slot / 3] |= 1 << (slot % 3);
+            }
+            i = j;
+        }
+        mask
+    }
+
+    /// Per vertex, whether it touches a border edge (see [`TriMesh::boundary_edges`]).
+    #[must_use]
+    pub fn boundary_vertices(&self) -> Vec<bool> {
+        let mut on_border = vec![false; self.positions.len()];
+        for (tri, mask) in self.triangles.iter().zip(self.boundary_edges()) {
+            for k in 0..3 {
+                if mask & (1 << k) != 0 {
+                    on_border[tri[k] as usize] = true;
+                    on_border[tri[(k + 1) % 3] as usize] = true;
+                }
+            }
+        }
+        on_border
+    }
+}
+
+/// The open border of a surface, for asking whether a closest point landed on it.
+///
+/// A closest-point query whose answer lies on the border of a cropped surface usually means
+/// the query has no counterpart on that surface: it was dragged to the nearest edge.
+#[derive(Debug, Clone)]
+pub struct Border {
+    edges: Vec<u8>,
+    vertices: Vec<bool>,
+}
+
+/// Barycentric weight below which a surface point counts as on the opposite edge.
+const ON_EDGE_BARY: f32 = 1e-4;
+
+impl Border {
+    /// The border of `mesh`.
+    #[must_use]
+    pub fn of(mesh: &TriMesh) -> Self {
+        Self { edges: mesh.boundary_edges(), vertices: mesh.boundary_vertices() }
+    }
+
+    /// The border edges as `(triangle, corner k)`: the edge from corner `k` to `k + 1`.
+    #[must_use]
+    pub fn edges(&self) -> Vec<(u32, u8)> {
+        let mut out = Vec::new();
+        for (t, &mask) in self.edges.iter().enumerate() {
+            for k in 0..3u8 {
+                if mask & (1 << k) != 0 {
+                    // The constructor bounds the triangle count by u32.
+                    out.push((t as u32, k));
+                }
+            }
+        }
+        out
+    }
+
+    /// Whether vertex `v` touches the border.
+    #[must_use]
+    pub fn has_vertex(&self, v: usize) -> bool {
+        self.vertices[v]
+    }
+
+    /// Whether the surface has any border at all.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        !self.vertices.iter().any(|&b| b)
+    }
+
+    /// Whether `hit` (on triangle `hit.triangle` of the same mesh) lies on a border edge or
+    /// border vertex.
+    #[must_use]
+    pub fn contains(&self, triangles: &[[u32; 3]], hit: &SurfacePoint) -> bool {
+        let t = hit.triangle as usize;
+        let mask = self.edges[t];
+        for (k, (&weight, &corner)) in hit.bary.iter().zip(&triangles[t]).enumerate() {
+            if weight >= 1.0 - ON_EDGE_BARY && self.vertices[corner as usize] {
+                return true;
+            }
+            // The edge opposite corner k runs from corner k + 1 to corner k + 2.
+            if weight <= ON_EDGE_BARY && mask & (1 << ((k + 1) % 3)) != 0 {
+                return true;
+            }
+        }
+        false
     }
 }
 

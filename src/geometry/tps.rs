@@ -116,6 +116,9 @@ pub struct Tps {
     regularisation: f64,
 }
 
+/// Partial sums kept apart in [`Tps::apply`]'s kernel loop.
+const LANES: usize = 4;
+
 /// Centroid and RMS radius of a point set.
 fn centroid_and_radius(points: &[Point3d]) -> (Vector3d, f64) {
     let n = points.len() as f64;
@@ -275,22 +278,44 @@ impl Tps {
     /// ```
     #[must_use]
     #[inline]
+    pub fn apply(&self, p: Point3d) -> Point3d {
+        let sum = self.kernel_sum(p);
+        let affine = self.linear * (p.coords - self.origin) + self.offset;
+        Point3d::from(affine + sum)
+    }
+
+    /// `Σ w_i |p − c_i|`, in [`LANES`] independent partial sums so the compiler can keep
+    /// them in SIMD registers (a single running sum is a serial dependency chain through
+    /// the square roots); the lanes are added in a fixed order, so the result does not
+    /// depend on the thread count.
+    #[inline]
     #[expect(
         clippy::suboptimal_flops,
         reason = "mul_add is a libm call on the baseline x86-64 target; this is the evaluation loop"
     )]
-    pub fn apply(&self, p: Point3d) -> Point3d {
+    fn kernel_sum(&self, p: Point3d) -> Vector3d {
         let [x, y, z] = [p.x, p.y, p.z];
-        let mut sum = [0.0f64; 3];
-        for (c, w) in self.centres.iter().zip(&self.weights) {
+        let mut acc = [[0.0f64; LANES]; 3];
+        let centres = self.centres.chunks_exact(LANES);
+        let weights = self.weights.chunks_exact(LANES);
+        let (c_tail, w_tail) = (centres.remainder(), weights.remainder());
+        for (c, w) in centres.zip(weights) {
+            for l in 0..LANES {
+                let (dx, dy, dz) = (x - c[l][0], y - c[l][1], z - c[l][2]);
+                let r = (dx * dx + dy * dy + dz * dz).sqrt();
+                acc[0][l] += w[l][0] * r;
+                acc[1][l] += w[l][1] * r;
+                acc[2][l] += w[l][2] * r;
+            }
+        }
+        for (c, w) in c_tail.iter().zip(w_tail) {
             let (dx, dy, dz) = (x - c[0], y - c[1], z - c[2]);
             let r = (dx * dx + dy * dy + dz * dz).sqrt();
-            sum[0] += w[0] * r;
-            sum[1] += w[1] * r;
-            sum[2] += w[2] * r;
+            acc[0][0] += w[0] * r;
+            acc[1][0] += w[1] * r;
+            acc[2][0] += w[2] * r;
         }
-        let affine = self.linear * (p.coords - self.origin) + self.offset;
-        Point3d::from(affine + Vector3d::from(sum))
+        Vector3d::new(acc[0].iter().sum(), acc[1].iter().sum(), acc[2].iter().sum())
     }
 
     /// Maps every point, in parallel; `f64` inside, output in input order.

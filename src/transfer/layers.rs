@@ -16,9 +16,10 @@ use crate::geometry::math::{Point3, Point3d, Vector3, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
-use crate::geometry::tps::{Tps, TpsError};
+use crate::geometry::tps::Tps;
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{InfluenceObject, Primitive};
+use crate::transfer::refine::fit_dropping_coincident;
 use crate::transfer::report::{InfluenceReport, Summary};
 use crate::transfer::{Options, Report, TransferError};
 
@@ -57,25 +58,45 @@ pub fn fit_dense_warp(
         p.extend(landmarks.source.iter().map(to_f64));
         q.extend(landmarks.target.iter().map(to_f64));
     }
-    let tps = loop {
-        match Tps::fit(&p, &q, options.dense_regularisation) {
-            Ok(tps) => break tps,
-            // Two samples may stick to the same target point; drop one and refit.
-            Err(TpsError::Coincident { second, .. }) if p.len() > 10 => {
-                p.remove(second);
-                q.remove(second);
-            }
-            Err(e) => return Err(TransferError::DenseTps(e)),
-        }
-    };
-    let centres = p;
+    // Two samples may stick to the same target point: one of them is dropped.
+    let tps = fit_dropping_coincident(p, q, options.dense_regularisation)
+        .map_err(TransferError::DenseTps)?;
+    report_residual(&tps, source_mesh, stuck, options, report);
+    Ok(DenseWarp { tps })
+}
+
+/// Fits the dense warp on the pairs of the `refine` stage's last refit (trusted samples,
+/// border and landmark pairs) with `dense_regularisation`: the refit already averages the
+/// stick's sideways jitter out, so the layers need no second sampling of the stuck skin.
+///
+/// # Errors
+/// [`TransferError::DenseTps`] when the pairs are degenerate.
+pub fn fit_refined_warp(
+    source_mesh: &TriMesh,
+    stuck: &[Point3],
+    (p, q): (Vec<Point3d>, Vec<Point3d>),
+    options: &Options,
+    report: &mut Report,
+) -> Result<DenseWarp, TransferError> {
+    let tps = fit_dropping_coincident(p, q, options.dense_regularisation)
+        .map_err(TransferError::DenseTps)?;
+    report_residual(&tps, source_mesh, stuck, options, report);
+    Ok(DenseWarp { tps })
+}
+
+fn report_residual(
+    tps: &Tps,
+    source_mesh: &TriMesh,
+    stuck: &[Point3],
+    options: &Options,
+    report: &mut Report,
+) {
     let fitted = tps.apply_all(source_mesh.positions());
     let residual: Vec<f64> =
         fitted.iter().zip(stuck).map(|(a, b)| f64::from((a - b).norm())).collect();
-    report.layers.n_centres = centres.len();
+    report.layers.n_centres = tps.n_centres();
     report.layers.regularisation = options.dense_regularisation;
     report.layers.residual = Summary::of(&residual);
-    Ok(DenseWarp { tps })
 }
 
 /// The stuck positions with their displacement field r|_F − r smoothed over the source

@@ -25,6 +25,7 @@ pub mod attributes;
 pub mod correspondence;
 pub mod layers;
 pub mod options;
+pub mod refine;
 pub mod report;
 pub mod shapes;
 pub mod skeleton;
@@ -37,6 +38,7 @@ use std::time::Instant;
 pub use options::Options;
 pub use report::Report;
 
+use crate::geometry::bvh::MeshBvh;
 use crate::geometry::mesh::{MeshError, TriMesh};
 pub use crate::geometry::tps::Side;
 use crate::geometry::tps::TpsError;
@@ -48,6 +50,7 @@ use crate::rig::{Rig, RigError, SurfaceMesh};
 pub enum Stage {
     Landmarks,
     Tps,
+    Refine,
     Stick,
     Correspondence,
     Layers,
@@ -59,9 +62,10 @@ pub enum Stage {
 
 impl Stage {
     /// All stages in order.
-    pub const ALL: [Stage; 9] = [
+    pub const ALL: [Stage; 10] = [
         Stage::Landmarks,
         Stage::Tps,
+        Stage::Refine,
         Stage::Stick,
         Stage::Correspondence,
         Stage::Layers,
@@ -77,6 +81,7 @@ impl Stage {
         match self {
             Stage::Landmarks => "landmarks",
             Stage::Tps => "tps",
+            Stage::Refine => "refine",
             Stage::Stick => "stk",
             Stage::Correspondence => "correspondence",
             Stage::Layers => "layers",
@@ -207,16 +212,49 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     clock.enter(Stage::Tps)?;
     let warp = sparse::fit(&pairs, &source_mesh, options, &mut report)?;
 
+    clock.enter(Stage::Refine)?;
+    let target_bvh = MeshBvh::build(&target_mesh);
+    let filter = refine::MatchFilter::new(&target_mesh, options);
+    let refined = refine::refine(
+        &source_mesh,
+        &warp.tps,
+        &pairs,
+        &target_bvh,
+        &filter,
+        options,
+        &mut report,
+    )?;
+
+    if options.refine_iterations > 0 {
+        // What the paper's single stick of the landmark warp would have folded, for the
+        // report's before/after comparison.
+        let straight = target_bvh.closest_points(&target_mesh, &warp.warped);
+        let stuck: Vec<_> = straight.iter().map(|h| h.point).collect();
+        report.refine.folds_straight =
+            stick::count_folds(source_mesh.triangles(), &warp.warped, &stuck).0;
+    }
+
     clock.enter(Stage::Stick)?;
-    let stuck = stick::stick(&source_mesh, &warp.warped, &target_mesh, &mut report);
+    let stuck = stick::stick(
+        &source_mesh,
+        &refined.warped,
+        &target_mesh,
+        target_bvh,
+        options.stick_trusted_only.then_some(&filter),
+        &mut report,
+    );
 
     clock.enter(Stage::Correspondence)?;
     let corr = correspondence::locate(&source_mesh, &stuck, &target_mesh, &mut report)
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;
-    let dense =
-        layers::fit_dense_warp(&source_mesh, &stuck.positions, &pairs, options, &mut report)?;
+    let dense = match refined.pairs {
+        Some(refit) if options.layers_from_refine => {
+            layers::fit_refined_warp(&source_mesh, &stuck.positions, refit, options, &mut report)?
+        }
+        _ => layers::fit_dense_warp(&source_mesh, &stuck.positions, &pairs, options, &mut report)?,
+    };
     let influences = layers::warp_influences(
         &input.source.influences,
         &dense,
@@ -236,7 +274,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        &warp,
+        shapes::Warps { sparse: &warp, dense: &dense },
         &source_mesh,
         &target_mesh,
         options,

@@ -7,6 +7,21 @@ use serde::{Deserialize, Serialize};
 
 use crate::gltf_io::Limits;
 
+/// How a shape's displacement at a source vertex is mapped into the target (§6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeMapping {
+    /// The paper's Eq. 5: one global linear map A (the landmark TPS's linear part).
+    Linear,
+    /// The local Jacobian of the dense warp at the vertex: deltas turn and stretch with
+    /// the face around them.
+    Jacobian,
+    /// The local rotation of the dense warp (polar part of its Jacobian) times the global
+    /// stretch of A: deltas turn with the local surface but keep one scale (a patch-wise
+    /// delta transfer).
+    LocalRotation,
+}
+
 /// Options of one transfer. `Options::default()` is what an empty `{}` means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -31,8 +46,49 @@ pub struct Options {
     /// over the source mesh before sampling the dense pairs; averages out the stick's
     /// tangential jitter. 0 uses the raw stuck positions.
     pub dense_pair_smoothing: usize,
+    /// Warp the layer structures and joints by a TPS fitted on the `refine` stage's last
+    /// pairs (with `dense_regularisation`) instead of on `dense_centres` samples of the
+    /// stuck skin. Ignored when `refine_iterations` is 0.
+    pub layers_from_refine: bool,
     /// Also pin the dense TPS at the landmark pairs (the most trusted correspondences).
     pub dense_landmarks: bool,
+    /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
+    /// the warp is re-fitted on trusted closest-point matches this many times before the
+    /// final stick. 0 is the paper's single STK step.
+    pub refine_iterations: usize,
+    /// Farthest-point samples of the skin whose trusted matches drive each refit.
+    pub refine_centres: usize,
+    /// TPS smoothing λ (normalised units) of the first refit; later refits fall
+    /// geometrically to `refine_stiffness_end`, so the warp first fixes the large misfit
+    /// and then follows finer detail.
+    pub refine_stiffness_start: f64,
+    /// TPS smoothing λ of the last refit.
+    pub refine_stiffness_end: f64,
+    /// Refit towards the tangent plane at each match (move along the target normal only)
+    /// rather than towards the closest point itself, so the refits do not slide the skin
+    /// sideways.
+    pub refine_point_to_plane: bool,
+    /// Also match target samples to the warped skin (a symmetric ICP), so the skin is
+    /// pulled over all of the target it should cover.
+    pub refine_symmetric: bool,
+    /// Pair the source's border (neck cut, eye and mouth openings) with the target's
+    /// border when they are near and face the same way.
+    pub match_borders: bool,
+    /// A closest-point match farther than this fraction of the target's bounding-box
+    /// diagonal is not trusted (Robust Skin Weights Transfer uses 0.05).
+    pub match_max_distance: f32,
+    /// A match whose surface normals differ by more than this many degrees is not trusted
+    /// (the other lip, the inside of an eyelid).
+    pub match_max_angle: f32,
+    /// A match on the open border of the target (a cropped scan's edge) is not trusted:
+    /// the source surface the target lacks is not dragged onto its edge.
+    pub reject_border_matches: bool,
+    /// In the final stick, vertices whose match is not trusted stay at their (refined)
+    /// warped position instead of snapping to the closest target point.
+    pub stick_trusted_only: bool,
+    /// How shape deltas are mapped into the target: `linear` (Eq. 5), `jacobian` or
+    /// `local_rotation` (see [`ShapeMapping`]).
+    pub shape_mapping: ShapeMapping,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
     /// target mesh (§6.1 step 6). 0 disables the filter.
     pub shape_smoothing_iterations: usize,
@@ -59,7 +115,20 @@ impl Default for Options {
             dense_centres: 1000,
             dense_regularisation: 0.01,
             dense_landmarks: false,
+            layers_from_refine: true,
             dense_pair_smoothing: 0,
+            refine_iterations: 10,
+            refine_centres: 150,
+            refine_stiffness_start: 10.0,
+            refine_stiffness_end: 0.01,
+            refine_point_to_plane: true,
+            refine_symmetric: false,
+            match_borders: true,
+            match_max_distance: 0.05,
+            match_max_angle: 45.0,
+            reject_border_matches: true,
+            stick_trusted_only: true,
+            shape_mapping: ShapeMapping::Linear,
             shape_smoothing_iterations: 2,
             shape_smoothing_lambda: 0.5,
             max_influences: 4,
@@ -116,6 +185,34 @@ impl Options {
                 self.dense_centres.to_string(),
                 "must be between 10 and 5000",
             );
+        }
+        if self.refine_iterations > 50 {
+            return bad("refine_iterations", self.refine_iterations.to_string(), "must be <= 50");
+        }
+        if !(10..=5000).contains(&self.refine_centres) {
+            return bad(
+                "refine_centres",
+                self.refine_centres.to_string(),
+                "must be between 10 and 5000",
+            );
+        }
+        for (field, value) in [
+            ("refine_stiffness_start", self.refine_stiffness_start),
+            ("refine_stiffness_end", self.refine_stiffness_end),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(field, value.to_string(), "must be finite and >= 0");
+            }
+        }
+        if !(self.match_max_distance > 0.0 && self.match_max_distance.is_finite()) {
+            return bad(
+                "match_max_distance",
+                self.match_max_distance.to_string(),
+                "must be finite and > 0",
+            );
+        }
+        if !(self.match_max_angle > 0.0 && self.match_max_angle <= 180.0) {
+            return bad("match_max_angle", self.match_max_angle.to_string(), "must be in (0, 180]");
         }
         if self.shape_smoothing_iterations > 1000 {
             return bad(

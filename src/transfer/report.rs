@@ -95,6 +95,43 @@ pub struct StickReport {
     pub folds: usize,
     /// Source triangles that collapse to (near) zero area after sticking.
     pub collapsed: usize,
+    /// Vertices left at their warped position because their match was not trusted
+    /// (`stick_trusted_only`), by reason.
+    pub kept_too_far: usize,
+    pub kept_normal: usize,
+    pub kept_border: usize,
+}
+
+/// One refit of the `refine` stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct RefineIteration {
+    /// TPS smoothing λ of this refit (normalised units).
+    pub stiffness: f64,
+    /// Pairs the refit used (landmarks, trusted samples, border and reverse pairs, less
+    /// near-duplicates).
+    pub n_pairs: usize,
+    /// Skin samples matched to the target.
+    pub n_samples: usize,
+    /// Samples whose closest-point match was trusted, and why the rest were not.
+    pub trusted: usize,
+    pub rejected_too_far: usize,
+    pub rejected_normal: usize,
+    pub rejected_border: usize,
+    /// Source border vertices paired with the target's border.
+    pub border_pairs: usize,
+    /// Target samples paired with the skin (symmetric match).
+    pub reverse_pairs: usize,
+    /// Distance of the warped samples to the target before this refit, target units.
+    pub sample_distance: Summary,
+}
+
+/// The `refine` stage: iterated warp and projection before the final stick.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct RefineReport {
+    pub iterations: Vec<RefineIteration>,
+    /// Folds the paper's single stick of the landmark warp would have made; compare
+    /// `stick.folds`, the folds after refinement.
+    pub folds_straight: usize,
 }
 
 /// The correspondence used for attributes, weights and shapes (§5.5).
@@ -190,6 +227,7 @@ pub struct Report {
     pub version: u32,
     pub scale: ScaleReport,
     pub landmarks: LandmarkReport,
+    pub refine: RefineReport,
     pub stick: StickReport,
     pub correspondence: CorrespondenceReport,
     pub layers: LayerReport,

@@ -16,21 +16,32 @@
 
 use rayon::prelude::*;
 
-use crate::geometry::math::Vector3;
+use crate::geometry::math::{Vector3, to_f64};
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::smooth::polar_rotation;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::rig::Shape;
 use crate::transfer::correspondence::Correspondence;
+use crate::transfer::layers::DenseWarp;
+use crate::transfer::options::ShapeMapping;
 use crate::transfer::report::ShapeReport;
 use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report};
+
+/// The two warps a shape delta may be mapped by: the landmark TPS (Eq. 5) and the dense
+/// warp (its local Jacobian).
+#[derive(Clone, Copy)]
+pub struct Warps<'a> {
+    pub sparse: &'a SparseWarp,
+    pub dense: &'a DenseWarp,
+}
 
 /// Transfers every shape of the skin onto the target.
 #[must_use]
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    warp: &SparseWarp,
+    Warps { sparse: warp, dense }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
@@ -46,10 +57,18 @@ pub fn transfer_shapes(
     );
     let linear = warp.linear.cast::<f32>();
     let rotation = warp.rotation.cast::<f32>();
+    let local = local_maps(options.shape_mapping, warp, dense, source_mesh);
     shapes
         .iter()
         .map(|shape| {
-            let mut deltas = carry(&shape.position_deltas, corr, &linear);
+            let mut deltas = match &local {
+                Some(maps) => {
+                    let mapped: Vec<Vector3> =
+                        shape.position_deltas.par_iter().zip(maps).map(|(d, m)| m * d).collect();
+                    carry(&mapped, corr, &nalgebra::Matrix3::identity())
+                }
+                None => carry(&shape.position_deltas, corr, &linear),
+            };
             if let Some(adj) = &adjacency {
                 smooth_vector_field(adj, &mut deltas, options.shape_smoothing_iterations, lambda);
             }
@@ -62,6 +81,35 @@ pub fn transfer_shapes(
             Shape { name: shape.name.clone(), position_deltas: deltas, normal_deltas }
         })
         .collect()
+}
+
+/// Per source vertex, the map a shape delta there goes through, or `None` for the one
+/// global map A of Eq. 5.
+fn local_maps(
+    mapping: ShapeMapping,
+    warp: &SparseWarp,
+    dense: &DenseWarp,
+    source_mesh: &TriMesh,
+) -> Option<Vec<nalgebra::Matrix3<f32>>> {
+    let stretch = warp.rotation.transpose() * warp.linear;
+    match mapping {
+        ShapeMapping::Linear => None,
+        ShapeMapping::Jacobian | ShapeMapping::LocalRotation => Some(
+            source_mesh
+                .positions()
+                .par_iter()
+                .map(|p| {
+                    let j = dense.tps.jacobian(to_f64(p));
+                    let m = if mapping == ShapeMapping::Jacobian {
+                        j
+                    } else {
+                        polar_rotation(&j).map_or(warp.linear, |r| r * stretch)
+                    };
+                    m.cast::<f32>()
+                })
+                .collect(),
+        ),
+    }
 }
 
 /// Blends a per-source-vertex field at each target vertex's correspondence and maps it.

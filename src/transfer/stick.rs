@@ -11,6 +11,7 @@ use crate::geometry::bvh::MeshBvh;
 use crate::geometry::math::Point3;
 use crate::geometry::mesh::TriMesh;
 use crate::transfer::Report;
+use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, match_to_target};
 use crate::transfer::report::{Histogram, Summary};
 
 /// Area ratio under which a stuck triangle counts as collapsed.
@@ -23,17 +24,33 @@ pub struct Stuck {
     pub target_bvh: MeshBvh,
 }
 
-/// Sticks the warped skin onto the target.
+/// Sticks the warped skin onto the target. With `filter` (option `stick_trusted_only`), a
+/// vertex whose match is not trusted stays where the warp put it.
 #[must_use]
 pub fn stick(
     source_mesh: &TriMesh,
     warped: &[Point3],
     target_mesh: &TriMesh,
+    target_bvh: MeshBvh,
+    filter: Option<&MatchFilter<'_>>,
     report: &mut Report,
 ) -> Stuck {
-    let target_bvh = MeshBvh::build(target_mesh);
-    let hits = target_bvh.closest_points(target_mesh, warped);
-    let positions: Vec<Point3> = hits.iter().map(|h| h.point).collect();
+    let (hits, verdicts) = match filter {
+        Some(f) => match_to_target(source_mesh, warped, &target_bvh, f),
+        None => (target_bvh.closest_points(target_mesh, warped), Vec::new()),
+    };
+    let positions: Vec<Point3> = hits
+        .iter()
+        .enumerate()
+        .map(|(i, h)| match verdicts.get(i) {
+            Some(Verdict::Trusted) | None => h.point,
+            Some(_) => warped[i],
+        })
+        .collect();
+    let kept = Verdicts::count(&verdicts);
+    report.stick.kept_too_far = kept.too_far;
+    report.stick.kept_normal = kept.normal_mismatch;
+    report.stick.kept_border = kept.on_border;
     let (folds, collapsed) = count_folds(source_mesh.triangles(), warped, &positions);
     let d64: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
     let summary = Summary::of(&d64);

@@ -4,7 +4,7 @@
 use crate::external;
 use crate::helpers::{ict, transfer_ict};
 
-/// The figures this implementation reaches (README's accuracy table), with about 3 %
+/// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
 /// issue 2 are in the README beside them.
 struct Guard {
@@ -15,7 +15,23 @@ struct Guard {
     eye_joint_mm: f64,
 }
 
+/// Defaults: the `refine` stage (iterated warp and projection with border matching) on.
 const GUARDS: [Guard; 4] = [
+    Guard { name: "permuted", corr_mm: 1.38, shape_rel: 0.089, inner_mm: 2.12, eye_joint_mm: 0.94 },
+    Guard {
+        name: "decimated",
+        corr_mm: 2.01,
+        shape_rel: 0.097,
+        inner_mm: 2.76,
+        eye_joint_mm: 1.09,
+    },
+    Guard { name: "units", corr_mm: 1.42, shape_rel: 0.137, inner_mm: 1.51, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 7.96, shape_rel: 0.289, inner_mm: 3.81, eye_joint_mm: 1.20 },
+];
+
+/// `refine_iterations: 0`: the paper's method as printed (one stick of the landmark warp),
+/// which must keep reaching issue 2's figures for the straight implementation.
+const STRAIGHT_GUARDS: [Guard; 4] = [
     Guard { name: "permuted", corr_mm: 2.43, shape_rel: 0.091, inner_mm: 2.25, eye_joint_mm: 1.20 },
     Guard {
         name: "decimated",
@@ -32,17 +48,18 @@ fn figure(eval: &serde_json::Value, key: &str) -> f64 {
     eval["summary"][key].as_f64().unwrap_or_else(|| panic!("eval summary has no {key}: {eval}"))
 }
 
-#[test]
-fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
+/// Runs every target with `options` and checks the guards; returns the reports.
+fn check_guards(guards: &[Guard], options: Option<&std::path::Path>) -> Vec<serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
-    for g in &GUARDS {
-        let run = transfer_ict(g.name, dir.path(), None);
+    let mut reports = Vec::new();
+    for g in guards {
+        let run = transfer_ict(g.name, dir.path(), options);
         assert!(run.status.success(), "transfer onto {} failed: {}", g.name, run.stderr);
         let eval =
             external::ict_eval(&run.output, &ict(&format!("target_dev_{}_truth.glb", g.name)));
         if let Some(reason) = external::eval_skipped(&eval) {
             eprintln!("{reason}");
-            return;
+            return reports;
         }
         assert_eq!(eval["summary"]["complete"], true, "{}: missing {}", g.name, eval["missing"]);
         assert_eq!(eval["summary"]["vertex_order_ok"], true, "{}", g.name);
@@ -61,11 +78,38 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
             serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
         assert_eq!(report["shapes"].as_array().unwrap().len(), 53);
         assert_eq!(report["influence_objects"].as_array().unwrap().len(), 9);
-        match external::validate_gltf(&run.output) {
-            Ok(()) => {}
-            Err(e) if e.starts_with("skipped: ") => eprintln!("{e}"),
-            Err(e) => panic!("{}: validator: {e}", g.name),
+        if options.is_none() {
+            match external::validate_gltf(&run.output) {
+                Ok(()) => {}
+                Err(e) if e.starts_with("skipped: ") => eprintln!("{e}"),
+                Err(e) => panic!("{}: validator: {e}", g.name),
+            }
         }
+        reports.push(report);
+    }
+    reports
+}
+
+#[test]
+fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
+    let reports = check_guards(&GUARDS, None);
+    for report in &reports {
+        // The refine stage ran and says what it did.
+        let iterations = report["refine"]["iterations"].as_array().unwrap();
+        assert_eq!(iterations.len(), 10, "{}", report["refine"]);
+        assert!(iterations.iter().all(|it| it["border_pairs"].as_u64().unwrap() > 0));
+        assert!(report["refine"]["folds_straight"].is_u64());
+    }
+}
+
+#[test]
+fn issue_2_straight_method_still_meets_the_issue_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = dir.path().join("straight.json");
+    std::fs::write(&options, r#"{"refine_iterations": 0, "stick_trusted_only": false}"#).unwrap();
+    let reports = check_guards(&STRAIGHT_GUARDS, Some(&options));
+    for report in &reports {
+        assert_eq!(report["refine"]["iterations"].as_array().unwrap().len(), 0);
     }
 }
 

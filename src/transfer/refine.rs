@@ -1,0 +1,649 @@
+//! Stage 2a (beyond the paper): `refine`, iterated warp and projection.
+//!
+//! The landmark TPS knows the target only at the landmarks; between them the warped skin
+//! can sit millimetres off the target, and the paper's single closest-point step (STK)
+//! then slides vertices sideways onto whatever surface is nearest (§5.3 folds). Here the
+//! warp is re-fitted on the dense correspondences it produces, in the manner of a
+//! non-rigid ICP with decreasing stiffness (Amberg et al. 2007):
+//!
+//! ```text
+//! W₀ = TPS_landmarks(r)
+//! for k = 1..n:
+//!     c_i  = closest target point to W_{k−1}(r_i)                    (match)
+//!     keep i when |c_i − W_i| ≤ d_max, ∠(n_W(i), n_T(c_i)) ≤ θ_max,
+//!          and c_i is not on the target's open border               (trust)
+//!     TPS_k = TPS(r_i → c_i over trusted FPS samples ∪ landmarks, λ_k) (fit)
+//!     W_k  = TPS_k(r)
+//! ```
+//!
+//! with λ_k falling geometrically from `refine_stiffness_start` to `refine_stiffness_end`:
+//! a stiff first fit only corrects the large, smooth misfit; later fits follow finer
+//! detail once the surfaces are close and the closest points can be trusted. Each warp is
+//! fitted from the rest positions r (not composed), so errors do not accumulate.
+//!
+//! The trust test is the one of Robust Skin Weights Transfer (Abdrashitov et al. 2023): a
+//! distance bound (a fraction of the target's bounding-box diagonal) and a normal angle.
+//! The border test keeps a cropped scan from dragging the part of the source it lacks
+//! onto its edge.
+
+use rayon::prelude::*;
+
+use crate::geometry::bvh::MeshBvh;
+use crate::geometry::closest::{SurfacePoint, closest_on_segment};
+use crate::geometry::math::{Point3, Point3d, Vector3, Vector3d, to_f32, to_f64};
+use crate::geometry::mesh::{Border, TriMesh};
+use crate::geometry::sampling::farthest_point_sample;
+use crate::geometry::tps::{Tps, TpsError};
+use crate::rig::landmarks::LandmarkPairs;
+use crate::transfer::report::{RefineIteration, Summary};
+use crate::transfer::{Options, Report, TransferError};
+
+/// Why a closest-point match was not trusted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Trusted,
+    TooFar,
+    NormalMismatch,
+    OnBorder,
+}
+
+/// The trust test for closest-point matches onto one target surface.
+pub struct MatchFilter<'a> {
+    target: &'a TriMesh,
+    /// Unit face normals of the target.
+    target_normals: Vec<Vector3>,
+    border: Option<Border>,
+    max_distance: f32,
+    min_cos: f32,
+    /// Target samples of the symmetric match.
+    n_reverse_samples: usize,
+}
+
+impl<'a> MatchFilter<'a> {
+    /// The filter configured by `options` for `target`.
+    #[must_use]
+    pub fn new(target: &'a TriMesh, options: &Options) -> Self {
+        let target_normals = (0..target.n_triangles())
+            .into_par_iter()
+            .map(|t| target.face_normal(t).try_normalize(0.0).unwrap_or_else(Vector3::zeros))
+            .collect();
+        let border =
+            options.reject_border_matches.then(|| Border::of(target)).filter(|b| !b.is_empty());
+        Self {
+            target,
+            target_normals,
+            border,
+            max_distance: options.match_max_distance * target.diagonal(),
+            min_cos: options.match_max_angle.to_radians().cos(),
+            n_reverse_samples: options.refine_centres,
+        }
+    }
+
+    /// Judges the match of a point with unit normal `normal` (zero when unknown) to `hit`.
+    #[must_use]
+    pub fn judge(&self, normal: &Vector3, hit: &SurfacePoint) -> Verdict {
+        if hit.distance > self.max_distance {
+            return Verdict::TooFar;
+        }
+        if self.border.as_ref().is_some_and(|b| b.contains(self.target.triangles(), hit)) {
+            return Verdict::OnBorder;
+        }
+        let n_target = self.target_normals[hit.triangle as usize];
+        if normal.norm_squared() > 0.0
+            && n_target.norm_squared() > 0.0
+            && normal.dot(&n_target) < self.min_cos
+        {
+            return Verdict::NormalMismatch;
+        }
+        Verdict::Trusted
+    }
+}
+
+/// Counts of each verdict.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Verdicts {
+    pub trusted: usize,
+    pub too_far: usize,
+    pub normal_mismatch: usize,
+    pub on_border: usize,
+}
+
+impl Verdicts {
+    #[must_use]
+    pub fn count(verdicts: &[Verdict]) -> Self {
+        let mut c = Self::default();
+        for v in verdicts {
+            match v {
+                Verdict::Trusted => c.trusted += 1,
+                Verdict::TooFar => c.too_far += 1,
+                Verdict::NormalMismatch => c.normal_mismatch += 1,
+                Verdict::OnBorder => c.on_border += 1,
+            }
+        }
+        c
+    }
+}
+
+/// Closest target points of `warped` and their verdicts.
+#[must_use]
+pub fn match_to_target(
+    source_mesh: &TriMesh,
+    warped: &[Point3],
+    target_bvh: &MeshBvh,
+    filter: &MatchFilter<'_>,
+) -> (Vec<SurfacePoint>, Vec<Verdict>) {
+    let hits = target_bvh.closest_points(filter.target, warped);
+    let normals = warped_normals(source_mesh, warped);
+    let verdicts = hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect();
+    (hits, verdicts)
+}
+
+/// Area-weighted vertex normals of the source topology at `positions`.
+fn warped_normals(source_mesh: &TriMesh, positions: &[Point3]) -> Vec<Vector3> {
+    source_mesh
+        .with_positions(positions.to_vec())
+        .map_or_else(|_| vec![Vector3::zeros(); positions.len()], |m| m.vertex_normals())
+}
+
+/// What the refinement produced.
+pub struct Refined {
+    /// The refined warp of every skin vertex.
+    pub warped: Vec<Point3>,
+    /// The pairs of the last refit, source and target points: the dense correspondence
+    /// the layer structures are warped by. `None` when no refit ran.
+    pub pairs: Option<(Vec<Point3d>, Vec<Point3d>)>,
+}
+
+/// Runs the refinement, starting from the landmark TPS.
+///
+/// Each refit needs the current warp only at the samples and the border vertices, so
+/// those are the only points warped per iteration (position by the TPS, normal by its
+/// Jacobian as J⁻ᵀn); the whole skin is warped once at the end, and per iteration only
+/// when the symmetric match needs the warped skin as a surface.
+///
+/// # Errors
+/// [`TransferError::DenseTps`] when a refit is degenerate (the trusted samples are
+/// coplanar, say).
+pub fn refine(
+    source_mesh: &TriMesh,
+    landmark_tps: &Tps,
+    landmarks: &LandmarkPairs,
+    target_bvh: &MeshBvh,
+    filter: &MatchFilter<'_>,
+    options: &Options,
+    report: &mut Report,
+) -> Result<Refined, TransferError> {
+    let n = options.refine_iterations;
+    if n == 0 {
+        return Ok(Refined {
+            warped: landmark_tps.apply_all(source_mesh.positions()),
+            pairs: None,
+        });
+    }
+    let rest = source_mesh.positions();
+    let rest_normals = source_mesh.vertex_normals();
+    let samples = farthest_point_sample(rest, options.refine_centres);
+    let borders = options.match_borders.then(|| BorderMatch::new(source_mesh, filter.target));
+    let mut active: Vec<usize> = samples.clone();
+    if let Some(b) = &borders {
+        active.extend(b.vertices.iter().map(|&v| v as usize));
+    }
+    active.sort_unstable();
+    active.dedup();
+    let reverse = options.refine_symmetric.then(|| ReverseMatch::new(source_mesh, filter));
+
+    let mut current = landmark_tps.clone();
+    let mut positions = vec![Point3::origin(); rest.len()];
+    let mut normals = vec![Vector3::zeros(); rest.len()];
+    let mut last_pairs = None;
+    for k in 0..n {
+        let stiffness = stiffness_at(options, k);
+        warp_vertices(&current, rest, &rest_normals, &active, &mut positions, &mut normals);
+        let sample_points: Vec<Point3> = samples.iter().map(|&i| positions[i]).collect();
+        let hits = target_bvh.closest_points(filter.target, &sample_points);
+        let verdicts: Vec<Verdict> =
+            samples.iter().zip(&hits).map(|(&i, h)| filter.judge(&normals[i], h)).collect();
+        let counts = Verdicts::count(&verdicts);
+
+        let mut p: Vec<Point3d> = landmarks.source.iter().map(to_f64).collect();
+        let mut q: Vec<Point3d> = landmarks.target.iter().map(to_f64).collect();
+        for ((&i, hit), verdict) in samples.iter().zip(&hits).zip(&verdicts) {
+            if *verdict == Verdict::Trusted {
+                p.push(to_f64(&rest[i]));
+                q.push(to_f64(&match_target(filter, &positions[i], hit, options)));
+            }
+        }
+        let mut n_border_pairs = 0;
+        if let Some(borders) = &borders {
+            for (v, point) in borders.pairs(&positions, &normals, filter) {
+                p.push(to_f64(&rest[v as usize]));
+                q.push(to_f64(&point));
+                n_border_pairs += 1;
+            }
+        }
+        let mut n_reverse_pairs = 0;
+        if let Some(reverse) = &reverse {
+            let warped = current.apply_all(rest);
+            n_reverse_pairs = reverse.add_pairs(&warped, &mut p, &mut q);
+        }
+        let distance: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
+        let tps = fit_dropping_coincident(p.clone(), q.clone(), stiffness)
+            .map_err(TransferError::DenseTps)?;
+        report.refine.iterations.push(RefineIteration {
+            stiffness,
+            n_pairs: tps.n_centres(),
+            n_samples: samples.len(),
+            trusted: counts.trusted,
+            rejected_too_far: counts.too_far,
+            rejected_normal: counts.normal_mismatch,
+            rejected_border: counts.on_border,
+            border_pairs: n_border_pairs,
+            reverse_pairs: n_reverse_pairs,
+            sample_distance: Summary::of(&distance),
+        });
+        current = tps;
+        last_pairs = Some((p, q));
+    }
+    Ok(Refined { warped: current.apply_all(rest), pairs: last_pairs })
+}
+
+/// Warps the `active` vertices: positions by `tps`, normals by its Jacobian (J⁻ᵀn).
+fn warp_vertices(
+    tps: &Tps,
+    rest: &[Point3],
+    rest_normals: &[Vector3],
+    active: &[usize],
+    positions: &mut [Point3],
+    normals: &mut [Vector3],
+) {
+    let warped: Vec<(Point3, Vector3)> = active
+        .par_iter()
+        .map(|&i| {
+            let x = to_f64(&rest[i]);
+            let n = rest_normals[i].cast::<f64>();
+            let mapped = tps.jacobian(x).try_inverse().map_or(n, |inv| inv.transpose() * n);
+            let normal = mapped.try_normalize(0.0).unwrap_or(n).cast::<f32>();
+            (to_f32(&tps.apply(x)), normal)
+        })
+        .collect();
+    for (&i, (p, n)) in active.iter().zip(warped) {
+        positions[i] = p;
+        normals[i] = n;
+    }
+}
+
+/// Where sample `i` is asked to go: the closest point itself (point-to-point), or its
+/// warped position moved only along the target normal onto the tangent plane there
+/// (point-to-plane, the default). The latter does not pull the skin sideways: on a smooth,
+/// landmark-free region (the back of the head) the closest point slides with the
+/// curvature, and the sideways pull would carry the whole correspondence with it.
+fn match_target(
+    filter: &MatchFilter<'_>,
+    warped: &Point3,
+    hit: &SurfacePoint,
+    options: &Options,
+) -> Point3 {
+    if !options.refine_point_to_plane {
+        return hit.point;
+    }
+    let n = filter.target_normals[hit.triangle as usize];
+    if n.norm_squared() == 0.0 {
+        return hit.point;
+    }
+    warped + n * n.dot(&(hit.point - warped))
+}
+
+/// The target-to-source half of a symmetric match: target samples located on the warped
+/// skin. Their pairs (the rest position of that skin point → the target sample) pull the
+/// skin over every part of the target it should cover, which the source-to-target half
+/// alone cannot do: a closest point never tells a vertex it is on the wrong part of a
+/// smooth region, but a target region no skin point is near pulls the nearest skin over.
+struct ReverseMatch<'a> {
+    source_mesh: &'a TriMesh,
+    source_border: Border,
+    filter: &'a MatchFilter<'a>,
+    /// Farthest-point samples of the target and their unit vertex normals.
+    samples: Vec<usize>,
+    sample_normals: Vec<Vector3>,
+}
+
+impl<'a> ReverseMatch<'a> {
+    fn new(source_mesh: &'a TriMesh, filter: &'a MatchFilter<'a>) -> Self {
+        let target = filter.target;
+        let samples = farthest_point_sample(target.positions(), filter.n_reverse_samples);
+        let normals = target.vertex_normals();
+        let sample_normals = samples.iter().map(|&j| normals[j]).collect();
+        Self {
+            source_mesh,
+            source_border: Border::of(source_mesh),
+            filter,
+            samples,
+            sample_normals,
+        }
+    }
+
+    /// Adds the trusted reverse pairs; returns how many.
+    fn add_pairs(&self, warped: &[Point3], p: &mut Vec<Point3d>, q: &mut Vec<Point3d>) -> usize {
+        let Ok(warped_mesh) = self.source_mesh.with_positions(warped.to_vec()) else {
+            return 0;
+        };
+        let bvh = MeshBvh::build(&warped_mesh);
+        let targets = self.filter.target.positions();
+        let queries: Vec<Point3> = self.samples.iter().map(|&j| targets[j]).collect();
+        let hits = bvh.closest_points(&warped_mesh, &queries);
+        let mut added = 0;
+        for ((query, hit), n_target) in queries.iter().zip(&hits).zip(&self.sample_normals) {
+            // A target point nearest to the skin's border lies beyond what the source
+            // covers (a longer neck, shoulders): it must not stretch the skin.
+            if hit.distance > self.filter.max_distance
+                || self.source_border.contains(self.source_mesh.triangles(), hit)
+            {
+                continue;
+            }
+            let n_skin = warped_mesh.face_normal(hit.triangle as usize).try_normalize(0.0);
+            if n_skin.is_some_and(|n| n.dot(n_target) < self.filter.min_cos) {
+                continue;
+            }
+            let [a, b, c] = self.source_mesh.triangle_points(hit.triangle as usize);
+            let rest = a.coords * hit.bary[0] + b.coords * hit.bary[1] + c.coords * hit.bary[2];
+            p.push(to_f64(&Point3::from(rest)));
+            q.push(to_f64(query));
+            added += 1;
+        }
+        added
+    }
+}
+
+/// Border-to-border matching: each border vertex of the source (the neck cut, the eye and
+/// mouth openings) is paired with the closest point of the target's border, when that is
+/// near and faces the same way. Nothing else tells where along a smooth, landmark-free
+/// neck the cut lies; a closest point on the surface leaves the cut wherever the landmark
+/// warp happened to put it.
+pub struct BorderMatch {
+    /// Source border vertices.
+    vertices: Vec<u32>,
+    /// Target border segments `(a, b, unit face normal of their triangle)`.
+    segments: Vec<(Point3, Point3, Vector3)>,
+}
+
+impl BorderMatch {
+    /// The borders of both meshes (empty when either is closed).
+    #[must_use]
+    pub fn new(source_mesh: &TriMesh, target: &TriMesh) -> Self {
+        let source_border = Border::of(source_mesh);
+        let target_border = Border::of(target);
+        if source_border.is_empty() || target_border.is_empty() {
+            return Self { vertices: Vec::new(), segments: Vec::new() };
+        }
+        let vertices = (0..source_mesh.n_vertices())
+            .filter(|&v| source_border.has_vertex(v))
+            .map(|v| v as u32)
+            .collect();
+        let segments = target_border
+            .edges()
+            .into_iter()
+            .map(|(t, k)| {
+                let tri = target.triangles()[t as usize];
+                let a = target.positions()[tri[k as usize] as usize];
+                let b = target.positions()[tri[(k as usize + 1) % 3] as usize];
+                let n = target
+                    .face_normal(t as usize)
+                    .try_normalize(0.0)
+                    .unwrap_or_else(Vector3::zeros);
+                (a, b, n)
+            })
+            .collect();
+        Self { vertices, segments }
+    }
+
+    /// Number of source border vertices.
+    #[must_use]
+    pub fn n_source(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// For each source border vertex, its trusted target border point: `(vertex, point)`.
+    #[must_use]
+    pub fn pairs(
+        &self,
+        warped: &[Point3],
+        normals: &[Vector3],
+        filter: &MatchFilter<'_>,
+    ) -> Vec<(u32, Point3)> {
+        if self.segments.is_empty() {
+            return Vec::new();
+        }
+        self.vertices
+            .par_iter()
+            .filter_map(|&v| {
+                let p = warped[v as usize];
+                let mut best = (f32::INFINITY, p, Vector3::zeros());
+                for (a, b, n) in &self.segments {
+                    let (t, d2) = closest_on_segment(&p, a, b);
+                    if d2 < best.0 {
+                        best = (d2, Point3::from(a.coords * (1.0 - t) + b.coords * t), *n);
+                    }
+                }
+                let (d2, point, n) = best;
+                let normal = normals[v as usize];
+                let facing = normal.norm_squared() == 0.0
+                    || n.norm_squared() == 0.0
+                    || normal.dot(&n) >= filter.min_cos;
+                (d2.sqrt() <= filter.max_distance && facing).then_some((v, point))
+            })
+            .collect()
+    }
+}
+
+/// λ_k of iteration `k`: geometric from the start to the end stiffness.
+fn stiffness_at(options: &Options, k: usize) -> f64 {
+    let n = options.refine_iterations;
+    if n <= 1 {
+        return options.refine_stiffness_end;
+    }
+    let t = k as f64 / (n - 1) as f64;
+    let (a, b) = (options.refine_stiffness_start, options.refine_stiffness_end);
+    if a > 0.0 && b > 0.0 { a * (b / a).powf(t) } else { (b - a).mul_add(t, a) }
+}
+
+/// Relative distance (to each side's bounding-box size) under which two pairs count as
+/// the same point: far above the TPS's own coincidence tolerance, so the solve also stays
+/// well conditioned.
+const DUPLICATE_REL: f64 = 1e-5;
+
+/// Drops every pair whose source or target point nearly repeats an earlier pair's (a
+/// forward and a reverse match that found the same spot, say). Refitting after each
+/// [`TpsError::Coincident`] would cost one dense solve per duplicate.
+fn drop_near_duplicates(p: Vec<Point3d>, q: Vec<Point3d>) -> (Vec<Point3d>, Vec<Point3d>) {
+    let size = |v: &[Point3d]| {
+        let (mut lo, mut hi) =
+            (Vector3d::repeat(f64::INFINITY), Vector3d::repeat(f64::NEG_INFINITY));
+        for x in v {
+            lo = lo.inf(&x.coords);
+            hi = hi.sup(&x.coords);
+        }
+        (hi - lo).norm()
+    };
+    let tol_p = (DUPLICATE_REL * size(&p)).powi(2);
+    let tol_q = (DUPLICATE_REL * size(&q)).powi(2);
+    let mut keep_p: Vec<Point3d> = Vec::with_capacity(p.len());
+    let mut keep_q: Vec<Point3d> = Vec::with_capacity(q.len());
+    for (a, b) in p.into_iter().zip(q) {
+        let repeats = keep_p
+            .iter()
+            .zip(&keep_q)
+            .any(|(x, y)| (x - a).norm_squared() <= tol_p || (y - b).norm_squared() <= tol_q);
+        if !repeats {
+            keep_p.push(a);
+            keep_q.push(b);
+        }
+    }
+    (keep_p, keep_q)
+}
+
+/// Fits a TPS, dropping the later of two coincident centres (two samples that matched
+/// the same target point) until the set is well posed.
+///
+/// # Errors
+/// Any other [`TpsError`], or too few pairs left.
+pub fn fit_dropping_coincident(
+    p: Vec<Point3d>,
+    q: Vec<Point3d>,
+    regularisation: f64,
+) -> Result<Tps, TpsError> {
+    let (mut p, mut q) = drop_near_duplicates(p, q);
+    loop {
+        match Tps::fit(&p, &q, regularisation) {
+            Ok(tps) => return Ok(tps),
+            Err(TpsError::Coincident { second, .. }) if p.len() > 10 => {
+                p.remove(second);
+                q.remove(second);
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+#[cfg(test)]
+#[expect(clippy::suboptimal_flops, reason = "test geometry, not a hot path")]
+mod tests {
+    use super::*;
+    use crate::geometry::test_util::face_grid;
+
+    /// A curved open sheet (a cap) and the same sheet under a smooth non-affine warp that
+    /// the landmarks, all near the middle, do not pin down at the border.
+    fn sheet_and_warped() -> (TriMesh, TriMesh) {
+        let grid = face_grid(24, 24);
+        let lift = |p: &Point3| {
+            let (x, y) = (p.x - 0.5, p.y - 0.5);
+            Point3::new(x, y, 0.4 * (x * x + y * y))
+        };
+        let source: Vec<Point3> = grid.positions().iter().map(lift).collect();
+        let bend = |p: &Point3| {
+            let (x, y, z) = (p.x, p.y, p.z);
+            Point3::new(x + 0.06 * (3.0 * y).sin(), 1.1 * y + 0.25 * x * x, z + 0.2 * x * y)
+        };
+        let target: Vec<Point3> = source.iter().map(bend).collect();
+        let triangles = grid.triangles().to_vec();
+        (
+            TriMesh::new(source, triangles.clone()).expect("valid sheet"),
+            TriMesh::new(target, triangles).expect("valid warped sheet"),
+        )
+    }
+
+    fn landmark_pairs(source: &TriMesh, target: &TriMesh) -> LandmarkPairs {
+        // Vertices (i, j) of the 25 × 25 grid, inside the middle half.
+        let picks = [(8, 8), (16, 8), (8, 16), (16, 16), (12, 12), (12, 7), (7, 13), (17, 12)];
+        let idx: Vec<usize> = picks.iter().map(|&(i, j)| j * 25 + i).collect();
+        LandmarkPairs {
+            names: idx.iter().map(|i| format!("v{i}")).collect(),
+            source: idx.iter().map(|&i| source.positions()[i]).collect(),
+            target: idx.iter().map(|&i| target.positions()[i]).collect(),
+            source_only: Vec::new(),
+            target_only: Vec::new(),
+        }
+    }
+
+    /// Mean distance of each stuck source vertex from its true counterpart.
+    fn correspondence_error(options: &Options) -> (f32, Report) {
+        let (source, target) = sheet_and_warped();
+        let pairs = landmark_pairs(&source, &target);
+        let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
+        let q: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
+        let landmark_tps = Tps::fit(&p, &q, 0.0).expect("landmarks are well posed");
+        let bvh = MeshBvh::build(&target);
+        let filter = MatchFilter::new(&target, options);
+        let mut report = Report::default();
+        let refined = refine(&source, &landmark_tps, &pairs, &bvh, &filter, options, &mut report)
+            .expect("refits are well posed");
+        let hits = bvh.closest_points(&target, &refined.warped);
+        let error = hits
+            .iter()
+            .zip(target.positions())
+            .map(|(h, truth)| (h.point - truth).norm())
+            .sum::<f32>()
+            / hits.len() as f32;
+        (error, report)
+    }
+
+    #[test]
+    fn refinement_reduces_the_sliding_of_a_single_stick() {
+        let straight = Options { refine_iterations: 0, ..Options::default() };
+        let (e_straight, _) = correspondence_error(&straight);
+        let (e_refined, report) = correspondence_error(&Options::default());
+        assert!(
+            e_refined < 0.8 * e_straight,
+            "refined {e_refined} should be under 0.8 × straight {e_straight} (measured 0.74)"
+        );
+        let iterations = &report.refine.iterations;
+        assert_eq!(iterations.len(), Options::default().refine_iterations);
+        assert!(iterations.iter().all(|it| it.border_pairs > 0), "the sheet's border is matched");
+        let first = iterations[0].sample_distance.mean;
+        let last = iterations[iterations.len() - 1].sample_distance.mean;
+        assert!(last < first, "the skin approaches the target: {first} -> {last}");
+    }
+
+    #[test]
+    fn without_border_matching_the_border_is_left_where_the_landmarks_put_it() {
+        let (e_with, _) = correspondence_error(&Options::default());
+        let (e_without, report) =
+            correspondence_error(&Options { match_borders: false, ..Options::default() });
+        assert!(e_with < e_without, "border pairs help: {e_with} vs {e_without}");
+        assert!(report.refine.iterations.iter().all(|it| it.border_pairs == 0));
+    }
+
+    #[test]
+    fn a_cropped_target_does_not_drag_the_skin_onto_its_edge() {
+        // Keep the target's triangles whose corners all have y ≤ 0.2: the top of the
+        // sheet is missing, and matches onto the new edge must be refused.
+        let (_, full) = sheet_and_warped();
+        let kept: Vec<[u32; 3]> = full
+            .triangles()
+            .iter()
+            .filter(|t| t.iter().all(|&v| full.positions()[v as usize].y <= 0.2))
+            .copied()
+            .collect();
+        let target = TriMesh::new(full.positions().to_vec(), kept).expect("cropped sheet");
+        let options = Options::default();
+        let filter = MatchFilter::new(&target, &options);
+        let bvh = MeshBvh::build(&target);
+        // A point above the crop, near the missing part, lands on the edge: not trusted.
+        let above = Point3::new(0.0, 0.24, 0.02);
+        let hit = bvh.closest(&target, above);
+        assert_eq!(filter.judge(&Vector3::zeros(), &hit), Verdict::OnBorder);
+        // A point over the kept part is trusted.
+        let inside = bvh.closest(&target, Point3::new(0.0, -0.1, 0.01));
+        assert_eq!(filter.judge(&Vector3::zeros(), &inside), Verdict::Trusted);
+    }
+
+    #[test]
+    fn stiffness_falls_geometrically_from_start_to_end() {
+        let options = Options {
+            refine_iterations: 3,
+            refine_stiffness_start: 1.0,
+            refine_stiffness_end: 0.01,
+            ..Options::default()
+        };
+        let got: Vec<f64> = (0..3).map(|k| stiffness_at(&options, k)).collect();
+        for (g, want) in got.iter().zip([1.0, 0.1, 0.01]) {
+            assert!((g - want).abs() < 1e-12, "{got:?}");
+        }
+    }
+
+    #[test]
+    fn near_duplicate_pairs_are_dropped_once() {
+        let p = vec![
+            Point3d::new(0.0, 0.0, 0.0),
+            Point3d::new(0.0, 0.0, 0.0),
+            Point3d::new(1.0, 0.0, 0.0),
+        ];
+        let q = vec![
+            Point3d::new(0.0, 0.0, 0.0),
+            Point3d::new(2.0, 0.0, 0.0),
+            Point3d::new(1.0, 0.0, 0.0),
+        ];
+        let (p, q) = drop_near_duplicates(p, q);
+        assert_eq!(p.len(), 2);
+        assert_eq!(q[1], Point3d::new(1.0, 0.0, 0.0));
+    }
+}
