@@ -8,14 +8,16 @@
 //! local shape mapping) without touching the others. [`run`] wires them in order:
 //!
 //! 1. [`sparse`]: landmarks resolved and paired by name; TPS fitted (Eq. 1–3); the skin warped.
-//! 2. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
-//! 3. [`correspondence`]: every target vertex located on the stuck source surface (§5.5).
-//! 4. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
+//! 2. [`refine`] (beyond the paper; `refine_iterations: 0` skips it): the warp re-fitted
+//!    on trusted closest-point, border-to-border and landmark pairs with falling stiffness.
+//! 3. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
+//! 4. [`correspondence`]: every target vertex located on the stuck source surface (§5.5).
+//! 5. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
 //!    objects (§5.4), with the paper's Fig. 15 distances.
-//! 5. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
-//! 6. [`shapes`]: shape deltas mapped by the linear part (Eq. 5), carried, smoothed (§6.1).
-//! 7. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
-//! 8. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
+//! 6. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
+//! 7. [`shapes`]: shape deltas mapped by the linear part (Eq. 5), carried, smoothed (§6.1).
+//! 8. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
+//! 9. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
 //!
 //! Invariant: the pipeline is pure. It never touches files, the network or a clock other
 //! than for the stage timings in the report; results do not depend on the thread count.

@@ -4,6 +4,11 @@
 //! point-to-triangle distance over a BVH). A source triangle *folds* when its normal
 //! after sticking points against its normal after the TPS; it *collapses* when sticking
 //! shrinks its area below [`COLLAPSE_RATIO`] of the warped area.
+//!
+//! With `stick_trusted_only` a vertex whose match fails the [`MatchFilter`] test (too far,
+//! normals disagree, on the target's open border) keeps its refined warp position: after
+//! `refine` that position is already close to the surface, and snapping it would drag the
+//! part of the source a cropped target lacks onto the target's edge.
 
 use rayon::prelude::*;
 
