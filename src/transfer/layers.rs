@@ -59,7 +59,7 @@ pub fn fit_dense_warp(
         q.extend(landmarks.target.iter().map(to_f64));
     }
     // Two samples may stick to the same target point: one of them is dropped.
-    let tps = fit_dropping_coincident(p, q, options.dense_regularisation)
+    let tps = fit_dropping_coincident(&p, &q, options.dense_regularisation)
         .map_err(TransferError::DenseTps)?;
     report_residual(&tps, source_mesh, stuck, options, report);
     Ok(DenseWarp { tps })
@@ -78,7 +78,7 @@ pub fn fit_refined_warp(
     options: &Options,
     report: &mut Report,
 ) -> Result<DenseWarp, TransferError> {
-    let tps = fit_dropping_coincident(p, q, options.dense_regularisation)
+    let tps = fit_dropping_coincident(&p, &q, options.dense_regularisation)
         .map_err(TransferError::DenseTps)?;
     report_residual(&tps, source_mesh, stuck, options, report);
     Ok(DenseWarp { tps })

@@ -227,7 +227,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         &mut report,
     )?;
 
-    if options.refine_iterations > 0 {
+    if refined.is_some() {
         // What the paper's single stick of the landmark warp would have folded, for the
         // report's before/after comparison.
         let straight = target_bvh.closest_points(&target_mesh, &warp.warped);
@@ -235,11 +235,13 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         report.refine.folds_straight =
             stick::count_folds(source_mesh.triangles(), &warp.warped, &stuck).0;
     }
+    // Without refinement the landmark warp stands.
+    let warped = refined.as_ref().map_or(&warp.warped, |r| &r.warped);
 
     clock.enter(Stage::Stick)?;
     let stuck = stick::stick(
         &source_mesh,
-        &refined.warped,
+        warped,
         &target_mesh,
         target_bvh,
         options.stick_trusted_only.then_some(&filter),
@@ -251,7 +253,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;
-    let dense = match refined.pairs {
+    let dense = match refined.and_then(|r| r.pairs) {
         Some(refit) if options.layers_from_refine => {
             layers::fit_refined_warp(&source_mesh, &stuck.positions, refit, options, &mut report)?
         }

@@ -52,11 +52,12 @@ pub struct MatchFilter<'a> {
     target: &'a TriMesh,
     /// Unit face normals of the target.
     target_normals: Vec<Vector3>,
+    /// The target's open border, when a test needs it (`reject_border_matches` or
+    /// `match_borders`); computed once for both.
     border: Option<Border>,
+    reject_border: bool,
     max_distance: f32,
     min_cos: f32,
-    /// Target samples of the symmetric match.
-    n_reverse_samples: usize,
 }
 
 impl<'a> MatchFilter<'a> {
@@ -67,15 +68,16 @@ impl<'a> MatchFilter<'a> {
             .into_par_iter()
             .map(|t| target.face_normal(t).try_normalize(0.0).unwrap_or_else(Vector3::zeros))
             .collect();
-        let border =
-            options.reject_border_matches.then(|| Border::of(target)).filter(|b| !b.is_empty());
+        let border = (options.reject_border_matches || options.match_borders)
+            .then(|| Border::of(target))
+            .filter(|b| !b.is_empty());
         Self {
             target,
             target_normals,
             border,
+            reject_border: options.reject_border_matches,
             max_distance: options.match_max_distance * target.diagonal(),
             min_cos: options.match_max_angle.to_radians().cos(),
-            n_reverse_samples: options.refine_centres,
         }
     }
 
@@ -85,7 +87,9 @@ impl<'a> MatchFilter<'a> {
         if hit.distance > self.max_distance {
             return Verdict::TooFar;
         }
-        if self.border.as_ref().is_some_and(|b| b.contains(self.target.triangles(), hit)) {
+        if self.reject_border
+            && self.border.as_ref().is_some_and(|b| b.contains(self.target.triangles(), hit))
+        {
             return Verdict::OnBorder;
         }
         let n_target = self.target_normals[hit.triangle as usize];
@@ -150,11 +154,12 @@ pub struct Refined {
     /// The refined warp of every skin vertex.
     pub warped: Vec<Point3>,
     /// The pairs of the last refit, source and target points: the dense correspondence
-    /// the layer structures are warped by. `None` when no refit ran.
+    /// the layer structures are warped by.
     pub pairs: Option<(Vec<Point3d>, Vec<Point3d>)>,
 }
 
-/// Runs the refinement, starting from the landmark TPS.
+/// Runs the refinement, starting from the landmark TPS; `None` when
+/// `refine_iterations` is 0 (the landmark warp stands).
 ///
 /// Each refit needs the current warp only at the samples and the border vertices, so
 /// those are the only points warped per iteration (position by the TPS, normal by its
@@ -172,25 +177,26 @@ pub fn refine(
     filter: &MatchFilter<'_>,
     options: &Options,
     report: &mut Report,
-) -> Result<Refined, TransferError> {
+) -> Result<Option<Refined>, TransferError> {
     let n = options.refine_iterations;
     if n == 0 {
-        return Ok(Refined {
-            warped: landmark_tps.apply_all(source_mesh.positions()),
-            pairs: None,
-        });
+        return Ok(None);
     }
     let rest = source_mesh.positions();
     let rest_normals = source_mesh.vertex_normals();
     let samples = farthest_point_sample(rest, options.refine_centres);
-    let borders = options.match_borders.then(|| BorderMatch::new(source_mesh, filter.target));
+    let source_border = Border::of(source_mesh);
+    let borders =
+        options.match_borders.then(|| BorderMatch::new(source_mesh, &source_border, filter));
     let mut active: Vec<usize> = samples.clone();
     if let Some(b) = &borders {
         active.extend(b.vertices.iter().map(|&v| v as usize));
     }
     active.sort_unstable();
     active.dedup();
-    let reverse = options.refine_symmetric.then(|| ReverseMatch::new(source_mesh, filter));
+    let reverse = options
+        .refine_symmetric
+        .then(|| ReverseMatch::new(source_mesh, &source_border, filter, options.refine_centres));
 
     let mut current = landmark_tps.clone();
     let mut positions = vec![Point3::origin(); rest.len()];
@@ -227,8 +233,7 @@ pub fn refine(
             n_reverse_pairs = reverse.add_pairs(&warped, &mut p, &mut q);
         }
         let distance: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
-        let tps = fit_dropping_coincident(p.clone(), q.clone(), stiffness)
-            .map_err(TransferError::DenseTps)?;
+        let tps = fit_dropping_coincident(&p, &q, stiffness).map_err(TransferError::DenseTps)?;
         report.refine.iterations.push(RefineIteration {
             stiffness,
             n_pairs: tps.n_centres(),
@@ -244,7 +249,7 @@ pub fn refine(
         current = tps;
         last_pairs = Some((p, q));
     }
-    Ok(Refined { warped: current.apply_all(rest), pairs: last_pairs })
+    Ok(Some(Refined { warped: current.apply_all(rest), pairs: last_pairs }))
 }
 
 /// Warps the `active` vertices: positions by `tps`, normals by its Jacobian (J⁻ᵀn).
@@ -300,7 +305,7 @@ fn match_target(
 /// smooth region, but a target region no skin point is near pulls the nearest skin over.
 struct ReverseMatch<'a> {
     source_mesh: &'a TriMesh,
-    source_border: Border,
+    source_border: &'a Border,
     filter: &'a MatchFilter<'a>,
     /// Farthest-point samples of the target and their unit vertex normals.
     samples: Vec<usize>,
@@ -308,18 +313,17 @@ struct ReverseMatch<'a> {
 }
 
 impl<'a> ReverseMatch<'a> {
-    fn new(source_mesh: &'a TriMesh, filter: &'a MatchFilter<'a>) -> Self {
+    fn new(
+        source_mesh: &'a TriMesh,
+        source_border: &'a Border,
+        filter: &'a MatchFilter<'a>,
+        n_samples: usize,
+    ) -> Self {
         let target = filter.target;
-        let samples = farthest_point_sample(target.positions(), filter.n_reverse_samples);
+        let samples = farthest_point_sample(target.positions(), n_samples);
         let normals = target.vertex_normals();
         let sample_normals = samples.iter().map(|&j| normals[j]).collect();
-        Self {
-            source_mesh,
-            source_border: Border::of(source_mesh),
-            filter,
-            samples,
-            sample_normals,
-        }
+        Self { source_mesh, source_border, filter, samples, sample_normals }
     }
 
     /// Adds the trusted reverse pairs; returns how many.
@@ -367,14 +371,15 @@ pub struct BorderMatch {
 }
 
 impl BorderMatch {
-    /// The borders of both meshes (empty when either is closed).
+    /// The source's border vertices and the target's border segments (none when either
+    /// surface is closed). The target's border and unit face normals come from `filter`.
     #[must_use]
-    pub fn new(source_mesh: &TriMesh, target: &TriMesh) -> Self {
-        let source_border = Border::of(source_mesh);
-        let target_border = Border::of(target);
-        if source_border.is_empty() || target_border.is_empty() {
-            return Self { vertices: Vec::new(), segments: Vec::new() };
-        }
+    pub fn new(source_mesh: &TriMesh, source_border: &Border, filter: &MatchFilter<'_>) -> Self {
+        let target = filter.target;
+        let target_border = match &filter.border {
+            Some(b) if !source_border.is_empty() => b,
+            _ => return Self { vertices: Vec::new(), segments: Vec::new() },
+        };
         let vertices = (0..source_mesh.n_vertices())
             .filter(|&v| source_border.has_vertex(v))
             .map(|v| v as u32)
@@ -386,20 +391,10 @@ impl BorderMatch {
                 let tri = target.triangles()[t as usize];
                 let a = target.positions()[tri[k as usize] as usize];
                 let b = target.positions()[tri[(k as usize + 1) % 3] as usize];
-                let n = target
-                    .face_normal(t as usize)
-                    .try_normalize(0.0)
-                    .unwrap_or_else(Vector3::zeros);
-                (a, b, n)
+                (a, b, filter.target_normals[t as usize])
             })
             .collect();
         Self { vertices, segments }
-    }
-
-    /// Number of source border vertices.
-    #[must_use]
-    pub fn n_source(&self) -> usize {
-        self.vertices.len()
     }
 
     /// For each source border vertex, its trusted target border point: `(vertex, point)`.
@@ -454,7 +449,7 @@ const DUPLICATE_REL: f64 = 1e-5;
 /// Drops every pair whose source or target point nearly repeats an earlier pair's (a
 /// forward and a reverse match that found the same spot, say). Refitting after each
 /// [`TpsError::Coincident`] would cost one dense solve per duplicate.
-fn drop_near_duplicates(p: Vec<Point3d>, q: Vec<Point3d>) -> (Vec<Point3d>, Vec<Point3d>) {
+fn drop_near_duplicates(p: &[Point3d], q: &[Point3d]) -> (Vec<Point3d>, Vec<Point3d>) {
     let size = |v: &[Point3d]| {
         let (mut lo, mut hi) =
             (Vector3d::repeat(f64::INFINITY), Vector3d::repeat(f64::NEG_INFINITY));
@@ -464,11 +459,11 @@ fn drop_near_duplicates(p: Vec<Point3d>, q: Vec<Point3d>) -> (Vec<Point3d>, Vec<
         }
         (hi - lo).norm()
     };
-    let tol_p = (DUPLICATE_REL * size(&p)).powi(2);
-    let tol_q = (DUPLICATE_REL * size(&q)).powi(2);
+    let tol_p = (DUPLICATE_REL * size(p)).powi(2);
+    let tol_q = (DUPLICATE_REL * size(q)).powi(2);
     let mut keep_p: Vec<Point3d> = Vec::with_capacity(p.len());
     let mut keep_q: Vec<Point3d> = Vec::with_capacity(q.len());
-    for (a, b) in p.into_iter().zip(q) {
+    for (&a, &b) in p.iter().zip(q) {
         let repeats = keep_p
             .iter()
             .zip(&keep_q)
@@ -487,8 +482,8 @@ fn drop_near_duplicates(p: Vec<Point3d>, q: Vec<Point3d>) -> (Vec<Point3d>, Vec<
 /// # Errors
 /// Any other [`TpsError`], or too few pairs left.
 pub fn fit_dropping_coincident(
-    p: Vec<Point3d>,
-    q: Vec<Point3d>,
+    p: &[Point3d],
+    q: &[Point3d],
     regularisation: f64,
 ) -> Result<Tps, TpsError> {
     let (mut p, mut q) = drop_near_duplicates(p, q);
@@ -554,9 +549,10 @@ mod tests {
         let bvh = MeshBvh::build(&target);
         let filter = MatchFilter::new(&target, options);
         let mut report = Report::default();
-        let refined = refine(&source, &landmark_tps, &pairs, &bvh, &filter, options, &mut report)
-            .expect("refits are well posed");
-        let hits = bvh.closest_points(&target, &refined.warped);
+        let warped = refine(&source, &landmark_tps, &pairs, &bvh, &filter, options, &mut report)
+            .expect("refits are well posed")
+            .map_or_else(|| landmark_tps.apply_all(source.positions()), |r| r.warped);
+        let hits = bvh.closest_points(&target, &warped);
         let error = hits
             .iter()
             .zip(target.positions())
@@ -642,7 +638,7 @@ mod tests {
             Point3d::new(2.0, 0.0, 0.0),
             Point3d::new(1.0, 0.0, 0.0),
         ];
-        let (p, q) = drop_near_duplicates(p, q);
+        let (p, q) = drop_near_duplicates(&p, &q);
         assert_eq!(p.len(), 2);
         assert_eq!(q[1], Point3d::new(1.0, 0.0, 0.0));
     }
