@@ -9,6 +9,7 @@ use axum::body::Body;
 use axum::extract::{Path, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures::future::BoxFuture;
 
 use super::auth::Tenant;
 use super::upload::{spool, spool_error};
@@ -47,7 +48,11 @@ pub async fn create(
     }
     spooled.store(&state.blobs).await?;
     let size = i64::try_from(spooled.size).unwrap_or(i64::MAX);
-    let (row, created) = state.store.insert_asset(&tenant, &spooled.sha256, size, now_ms()).await?;
+    let ensure = |_: String| -> BoxFuture<'_, anyhow::Result<()>> {
+        Box::pin(async { spooled.store(&state.blobs).await.map(|_| ()) })
+    };
+    let (row, created) =
+        state.store.insert_asset(&tenant, &spooled.sha256, size, now_ms(), &ensure).await?;
     let view = AssetView::of(&row);
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
     let mut resp = (status, Json(&view)).into_response();

@@ -19,6 +19,7 @@ use axum::extract::{Multipart, Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use base64::Engine as _;
+use futures::future::BoxFuture;
 use serde::Deserialize;
 use sha2::{Digest as _, Sha256};
 
@@ -161,7 +162,20 @@ pub async fn create(
         request_hash: request_hash.clone(),
         max_attempts: i64::from(state.queue.max_attempts),
     };
-    let row = match state.store.insert_job(&job, now_ms()).await? {
+    let ensure = |sha256: String| -> BoxFuture<'_, anyhow::Result<()>> {
+        let file = parts.iter().find_map(|(_, part)| match part {
+            Part::File(s) if s.sha256 == sha256 => Some(s),
+            _ => None,
+        });
+        let blobs = &state.blobs;
+        Box::pin(async move {
+            if let Some(file) = file {
+                file.store(blobs).await?;
+            }
+            Ok(())
+        })
+    };
+    let row = match state.store.insert_job(&job, now_ms(), &ensure).await? {
         Inserted::Created(row) => row,
         Inserted::Existing(row) => {
             if row.request_hash != request_hash {
@@ -463,9 +477,8 @@ pub async fn delete(
     };
     state.blobs.delete_prefix(&crate::blobs::BlobKey::results_prefix(&deleted.id)).await?;
     for input in inputs {
-        if !state.store.content_referenced(&input.sha256).await? {
-            state.blobs.delete(&crate::blobs::BlobKey::content(&input.sha256)).await?;
-        }
+        let key = crate::blobs::BlobKey::content(&input.sha256);
+        state.store.release_content(&input.sha256, || state.blobs.delete(&key)).await?;
     }
     state.bus.changed(&deleted.id);
     tracing::info!(job.id = %deleted.id, "job deleted");

@@ -160,6 +160,26 @@ macro_rules! with_pool {
     };
 }
 
+/// Takes the lock on a content's row (creating the row when missing): an upsert, because
+/// it locks on both backends (on SQLite, any write takes the database's write lock).
+const LOCK_CONTENT: &str = "INSERT INTO contents (sha256) VALUES ($1) \
+     ON CONFLICT (sha256) DO UPDATE SET sha256 = excluded.sha256";
+
+/// Makes sure content `sha256` (the argument) is in the blob store, writing it again when
+/// it is missing. [`Store::insert_job`] and [`Store::insert_asset`] call it while holding the
+/// content's row lock, after any delete that held the lock first has removed the blob, and
+/// before any later delete can look: so a reference is only ever recorded to a blob that
+/// exists. Content the caller cannot rewrite (an asset reference) needs no action: an
+/// asset's own row keeps it from being deleted.
+pub type EnsureContent<'a> =
+    dyn Fn(String) -> futures::future::BoxFuture<'a, anyhow::Result<()>> + Send + Sync + 'a;
+
+fn is_unique_violation(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<sqlx::Error>()
+        .and_then(sqlx::Error::as_database_error)
+        .is_some_and(sqlx::error::DatabaseError::is_unique_violation)
+}
+
 const JOB_BY_TENANT: &str = "SELECT * FROM jobs WHERE tenant = $1 AND id = $2";
 
 impl Store {
@@ -195,6 +215,15 @@ impl Store {
         Ok(Self { backend })
     }
 
+    /// The PostgreSQL pool, when this store is on PostgreSQL (for the signal relay).
+    #[must_use]
+    pub fn postgres_pool(&self) -> Option<PgPool> {
+        match &self.backend {
+            Backend::Postgres(pool) => Some(pool.clone()),
+            Backend::Sqlite(_) => None,
+        }
+    }
+
     /// `sqlite` or `postgres`.
     #[must_use]
     pub fn kind(&self) -> &'static str {
@@ -209,17 +238,30 @@ impl Store {
     /// # Errors
     /// A migration fails, or the database has migrations this build does not know.
     pub async fn migrate(&self) -> anyhow::Result<()> {
-        let sql = match self.backend {
-            Backend::Sqlite(_) => include_str!("../../migrations/sqlite/0001_jobs.sql"),
-            Backend::Postgres(_) => include_str!("../../migrations/postgres/0001_jobs.sql"),
+        let steps: [(i64, &str, &'static str); 2] = match self.backend {
+            Backend::Sqlite(_) => [
+                (1, "jobs", include_str!("../../migrations/sqlite/0001_jobs.sql")),
+                (2, "contents", include_str!("../../migrations/sqlite/0002_contents.sql")),
+            ],
+            Backend::Postgres(_) => [
+                (1, "jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
+                (2, "contents", include_str!("../../migrations/postgres/0002_contents.sql")),
+            ],
         };
-        let migrator = Migrator::with_migrations(vec![Migration::new(
-            1,
-            "jobs".into(),
-            MigrationType::Simple,
-            sql.into_sql_str(),
-            false,
-        )]);
+        let migrator = Migrator::with_migrations(
+            steps
+                .into_iter()
+                .map(|(version, name, sql)| {
+                    Migration::new(
+                        version,
+                        name.into(),
+                        MigrationType::Simple,
+                        sql.into_sql_str(),
+                        false,
+                    )
+                })
+                .collect(),
+        );
         with_pool!(self, pool => migrator.run(pool).await).context("running the migrations")?;
         Ok(())
     }
@@ -239,28 +281,38 @@ impl Store {
     }
 
     /// Records that `tenant` uploaded content `sha256`; answers the asset and whether it is
-    /// new for this tenant.
+    /// new for this tenant. `ensure` runs while the content's row is locked (see
+    /// [`EnsureContent`]).
     ///
     /// # Errors
-    /// The database fails.
+    /// The database fails, or `ensure` does.
     pub async fn insert_asset(
         &self,
         tenant: &str,
         sha256: &str,
         size: i64,
         now: i64,
+        ensure: &EnsureContent<'_>,
     ) -> anyhow::Result<(AssetRow, bool)> {
-        let inserted = with_pool!(self, pool => sqlx::query(
-            "INSERT INTO assets (tenant, sha256, size, created_at) VALUES ($1, $2, $3, $4) \
-             ON CONFLICT (tenant, sha256) DO NOTHING",
-        )
-        .bind(tenant)
-        .bind(sha256)
-        .bind(size)
-        .bind(now)
-        .execute(pool)
-        .await
-        .map(|r| r.rows_affected()))
+        let inserted = with_pool!(self, pool => async {
+            let mut tx = pool.begin().await?;
+            sqlx::query(LOCK_CONTENT).bind(sha256).execute(&mut *tx).await?;
+            ensure(sha256.to_owned()).await?;
+            let n = sqlx::query(
+                "INSERT INTO assets (tenant, sha256, size, created_at) VALUES ($1, $2, $3, $4) \
+                 ON CONFLICT (tenant, sha256) DO NOTHING",
+            )
+            .bind(tenant)
+            .bind(sha256)
+            .bind(size)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+            tx.commit().await?;
+            Ok::<_, anyhow::Error>(n)
+        }
+        .await)
         .with_context(|| format!("recording asset {sha256}"))?;
         let row = self
             .get_asset(tenant, sha256)
@@ -285,18 +337,32 @@ impl Store {
     }
 
     /// Inserts a job and its inputs in one transaction, or answers the tenant's existing job
-    /// with the same idempotency key.
+    /// with the same idempotency key. Each input's content row is locked (in hash order, so
+    /// two submissions cannot deadlock) and `ensure` runs for it before the job refers to
+    /// it (see [`EnsureContent`]).
     ///
     /// # Errors
-    /// The database fails.
-    pub async fn insert_job(&self, job: &NewJob, now: i64) -> anyhow::Result<Inserted> {
+    /// The database fails, or `ensure` does.
+    pub async fn insert_job(
+        &self,
+        job: &NewJob,
+        now: i64,
+        ensure: &EnsureContent<'_>,
+    ) -> anyhow::Result<Inserted> {
         if let Some(key) = &job.idempotency_key
             && let Some(existing) = self.job_by_idempotency_key(&job.tenant, key).await?
         {
             return Ok(Inserted::Existing(existing));
         }
+        let mut contents: Vec<&str> = job.inputs.iter().map(|(_, sha, _)| sha.as_str()).collect();
+        contents.sort_unstable();
+        contents.dedup();
         let result = with_pool!(self, pool => async {
             let mut tx = pool.begin().await?;
+            for sha256 in &contents {
+                sqlx::query(LOCK_CONTENT).bind(sha256).execute(&mut *tx).await?;
+                ensure((*sha256).to_owned()).await?;
+            }
             let row = sqlx::query_as::<_, JobRow>(
                 "INSERT INTO jobs (id, tenant, state, created_at, updated_at, run_after, \
                  max_attempts, options_json, idempotency_key, request_hash) \
@@ -323,12 +389,12 @@ impl Store {
                 .await?;
             }
             tx.commit().await?;
-            Ok::<_, sqlx::Error>(row)
+            Ok::<_, anyhow::Error>(row)
         }
         .await);
         match result {
             Ok(row) => Ok(Inserted::Created(row)),
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+            Err(e) if is_unique_violation(&e) => {
                 // A concurrent request with the same idempotency key won the race.
                 let key = job.idempotency_key.as_deref().unwrap_or_default();
                 let existing = self
@@ -518,20 +584,46 @@ impl Store {
         .with_context(|| format!("deleting job {id}"))
     }
 
-    /// Whether any job or asset still refers to content `sha256`.
+    /// Removes content `sha256` with `delete_blob` when no job or asset refers to it any
+    /// more; answers whether it did. The content's row stays locked from the reference
+    /// check until the blob is gone, so a concurrent submission of the same bytes waits and
+    /// then finds (and rewrites) the missing blob instead of referring to it.
     ///
     /// # Errors
-    /// The database fails.
-    pub async fn content_referenced(&self, sha256: &str) -> anyhow::Result<bool> {
-        with_pool!(self, pool => sqlx::query_as::<_, (i64,)>(
-            "SELECT (SELECT COUNT(*) FROM job_inputs WHERE sha256 = $1) \
-                  + (SELECT COUNT(*) FROM assets WHERE sha256 = $1)",
-        )
-        .bind(sha256)
-        .fetch_one(pool)
-        .await
-        .map(|(n,)| n > 0))
-        .with_context(|| format!("counting references to {sha256}"))
+    /// The database fails, or `delete_blob` does (then nothing is removed from the database).
+    pub async fn release_content<F, Fut>(
+        &self,
+        sha256: &str,
+        delete_blob: F,
+    ) -> anyhow::Result<bool>
+    where
+        F: FnOnce() -> Fut,
+        Fut: Future<Output = anyhow::Result<()>>,
+    {
+        with_pool!(self, pool => async {
+            let mut tx = pool.begin().await?;
+            sqlx::query(LOCK_CONTENT).bind(sha256).execute(&mut *tx).await?;
+            let (refs,) = sqlx::query_as::<_, (i64,)>(
+                "SELECT (SELECT COUNT(*) FROM job_inputs WHERE sha256 = $1) \
+                      + (SELECT COUNT(*) FROM assets WHERE sha256 = $1)",
+            )
+            .bind(sha256)
+            .fetch_one(&mut *tx)
+            .await?;
+            if refs > 0 {
+                tx.commit().await?;
+                return Ok(false);
+            }
+            delete_blob().await?;
+            sqlx::query("DELETE FROM contents WHERE sha256 = $1")
+                .bind(sha256)
+                .execute(&mut *tx)
+                .await?;
+            tx.commit().await?;
+            Ok::<_, anyhow::Error>(true)
+        }
+        .await)
+        .with_context(|| format!("releasing content {sha256}"))
     }
 
     /// Settles running jobs whose lease expired before `now` (their worker died): canceled

@@ -7,6 +7,10 @@
 
 use std::time::Duration;
 
+use std::collections::HashSet;
+use std::sync::{Arc, Mutex};
+
+use futures::future::BoxFuture;
 use rigtransfer::store::{Inserted, Lease, NewJob, Outputs, Store};
 use sqlx::Executor as _;
 
@@ -98,8 +102,14 @@ fn new_job(id: &str, key: Option<&str>, max_attempts: i64) -> NewJob {
     }
 }
 
+/// An [`EnsureContent`] for tests whose blobs do not matter.
+fn nothing_to_store(_: String) -> BoxFuture<'static, anyhow::Result<()>> {
+    Box::pin(async { Ok(()) })
+}
+
 async fn insert(store: &Store, id: &str, max_attempts: i64, now: i64) {
-    let r = store.insert_job(&new_job(id, None, max_attempts), now).await.unwrap();
+    let r =
+        store.insert_job(&new_job(id, None, max_attempts), now, &nothing_to_store).await.unwrap();
     assert!(matches!(r, Inserted::Created(_)));
 }
 
@@ -223,14 +233,19 @@ async fn a_hand_back_keeps_the_attempt(store: &Store) {
 contract!(store_contract_a_hand_back_keeps_the_attempt, a_hand_back_keeps_the_attempt);
 
 async fn idempotency_keys_are_unique_per_tenant(store: &Store) {
-    let first = store.insert_job(&new_job("job_1", Some("k"), 3), 0).await.unwrap();
+    let first =
+        store.insert_job(&new_job("job_1", Some("k"), 3), 0, &nothing_to_store).await.unwrap();
     assert!(matches!(first, Inserted::Created(_)));
-    let second = store.insert_job(&new_job("job_2", Some("k"), 3), 1).await.unwrap();
+    let second =
+        store.insert_job(&new_job("job_2", Some("k"), 3), 1, &nothing_to_store).await.unwrap();
     let Inserted::Existing(row) = second else { panic!("expected the existing job") };
     assert_eq!(row.id, "job_1");
     let mut other = new_job("job_3", Some("k"), 3);
     other.tenant = "u".into();
-    assert!(matches!(store.insert_job(&other, 2).await.unwrap(), Inserted::Created(_)));
+    assert!(matches!(
+        store.insert_job(&other, 2, &nothing_to_store).await.unwrap(),
+        Inserted::Created(_)
+    ));
     let inputs = store.job_inputs("job_1").await.unwrap();
     assert_eq!(inputs.len(), 2);
     assert!(store.get_job("u", "job_1").await.unwrap().is_none(), "tenants are isolated");
@@ -266,8 +281,88 @@ async fn only_finished_jobs_are_deleted(store: &Store) {
     let (row, inputs) = store.delete_finished_job("t", "job_d").await.unwrap().unwrap();
     assert_eq!(row.id, "job_d");
     assert_eq!(inputs.len(), 2);
-    assert!(!store.content_referenced(&"aa".repeat(32)).await.unwrap());
-    store.insert_asset("t", &"aa".repeat(32), 10, 2).await.unwrap();
-    assert!(store.content_referenced(&"aa".repeat(32)).await.unwrap());
+    let deleted = Mutex::new(Vec::new());
+    let delete = |sha: &str| {
+        deleted.lock().unwrap().push(sha.to_owned());
+        async { Ok(()) }
+    };
+    let aa = "aa".repeat(32);
+    store.insert_asset("t", &aa, 10, 2, &nothing_to_store).await.unwrap();
+    assert!(!store.release_content(&aa, || delete(&aa)).await.unwrap(), "an asset keeps it");
+    insert(store, "job_e", 3, 3).await;
+    let bb = "bb".repeat(32);
+    assert!(!store.release_content(&bb, || delete(&bb)).await.unwrap(), "job_e refers to it");
+    store.request_cancel("t", "job_e", 4).await.unwrap();
+    store.delete_finished_job("t", "job_e").await.unwrap().unwrap();
+    assert!(store.release_content(&bb, || delete(&bb)).await.unwrap());
+    assert_eq!(
+        *deleted.lock().unwrap(),
+        std::slice::from_ref(&bb),
+        "only unreferenced content goes"
+    );
+    let failing = store.release_content(&bb, || async { anyhow::bail!("store refused") }).await;
+    assert!(failing.is_err(), "a failed blob delete is reported");
 }
 contract!(store_contract_only_finished_jobs_are_deleted, only_finished_jobs_are_deleted);
+
+/// A submission that arrives while a delete of the same content holds the content's lock
+/// waits for it, then finds the blob gone and writes it again before referring to it.
+async fn a_submission_racing_a_delete_keeps_its_blob(store: &Store) {
+    let blobs = Arc::new(Mutex::new(HashSet::from(["aa".repeat(32), "bb".repeat(32)])));
+    let rewritten = Arc::new(Mutex::new(Vec::new()));
+    let (inside_tx, inside_rx) = tokio::sync::oneshot::channel::<()>();
+    let (go_tx, go_rx) = tokio::sync::oneshot::channel::<()>();
+    let aa = "aa".repeat(32);
+    let deleter = {
+        let blobs = Arc::clone(&blobs);
+        let aa = aa.clone();
+        async move {
+            let key = aa.clone();
+            store
+                .release_content(&aa, move || async move {
+                    inside_tx.send(()).unwrap();
+                    go_rx.await.unwrap();
+                    blobs.lock().unwrap().remove(&key);
+                    Ok(())
+                })
+                .await
+        }
+    };
+    let ensure = {
+        let (blobs, rewritten) = (Arc::clone(&blobs), Arc::clone(&rewritten));
+        move |sha: String| -> BoxFuture<'static, anyhow::Result<()>> {
+            let (blobs, rewritten) = (Arc::clone(&blobs), Arc::clone(&rewritten));
+            Box::pin(async move {
+                if blobs.lock().unwrap().insert(sha.clone()) {
+                    rewritten.lock().unwrap().push(sha);
+                }
+                Ok(())
+            })
+        }
+    };
+    let job = new_job("job_r", None, 3);
+    let submitter = async {
+        inside_rx.await.unwrap();
+        let insert = store.insert_job(&job, 0, &ensure);
+        tokio::pin!(insert);
+        let early = tokio::time::timeout(Duration::from_millis(300), &mut insert).await;
+        assert!(early.is_err(), "the submission waits while the delete holds the lock");
+        go_tx.send(()).unwrap();
+        insert.await
+    };
+    let (released, inserted) = tokio::join!(deleter, submitter);
+    assert!(released.unwrap(), "nothing referred to the content when the delete looked");
+    assert!(matches!(inserted.unwrap(), Inserted::Created(_)));
+    assert_eq!(
+        *rewritten.lock().unwrap(),
+        std::slice::from_ref(&aa),
+        "the removed blob was written again"
+    );
+    assert!(blobs.lock().unwrap().contains(&aa));
+    let refs = store.release_content(&aa, || async { anyhow::bail!("must not delete") }).await;
+    assert!(!refs.unwrap(), "the new job now keeps the content");
+}
+contract!(
+    store_contract_a_submission_racing_a_delete_keeps_its_blob,
+    a_submission_racing_a_delete_keeps_its_blob
+);
