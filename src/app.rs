@@ -103,6 +103,10 @@ impl App {
             metrics,
             shutdown: CancellationToken::new(),
         });
+        // Before the listener is announced, so no signal of this node is missed.
+        if let Some(pool) = shared.store.postgres_pool() {
+            crate::jobs::relay::start(pool, &shared.bus, shared.shutdown.clone()).await;
+        }
         Ok(Self {
             listener,
             local_addr,

@@ -2,9 +2,10 @@
 //!
 //! Each event is named `job` and carries the job as JSON (the body of `GET /v1/jobs/{id}`);
 //! the first is sent at once, then one each time the state, stage, progress or attempt
-//! changes, and the stream ends after the event with a final state. Changes made in this
-//! process arrive at once through the bus; changes made by other processes (a worker
-//! node) are seen by looking at the database every poll interval.
+//! changes, and the stream ends after the event with a final state. Changes arrive at once
+//! through the bus: from this process directly, from other nodes through the PostgreSQL
+//! relay ([`crate::jobs::relay`]); the database is also read every poll interval, which
+//! covers SQLite setups with a separate worker process and any lost notification.
 
 use std::convert::Infallible;
 use std::time::Duration;

@@ -7,11 +7,12 @@
 //! [`crate::store`]).
 
 pub mod pipeline;
+pub mod relay;
 pub mod worker;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 pub use worker::{Claimed, Worker, WorkerHandle};
@@ -116,15 +117,29 @@ pub fn now_ms() -> i64 {
         .map_or(0, |d| i64::try_from(d.as_millis()).unwrap_or(i64::MAX))
 }
 
-/// In-process signals between the API and the local worker: cancellation flags of the
-/// jobs running here, a wake-up for idle workers when a job is submitted, and a broadcast
-/// of "job changed" for the event streams. Other processes learn the same through the
-/// database (heartbeats read the cancel flag; idle workers and streams poll).
+/// One signal of the [`Bus`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Signal {
+    /// A job was submitted: an idle worker should look for work.
+    Wake,
+    /// The job changed (state, stage, progress): event streams should look.
+    Changed(String),
+    /// The job's cancellation was asked: its running attempt should stop.
+    Cancel(String),
+}
+
+/// Signals between the API and the worker: cancellation flags of the jobs running here, a
+/// wake-up for idle workers when a job is submitted, and a broadcast of "job changed" for
+/// the event streams. Within one process they are immediate; with a relay attached
+/// ([`Bus::relay_to`], PostgreSQL's `LISTEN`/`NOTIFY`, see [`relay`]) they also reach the
+/// other nodes. Without one, other processes learn the same through the database
+/// (heartbeats read the cancel flag; idle workers and streams poll).
 #[derive(Debug)]
 pub struct Bus {
     cancels: Mutex<HashMap<String, Arc<AtomicBool>>>,
     wake: tokio::sync::Notify,
     changes: tokio::sync::broadcast::Sender<String>,
+    relay: OnceLock<tokio::sync::mpsc::UnboundedSender<Signal>>,
 }
 
 impl Default for Bus {
@@ -133,11 +148,18 @@ impl Default for Bus {
             cancels: Mutex::new(HashMap::new()),
             wake: tokio::sync::Notify::new(),
             changes: tokio::sync::broadcast::channel(1024).0,
+            relay: OnceLock::new(),
         }
     }
 }
 
 impl Bus {
+    /// Sends every signal raised here from now on to `relay` as well (once; later calls
+    /// are ignored).
+    pub fn relay_to(&self, relay: tokio::sync::mpsc::UnboundedSender<Signal>) {
+        let _ = self.relay.set(relay);
+    }
+
     /// Registers a running job's cancellation flag.
     pub fn register(&self, job_id: &str) -> Arc<AtomicBool> {
         let flag = Arc::new(AtomicBool::new(false));
@@ -150,16 +172,14 @@ impl Bus {
         self.lock().remove(job_id);
     }
 
-    /// Raises the flag of a job running in this process, if it is.
+    /// Raises the flag of a job, wherever it runs.
     pub fn cancel(&self, job_id: &str) {
-        if let Some(flag) = self.lock().get(job_id) {
-            flag.store(true, Ordering::Relaxed);
-        }
+        self.raise(Signal::Cancel(job_id.to_owned()));
     }
 
     /// Wakes an idle worker (a job was submitted).
     pub fn wake(&self) {
-        self.wake.notify_one();
+        self.raise(Signal::Wake);
     }
 
     /// Waits for [`Bus::wake`].
@@ -169,13 +189,35 @@ impl Bus {
 
     /// Tells the event streams that `job_id` changed.
     pub fn changed(&self, job_id: &str) {
-        let _ = self.changes.send(job_id.to_owned());
+        self.raise(Signal::Changed(job_id.to_owned()));
     }
 
     /// Subscribes to job changes.
     #[must_use]
     pub fn subscribe(&self) -> tokio::sync::broadcast::Receiver<String> {
         self.changes.subscribe()
+    }
+
+    /// Acts on `signal` in this process only (a signal that came from another node).
+    pub fn apply(&self, signal: &Signal) {
+        match signal {
+            Signal::Wake => self.wake.notify_one(),
+            Signal::Changed(id) => {
+                let _ = self.changes.send(id.clone());
+            }
+            Signal::Cancel(id) => {
+                if let Some(flag) = self.lock().get(id) {
+                    flag.store(true, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
+    fn raise(&self, signal: Signal) {
+        self.apply(&signal);
+        if let Some(relay) = self.relay.get() {
+            let _ = relay.send(signal);
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<AtomicBool>>> {

@@ -21,17 +21,17 @@ fn serve(dir: &Path, extra: &[&str]) -> Server {
     start(&args, "listening on http://", &[])
 }
 
-/// Starts the binary with `args`; answers once a log line contains `ready` (and the URL
+/// Starts the binary with `args` (and `env` over the test defaults); answers once a log line contains `ready` (and the URL
 /// that line names, if any).
 pub(crate) fn start(args: &[&str], ready: &str, env: &[(&str, &str)]) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_rigtransfer"))
         .args(args)
-        .envs(env.iter().copied())
         .env("RIGTRANSFER_API_TOKENS", format!("tenant-a:{TOKEN_A}-long"))
         .env("RIGTRANSFER_POLL_INTERVAL_MS", "100")
         .env("RIGTRANSFER_LEASE_SECS", "3")
         .env("RUST_LOG", "info")
         .env("NO_COLOR", "1")
+        .envs(env.iter().copied())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -240,6 +240,42 @@ async fn two_workers_share_postgresql_and_one_finishes_what_the_other_dropped() 
         w.child.kill().unwrap();
         w.child.wait().unwrap();
     }
+    api.child.kill().unwrap();
+    api.child.wait().unwrap();
+    let sql = format!("DROP DATABASE IF EXISTS {db} WITH (FORCE)");
+    let _ = sqlx::Executor::execute(&admin, sqlx::AssertSqlSafe(sql)).await;
+}
+
+/// On PostgreSQL the nodes signal each other with `LISTEN`/`NOTIFY`: with database polls
+/// ten minutes apart, a worker node still claims a job as soon as the API node accepts
+/// it, and the API node's event stream follows the worker's progress to the end.
+#[tokio::test]
+async fn nodes_on_postgresql_signal_each_other_without_waiting_for_a_poll() {
+    let Some((admin, db, url)) = crate::store::postgres_url().await else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let storage = dir.path().join("shared-blobs");
+    let storage = storage.to_str().unwrap();
+    let node = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    let (d0, d1) = (node("api"), node("w1"));
+    let slow_polls = [("RIGTRANSFER_POLL_INTERVAL_MS", "600000")];
+    let common = ["--database-url", &url, "--storage", storage];
+    let mut api_args = vec!["serve", "--no-worker", "--listen", "127.0.0.1:0", "--data-dir", &d0];
+    api_args.extend_from_slice(&common);
+    let mut worker_args = vec!["worker", "--data-dir", &d1];
+    worker_args.extend_from_slice(&common);
+    let mut worker = start(&worker_args, "worker started", &slow_polls);
+    let mut api = start(&api_args, "listening on http://", &slow_polls);
+    let http = reqwest::Client::new();
+
+    let id = submit(&http, &api.base).await;
+    let followed = follow(&http, &api.base, &id, |_| false);
+    let done = tokio::time::timeout(std::time::Duration::from_secs(300), followed)
+        .await
+        .expect("the job finished long before the next poll");
+    assert_eq!(done["state"], "succeeded", "{done}");
+
+    worker.child.kill().unwrap();
+    worker.child.wait().unwrap();
     api.child.kill().unwrap();
     api.child.wait().unwrap();
     let sql = format!("DROP DATABASE IF EXISTS {db} WITH (FORCE)");
