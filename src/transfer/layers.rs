@@ -2,23 +2,46 @@
 //!
 //! The landmark TPS knows the target only at a few points, so inner structures warped by
 //! it drift away from the skin. Instead a second TPS is fitted on dense pairs
-//! (r_i → STK(TPS(r_i))) at `dense_centres` farthest-point samples of the skin, and warps
-//! every influence object vertex and every node origin. Normals follow the warp's
-//! Jacobian J as J⁻ᵀn. Its residual over all skin vertices is reported.
+//! (r_i → STK(TPS(r_i))) at `dense_centres` farthest-point samples of the skin. Its
+//! residual over all skin vertices is reported.
+//!
+//! Each influence object is then carried one of three ways ([`LayerMapping`], chosen by
+//! its mean depth d under the source skin, D the source skin's bounding-box diagonal):
+//! - **surface** (d ≤ `surface_layer_depth` · D, `surface_layers`: muscle sheets, fat
+//!   layers): each vertex
+//!   p with nearest skin point q (triangle, barycentrics) goes to the same barycentrics on
+//!   the stuck skin q', plus its offset turned from the source skin normal to the stuck
+//!   skin normal and scaled: p' = q' + s L R (p − q), R the landmark warp's rotation and L
+//!   the least rotation taking R n_q onto n_q'. The layer keeps its depth
+//!   and follows the dense correspondence vertex by vertex, not the TPS's smooth average
+//!   of it.
+//! - **rigid** (deeper, `rigid_layers`: teeth, eyeballs, tongue): the similarity
+//!   x ↦ s R x + t that best fits the dense warp over the object's vertices (Umeyama). Bone-
+//!   parented inner structures move rigidly in every pose of the rig, so the transfer keeps
+//!   their shape as well; the nodes that carry them follow the same similarity (see
+//!   [`crate::transfer::skeleton`]), so an eye joint stays at its eyeball's centre and the
+//!   jaw pivot keeps its place relative to the lower teeth.
+//! - **warp** (otherwise): every vertex through the dense TPS, normals by J⁻ᵀn.
 //!
 //! The Fig. 15 figure is computed here: each influence vertex's distance to the source
 //! skin before, and to the target skin after.
 
 use rayon::prelude::*;
 
+use serde::Serialize;
+
 use crate::geometry::bvh::MeshBvh;
-use crate::geometry::math::{Point3, Point3d, Vector3, to_f64};
+use crate::geometry::closest::SurfacePoint;
+use crate::geometry::math::{
+    Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, to_f32, to_f64,
+};
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::procrustes::{Similarity, fit_similarity};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::Tps;
 use crate::rig::landmarks::LandmarkPairs;
-use crate::rig::{InfluenceObject, Primitive};
+use crate::rig::{InfluenceObject, NodeId, Primitive, Rig};
 use crate::transfer::refine::fit_dropping_coincident;
 use crate::transfer::report::{InfluenceReport, Summary};
 use crate::transfer::{Options, Report, TransferError};
@@ -112,41 +135,240 @@ fn smoothed_targets(source_mesh: &TriMesh, stuck: &[Point3], iterations: usize) 
     source_mesh.positions().iter().zip(&field).map(|(r, d)| r + d).collect()
 }
 
-/// Warps every influence object and reports its distance to the skin on both sides.
+/// How an influence object was carried onto the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LayerMapping {
+    /// Every vertex through the dense TPS.
+    #[default]
+    Warp,
+    /// Every vertex at its skin point's correspondence plus its turned, scaled offset.
+    Surface,
+    /// The similarity that best fits the dense warp over the object.
+    Rigid,
+}
+
+/// The carried influence objects, and the similarity of each rigid one (by its node).
+#[derive(Debug, Clone)]
+pub struct Layers {
+    pub objects: Vec<InfluenceObject>,
+    pub rigid: Vec<(NodeId, Similarity)>,
+}
+
+/// What the surface mapping needs of the skin on both sides.
+pub struct SkinPair<'a> {
+    pub source_mesh: &'a TriMesh,
+    /// STK(TPS(r)) per skin vertex (the dense correspondence).
+    pub stuck: &'a [Point3],
+    /// Target units per source unit.
+    pub scale: f64,
+    /// The landmark warp's rotation (polar part of its linear map): how the target is turned.
+    pub rotation: Matrix3d,
+}
+
+/// Carries every influence object of `source` onto the target ([`LayerMapping`]) and
+/// reports its distance to the skin on both sides.
 #[must_use]
 pub fn warp_influences(
-    influences: &[InfluenceObject],
+    source: &Rig,
     dense: &DenseWarp,
-    source_mesh: &TriMesh,
+    skin: &SkinPair<'_>,
     target_bvh: &MeshBvh,
     target_mesh: &TriMesh,
-    scale: f64,
+    options: &Options,
     report: &mut Report,
-) -> Vec<InfluenceObject> {
+) -> Layers {
+    let source_mesh = skin.source_mesh;
     let source_bvh = MeshBvh::build(source_mesh);
-    influences
+    let frames = SkinFrames::of(skin);
+    let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
+    let placed: Vec<(Vec<SurfacePoint>, f32)> = source
+        .influences
         .iter()
         .map(|object| {
-            let primitives: Vec<Primitive> =
-                object.primitives.iter().map(|p| warp_primitive(p, dense)).collect();
             let before: Vec<Point3> =
                 object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
+            let hits = source_bvh.closest_points(source_mesh, &before);
+            let depth = hits.iter().map(|h| h.distance).sum::<f32>() / hits.len().max(1) as f32;
+            (hits, depth)
+        })
+        .collect();
+    let shallow = |depth: f32| depth <= surface_depth;
+    let deep: Vec<bool> =
+        placed.iter().map(|(_, d)| options.rigid_layers && !shallow(*d)).collect();
+    let pivots = pivots(source, &deep);
+    let mut rigid = Vec::new();
+    let objects = source
+        .influences
+        .iter()
+        .zip(placed)
+        .zip(deep.iter().zip(&pivots))
+        .map(|((object, (hits, depth)), (&deep, pivot))| {
+            let similarity = deep.then(|| rigid_fit(object, dense, *pivot)).flatten();
+            let (mapping, primitives) = if options.surface_layers && shallow(depth) {
+                (LayerMapping::Surface, carry_on_skin(&object.primitives, &hits, &frames))
+            } else if let Some(sim) = similarity {
+                rigid.push((object.node, sim));
+                let moved = object.primitives.iter().map(|p| move_rigidly(p, &sim)).collect();
+                (LayerMapping::Rigid, moved)
+            } else {
+                let warped = object.primitives.iter().map(|p| warp_primitive(p, dense)).collect();
+                (LayerMapping::Warp, warped)
+            };
             let after: Vec<Point3> =
                 primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
-            let source_d: Vec<f32> = source_bvh
-                .closest_points(source_mesh, &before)
-                .iter()
-                .map(|h| h.distance)
-                .collect();
             let target_d: Vec<f32> =
                 target_bvh.closest_points(target_mesh, &after).iter().map(|h| h.distance).collect();
             report.influence_objects.push(influence_report(
                 &object.mesh_name,
-                source_d,
+                mapping,
+                hits.iter().map(|h| h.distance).collect(),
                 target_d,
-                scale,
+                skin.scale,
             ));
             InfluenceObject { node: object.node, mesh_name: object.mesh_name.clone(), primitives }
+        })
+        .collect();
+    Layers { objects, rigid }
+}
+
+/// Per influence object, the world origin of the node carrying its node when that node
+/// carries no other deep layer and lies within the object (within its RMS radius of its
+/// centroid: an eye joint at its eyeball's centre, not the jaw hinge behind the teeth):
+/// the pivot its similarity turns about, pinned where the dense warp puts the joint, so
+/// the joint stays at the centre of what it rotates.
+fn pivots(source: &Rig, deep: &[bool]) -> Vec<Option<Point3d>> {
+    let world = source.world_matrices();
+    let parent = |object: &InfluenceObject| source.nodes.get(object.node.0).and_then(|n| n.parent);
+    let mut carried = vec![0usize; source.nodes.len()];
+    for (object, _) in source.influences.iter().zip(deep).filter(|(_, d)| **d) {
+        if let Some(NodeId(p)) = parent(object) {
+            carried[p] += 1;
+        }
+    }
+    source
+        .influences
+        .iter()
+        .map(|object| {
+            let NodeId(p) = parent(object)?;
+            let pivot = Point3d::new(world[p][(0, 3)], world[p][(1, 3)], world[p][(2, 3)]);
+            (carried[p] == 1 && lies_within(&pivot, object)).then_some(pivot)
+        })
+        .collect()
+}
+
+/// Whether `p` is within the object's RMS radius of its centroid.
+fn lies_within(p: &Point3d, object: &InfluenceObject) -> bool {
+    let points: Vec<Point3d> =
+        object.primitives.iter().flat_map(|q| q.positions.iter().map(to_f64)).collect();
+    if points.is_empty() {
+        return false;
+    }
+    let n = points.len() as f64;
+    let centroid = points.iter().fold(Vector3d::zeros(), |acc, q| acc + q.coords) / n;
+    let rms = (points.iter().map(|q| (q.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt();
+    (p.coords - centroid).norm() <= rms
+}
+
+/// The similarity that best fits the dense warp over the object's vertices; with a
+/// `pivot`, its translation is then set so the pivot goes where the dense warp puts it.
+fn rigid_fit(
+    object: &InfluenceObject,
+    dense: &DenseWarp,
+    pivot: Option<Point3d>,
+) -> Option<Similarity> {
+    let points: Vec<Point3> =
+        object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
+    let from: Vec<Point3d> = points.iter().map(to_f64).collect();
+    let to: Vec<Point3d> = dense.tps.apply_all(&points).iter().map(to_f64).collect();
+    let mut sim = fit_similarity(&from, &to)?;
+    if let Some(pivot) = pivot {
+        sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
+    }
+    Some(sim)
+}
+
+fn move_rigidly(p: &Primitive, sim: &Similarity) -> Primitive {
+    let positions = p.positions.iter().map(|x| to_f32(&sim.apply(&to_f64(x)))).collect();
+    let normals = p
+        .normals
+        .as_ref()
+        .map(|normals| normals.iter().map(|n| sim.turn(&n.cast::<f64>()).cast::<f32>()).collect());
+    Primitive { mode: p.mode, positions, normals, indices: p.indices.clone() }
+}
+
+/// Vertex normals of the skin before and after the stick.
+struct SkinFrames<'a> {
+    skin: &'a SkinPair<'a>,
+    rotation: Quaternion,
+    source_normals: Vec<Vector3>,
+    stuck_normals: Vec<Vector3>,
+}
+
+impl<'a> SkinFrames<'a> {
+    fn of(skin: &'a SkinPair<'a>) -> Self {
+        let source_normals = skin.source_mesh.vertex_normals();
+        // The stuck skin shares the source's triangles; a degenerate stuck mesh (it cannot
+        // be built) keeps the source normals, so offsets are only scaled, not turned.
+        let stuck_normals = skin
+            .source_mesh
+            .with_positions(skin.stuck.to_vec())
+            .map_or_else(|_| source_normals.clone(), |m| m.vertex_normals());
+        let rotation = Quaternion::from_matrix(&skin.rotation);
+        Self { skin, rotation, source_normals, stuck_normals }
+    }
+
+    /// Where a point `p` whose nearest source skin point is `hit` goes.
+    fn carry(&self, p: &Point3, hit: &SurfacePoint) -> (Point3, Quaternion) {
+        let tri = self.skin.source_mesh.triangles()[hit.triangle as usize];
+        let blend = |field: &[Point3]| -> Vector3d {
+            (0..3)
+                .map(|k| field[tri[k] as usize].coords.cast::<f64>() * f64::from(hit.bary[k]))
+                .sum()
+        };
+        let blend_dir = |field: &[Vector3]| -> Vector3d {
+            (0..3).map(|k| field[tri[k] as usize].cast::<f64>() * f64::from(hit.bary[k])).sum()
+        };
+        let on_target = blend(self.skin.stuck);
+        // The global turn, then the local one that takes the turned source normal onto the
+        // stuck skin's: exact for a target that is a turned, scaled copy of the source.
+        let turned = self.rotation * blend_dir(&self.source_normals);
+        let local = Quaternion::rotation_between(&turned, &blend_dir(&self.stuck_normals))
+            .unwrap_or_else(Quaternion::identity);
+        let turn = local * self.rotation;
+        let offset = (p - hit.point).cast::<f64>() * self.skin.scale;
+        (Point3d::from(on_target + turn * offset).cast::<f32>(), turn)
+    }
+}
+
+/// The surface mapping of every primitive of one object; `hits` are its vertices' nearest
+/// source skin points, in primitive order.
+fn carry_on_skin(
+    primitives: &[Primitive],
+    hits: &[SurfacePoint],
+    frames: &SkinFrames<'_>,
+) -> Vec<Primitive> {
+    let mut start = 0;
+    primitives
+        .iter()
+        .map(|p| {
+            let hits = &hits[start..start + p.positions.len()];
+            start += p.positions.len();
+            let carried: Vec<(Point3, Quaternion)> =
+                p.positions.par_iter().zip(hits).map(|(x, h)| frames.carry(x, h)).collect();
+            let normals = p.normals.as_ref().map(|normals| {
+                normals
+                    .iter()
+                    .zip(&carried)
+                    .map(|(n, (_, turn))| (turn * n.cast::<f64>()).cast::<f32>())
+                    .collect()
+            });
+            Primitive {
+                mode: p.mode,
+                positions: carried.into_iter().map(|(x, _)| x).collect(),
+                normals,
+                indices: p.indices.clone(),
+            }
         })
         .collect()
 }
@@ -169,7 +391,13 @@ fn warp_primitive(p: &Primitive, dense: &DenseWarp) -> Primitive {
     Primitive { mode: p.mode, positions, normals, indices: p.indices.clone() }
 }
 
-fn influence_report(name: &str, source: Vec<f32>, target: Vec<f32>, scale: f64) -> InfluenceReport {
+fn influence_report(
+    name: &str,
+    mapping: LayerMapping,
+    source: Vec<f32>,
+    target: Vec<f32>,
+    scale: f64,
+) -> InfluenceReport {
     let scale = if scale > 0.0 { scale } else { 1.0 };
     let n = source.len().max(1) as f64;
     let depth_change_mean = source
@@ -180,6 +408,7 @@ fn influence_report(name: &str, source: Vec<f32>, target: Vec<f32>, scale: f64) 
         / n;
     InfluenceReport {
         name: name.to_owned(),
+        mapping,
         n_vertices: source.len(),
         source_summary: Summary::of_f32(&source),
         target_summary: Summary::of_f32(&target),

@@ -259,13 +259,18 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         }
         _ => layers::fit_dense_warp(&source_mesh, &stuck.positions, &pairs, options, &mut report)?,
     };
-    let influences = layers::warp_influences(
-        &input.source.influences,
+    let layers = layers::warp_influences(
+        input.source,
         &dense,
-        &source_mesh,
+        &layers::SkinPair {
+            source_mesh: &source_mesh,
+            stuck: &stuck.positions,
+            scale: warp.scale,
+            rotation: warp.rotation,
+        },
         &stuck.target_bvh,
         &target_mesh,
-        warp.scale,
+        options,
         &mut report,
     );
 
@@ -286,7 +291,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     );
 
     clock.enter(Stage::Skeleton)?;
-    let frames = skeleton::move_nodes(input.source, &dense, &warp);
+    let frames = skeleton::move_nodes(input.source, &dense, &warp, &layers.rigid);
 
     clock.enter(Stage::Animation)?;
     let clips = animation::adapt_clips(input.source, &frames, &warp, &mut report);
@@ -308,7 +313,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         nodes: frames.nodes,
         skin,
         inverse_bind,
-        influences,
+        influences: layers.objects,
         clips,
         landmarks: target_landmarks,
     };

@@ -20,6 +20,10 @@ pub enum ShapeMapping {
     /// stretch of A: deltas turn with the local surface but keep one scale (a patch-wise
     /// delta transfer).
     LocalRotation,
+    /// The similarity part of A only: its rotation times its uniform scale (cube root of
+    /// det A). Deltas turn and grow with the face but are not stretched along the axes in
+    /// which this identity differs from the source's.
+    Similarity,
 }
 
 /// Options of one transfer. `Options::default()` is what an empty `{}` means.
@@ -52,6 +56,17 @@ pub struct Options {
     pub layers_from_refine: bool,
     /// Also pin the dense TPS at the landmark pairs (the most trusted correspondences).
     pub dense_landmarks: bool,
+    /// Influence objects whose mean depth under the source skin is at most
+    /// `surface_layer_depth` (a fraction of the skin's bounding-box diagonal) are surface
+    /// layers (muscle sheets, fat layers); the rest are deep layers (teeth, eyeballs).
+    pub surface_layer_depth: f32,
+    /// Surface layers follow the skin correspondence vertex by vertex, keeping their
+    /// offset from the skin. Off: through the dense TPS.
+    pub surface_layers: bool,
+    /// Deep layers move by the one similarity that best fits the dense warp over them,
+    /// keeping their shape (turning about their joint when it lies inside them, as an eye
+    /// joint does). Off: every vertex through the dense TPS.
+    pub rigid_layers: bool,
     /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
     /// the warp is re-fitted on trusted closest-point matches this many times before the
     /// final stick. 0 is the paper's single STK step.
@@ -115,6 +130,9 @@ impl Default for Options {
             dense_centres: 1000,
             dense_regularisation: 0.01,
             dense_landmarks: false,
+            surface_layer_depth: 0.015,
+            surface_layers: true,
+            rigid_layers: true,
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,
@@ -184,6 +202,15 @@ impl Options {
                 "dense_centres",
                 self.dense_centres.to_string(),
                 "must be between 10 and 5000",
+            );
+        }
+        if !(self.surface_layer_depth.is_finite()
+            && (0.0..=1.0).contains(&self.surface_layer_depth))
+        {
+            return bad(
+                "surface_layer_depth",
+                self.surface_layer_depth.to_string(),
+                "must be between 0 and 1",
             );
         }
         if self.refine_iterations > 50 {

@@ -156,6 +156,8 @@ pub struct LayerReport {
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct InfluenceReport {
     pub name: String,
+    /// How the object was carried: `surface`, `rigid` or `warp` (see the layers stage).
+    pub mapping: crate::transfer::layers::LayerMapping,
     pub n_vertices: usize,
     /// Per vertex, source units.
     pub source_distance_to_skin: Vec<f32>,

@@ -55,7 +55,10 @@ pub fn transfer_shapes(
         source_mesh,
         target_mesh,
     );
-    let linear = warp.linear.cast::<f32>();
+    let linear = match options.shape_mapping {
+        ShapeMapping::Similarity => (warp.rotation * warp.scale).cast::<f32>(),
+        _ => warp.linear.cast::<f32>(),
+    };
     let rotation = warp.rotation.cast::<f32>();
     let local = local_maps(options.shape_mapping, warp, dense, source_mesh);
     shapes
@@ -93,7 +96,7 @@ fn local_maps(
 ) -> Option<Vec<nalgebra::Matrix3<f32>>> {
     let stretch = warp.rotation.transpose() * warp.linear;
     match mapping {
-        ShapeMapping::Linear => None,
+        ShapeMapping::Linear | ShapeMapping::Similarity => None,
         ShapeMapping::Jacobian | ShapeMapping::LocalRotation => Some(
             source_mesh
                 .positions()

@@ -8,8 +8,14 @@
 //! over untouched (§6.2). The skinned mesh node becomes a root with the identity
 //! transform, and the inverse bind matrices are IBM_j = (world_j)⁻¹, so the bind pose
 //! reproduces the target mesh exactly.
+//!
+//! Rigid layers (see [`crate::transfer::layers`]) move by one similarity each, and their
+//! own node's origin follows it, so the node stays where it was relative to its mesh. The
+//! joint carrying a rigid layer needs nothing special: the layer's similarity is pinned at
+//! that joint's dense-warp position.
 
 use crate::geometry::math::{Matrix3d, Matrix4d, Point3d, Quaternion, Vector3d};
+use crate::geometry::procrustes::Similarity;
 use crate::rig::{Node, NodeId, Rig, Trs};
 use crate::transfer::layers::DenseWarp;
 use crate::transfer::sparse::SparseWarp;
@@ -24,11 +30,18 @@ pub struct Frames {
     pub source_world: Vec<Matrix4d>,
 }
 
-/// Moves every node frame with the warps.
+/// Moves every node frame with the warps; `rigid` holds the similarity of each rigid
+/// layer by its node.
 #[must_use]
-pub fn move_nodes(source: &Rig, dense: &DenseWarp, warp: &SparseWarp) -> Frames {
+pub fn move_nodes(
+    source: &Rig,
+    dense: &DenseWarp,
+    warp: &SparseWarp,
+    rigid: &[(NodeId, Similarity)],
+) -> Frames {
     let source_world = source.world_matrices();
     let skin_node = source.skin.node.0;
+    let followed = rigid_origins(source, rigid);
     let world: Vec<Matrix4d> = source_world
         .iter()
         .enumerate()
@@ -36,7 +49,9 @@ pub fn move_nodes(source: &Rig, dense: &DenseWarp, warp: &SparseWarp) -> Frames 
             if i == skin_node {
                 Matrix4d::identity()
             } else {
-                moved_frame(m, dense, &warp.rotation)
+                let origin = Point3d::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+                let moved = followed[i].map_or_else(|| dense.apply(origin), |s| s.apply(&origin));
+                moved_frame(m, moved, &warp.rotation)
             }
         })
         .collect();
@@ -58,9 +73,18 @@ pub fn move_nodes(source: &Rig, dense: &DenseWarp, warp: &SparseWarp) -> Frames 
     Frames { nodes, world, source_world }
 }
 
-fn moved_frame(m: &Matrix4d, dense: &DenseWarp, rotation: &Matrix3d) -> Matrix4d {
-    let origin = Point3d::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-    let moved = dense.apply(origin);
+/// Per node, the similarity its origin follows: a rigid layer's own node.
+fn rigid_origins(source: &Rig, rigid: &[(NodeId, Similarity)]) -> Vec<Option<Similarity>> {
+    let mut followed: Vec<Option<Similarity>> = vec![None; source.nodes.len()];
+    for (node, sim) in rigid {
+        if let Some(slot) = followed.get_mut(node.0) {
+            *slot = Some(*sim);
+        }
+    }
+    followed
+}
+
+fn moved_frame(m: &Matrix4d, moved: Point3d, rotation: &Matrix3d) -> Matrix4d {
     let linear = rotation * m.fixed_view::<3, 3>(0, 0);
     let mut out = Matrix4d::identity();
     out.fixed_view_mut::<3, 3>(0, 0).copy_from(&linear);

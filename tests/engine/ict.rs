@@ -1,36 +1,44 @@
 //! The ICT development targets: accuracy against the truth files (a regression guard),
 //! and the real clients (Khronos validator, Blender 3.4) on the outputs.
 
+use std::path::{Path, PathBuf};
+
 use crate::external;
-use crate::helpers::{ict, transfer_ict};
+use crate::helpers::{ict, transfer_ict, transfer_onto};
+
+/// The options of the straight method: the paper as printed (one stick of the landmark
+/// warp, every layer through the dense TPS).
+pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_only": false,
+    "surface_layers": false, "rigid_layers": false}"#;
 
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
 /// issue 2 are in the README beside them.
-struct Guard {
-    name: &'static str,
-    corr_mm: f64,
-    shape_rel: f64,
-    inner_mm: f64,
-    eye_joint_mm: f64,
+pub(crate) struct Guard {
+    pub name: &'static str,
+    pub corr_mm: f64,
+    pub shape_rel: f64,
+    pub inner_mm: f64,
+    pub eye_joint_mm: f64,
 }
 
-/// Defaults: the `refine` stage (iterated warp and projection with border matching) on.
+/// Defaults: the `refine` stage (iterated warp and projection with border matching), and
+/// surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 1.38, shape_rel: 0.089, inner_mm: 2.12, eye_joint_mm: 0.94 },
+    Guard { name: "permuted", corr_mm: 1.38, shape_rel: 0.089, inner_mm: 1.85, eye_joint_mm: 0.94 },
     Guard {
         name: "decimated",
         corr_mm: 2.01,
         shape_rel: 0.097,
-        inner_mm: 2.76,
+        inner_mm: 2.65,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.42, shape_rel: 0.137, inner_mm: 1.51, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 7.96, shape_rel: 0.289, inner_mm: 3.81, eye_joint_mm: 1.20 },
+    Guard { name: "units", corr_mm: 1.42, shape_rel: 0.137, inner_mm: 1.30, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 7.96, shape_rel: 0.289, inner_mm: 3.62, eye_joint_mm: 1.20 },
 ];
 
-/// `refine_iterations: 0`: the paper's method as printed (one stick of the landmark warp),
-/// which must keep reaching issue 2's figures for the straight implementation.
+/// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
+/// figures for the straight implementation.
 const STRAIGHT_GUARDS: [Guard; 4] = [
     Guard { name: "permuted", corr_mm: 2.43, shape_rel: 0.091, inner_mm: 2.25, eye_joint_mm: 1.20 },
     Guard {
@@ -48,15 +56,32 @@ fn figure(eval: &serde_json::Value, key: &str) -> f64 {
     eval["summary"][key].as_f64().unwrap_or_else(|| panic!("eval summary has no {key}: {eval}"))
 }
 
+/// A development target's files: the target, its landmarks and its truth.
+fn dev_target(name: &str) -> [PathBuf; 3] {
+    ["", "_landmarks.json", "_truth.glb"].map(|suffix| {
+        let ext = if suffix.is_empty() { ".glb" } else { "" };
+        ict(&format!("target_dev_{name}{suffix}{ext}"))
+    })
+}
+
 /// Runs every target with `options` and checks the guards; returns the reports.
-fn check_guards(guards: &[Guard], options: Option<&std::path::Path>) -> Vec<serde_json::Value> {
+fn check_guards(guards: &[Guard], options: Option<&Path>) -> Vec<serde_json::Value> {
+    check_guards_on(guards, options, dev_target)
+}
+
+/// [`check_guards`] on the targets `files` names (target, landmarks, truth).
+pub(crate) fn check_guards_on(
+    guards: &[Guard],
+    options: Option<&Path>,
+    files: impl Fn(&str) -> [PathBuf; 3],
+) -> Vec<serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
     let mut reports = Vec::new();
     for g in guards {
-        let run = transfer_ict(g.name, dir.path(), options);
+        let [target, landmarks, truth] = files(g.name);
+        let run = transfer_onto(&target, &landmarks, g.name, dir.path(), options);
         assert!(run.status.success(), "transfer onto {} failed: {}", g.name, run.stderr);
-        let eval =
-            external::ict_eval(&run.output, &ict(&format!("target_dev_{}_truth.glb", g.name)));
+        let eval = external::ict_eval(&run.output, &truth);
         if let Some(reason) = external::eval_skipped(&eval) {
             eprintln!("{reason}");
             return reports;
@@ -99,6 +124,12 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         assert_eq!(iterations.len(), 10, "{}", report["refine"]);
         assert!(iterations.iter().all(|it| it["border_pairs"].as_u64().unwrap() > 0));
         assert!(report["refine"]["folds_straight"].is_u64());
+        // Muscle sheets are surface layers; teeth, tongue and eyeballs are rigid ones.
+        for object in report["influence_objects"].as_array().unwrap() {
+            let name = object["name"].as_str().unwrap();
+            let expected = if name.starts_with("Muscle_") { "surface" } else { "rigid" };
+            assert_eq!(object["mapping"], expected, "{name}");
+        }
     }
 }
 
@@ -106,10 +137,13 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
 fn issue_2_straight_method_still_meets_the_issue_figures() {
     let dir = tempfile::tempdir().unwrap();
     let options = dir.path().join("straight.json");
-    std::fs::write(&options, r#"{"refine_iterations": 0, "stick_trusted_only": false}"#).unwrap();
+    std::fs::write(&options, STRAIGHT).unwrap();
     let reports = check_guards(&STRAIGHT_GUARDS, Some(&options));
     for report in &reports {
         assert_eq!(report["refine"]["iterations"].as_array().unwrap().len(), 0);
+        for object in report["influence_objects"].as_array().unwrap() {
+            assert_eq!(object["mapping"], "warp", "{}", object["name"]);
+        }
     }
 }
 

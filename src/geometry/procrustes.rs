@@ -1,0 +1,106 @@
+//! The similarity x ↦ s R x + t that maps one point set onto another best in the
+//! least-squares sense (Umeyama 1991).
+//!
+//! With centroids ā, b̄ and the cross-covariance Σ = Σᵢ (bᵢ − b̄)(aᵢ − ā)ᵀ = U S Vᵀ:
+//! R = U D Vᵀ with D = diag(1, 1, sign det(U Vᵀ)), so R is a rotation, never a reflection;
+//! s = tr(D S) / Σᵢ |aᵢ − ā|²; t = b̄ − s R ā.
+
+use crate::geometry::math::{Matrix3d, Point3d, Vector3d};
+
+/// A similarity transform: uniform scale, rotation, translation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Similarity {
+    pub scale: f64,
+    pub rotation: Matrix3d,
+    pub translation: Vector3d,
+}
+
+impl Similarity {
+    /// s R p + t.
+    #[must_use]
+    pub fn apply(&self, p: &Point3d) -> Point3d {
+        Point3d::from(self.rotation * p.coords * self.scale + self.translation)
+    }
+
+    /// R v (a direction: turned, not scaled).
+    #[must_use]
+    pub fn turn(&self, v: &Vector3d) -> Vector3d {
+        self.rotation * v
+    }
+}
+
+/// The least-squares similarity taking `from[i]` to `to[i]`, or `None` when there are
+/// fewer than three pairs, the slices differ in length, or `from` has no extent.
+#[must_use]
+pub fn fit_similarity(from: &[Point3d], to: &[Point3d]) -> Option<Similarity> {
+    if from.len() != to.len() || from.len() < 3 {
+        return None;
+    }
+    let n = from.len() as f64;
+    let ca = from.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
+    let cb = to.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
+    let mut cross = Matrix3d::zeros();
+    let mut spread = 0.0;
+    for (a, b) in from.iter().zip(to) {
+        let (da, db) = (a.coords - ca, b.coords - cb);
+        cross += db * da.transpose();
+        spread += da.norm_squared();
+    }
+    if spread <= f64::EPSILON * n {
+        return None;
+    }
+    let svd = cross.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let flip = if (u * v_t).determinant() < 0.0 { -1.0 } else { 1.0 };
+    let d = Matrix3d::from_diagonal(&Vector3d::new(1.0, 1.0, flip));
+    let rotation = u * d * v_t;
+    let trace = svd.singular_values[0] + svd.singular_values[1] + flip * svd.singular_values[2];
+    let scale = trace / spread;
+    let translation = cb - rotation * ca * scale;
+    Some(Similarity { scale, rotation, translation })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3};
+
+    fn cloud() -> Vec<Point3d> {
+        (0..40)
+            .map(|i| {
+                let t = f64::from(i);
+                Point3d::new((t * 0.37).sin(), (t * 0.91).cos() * 2.0, t.mul_add(0.05, -1.0))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn recovers_a_known_similarity_exactly() {
+        let rotation = *Rotation3::from_axis_angle(&Vector3::y_axis(), 0.7).matrix()
+            * *Rotation3::from_axis_angle(&Vector3::x_axis(), -0.3).matrix();
+        let truth =
+            Similarity { scale: 12.5, rotation, translation: Vector3d::new(3.0, -1.0, 8.0) };
+        let from = cloud();
+        let to: Vec<Point3d> = from.iter().map(|p| truth.apply(p)).collect();
+        let fit = fit_similarity(&from, &to).expect("a spread cloud has a fit");
+        assert!((fit.scale - 12.5).abs() < 1e-9, "{}", fit.scale);
+        assert!((fit.rotation - rotation).norm() < 1e-9);
+        assert!((fit.translation - truth.translation).norm() < 1e-8);
+    }
+
+    #[test]
+    fn a_mirrored_target_still_gets_a_rotation() {
+        let from = cloud();
+        let to: Vec<Point3d> = from.iter().map(|p| Point3d::new(-p.x, p.y, p.z)).collect();
+        let fit = fit_similarity(&from, &to).expect("a spread cloud has a fit");
+        assert!((fit.rotation.determinant() - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn too_few_or_coincident_points_have_no_fit() {
+        let p = Point3d::new(1.0, 2.0, 3.0);
+        assert!(fit_similarity(&[p, p], &[p, p]).is_none());
+        assert!(fit_similarity(&[p, p, p], &[p, p, p]).is_none());
+        assert!(fit_similarity(&cloud(), &cloud()[1..]).is_none());
+    }
+}
