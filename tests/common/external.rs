@@ -235,6 +235,35 @@ pub fn ict_eval(output: &Path, truth: &Path) -> serde_json::Value {
 }
 
 /// The `python3` on `PATH`, if it can import what the evaluator needs.
+/// Writes the derived test targets of `tests/tools/make_unseen_targets.py` (cropped,
+/// noisy, oblique, dense, caricature12, remeshed: each `target_unseen_NAME.glb`, its landmarks and
+/// its truth) into `out_dir`, from `../shared/data/ict`.
+///
+/// # Errors
+/// A skip (see the module docs) when `../shared` or the python is missing outside CI.
+///
+/// # Panics
+/// In CI when either is missing, and whenever the script fails.
+pub fn make_unseen_targets(out_dir: &Path) -> Result<(), String> {
+    let ict = shared_dir().join("data").join("ict");
+    if !ict.is_dir() {
+        let why = format!("{} does not exist", ict.display());
+        assert!(!in_ci(), "CI is set, but {why}: CI must have ../shared beside the checkout");
+        return Err(format!("{SKIP_PREFIX}unseen targets: {why}"));
+    }
+    let python =
+        resolve_tool("RIGTRANSFER_PYTHON", "a python with numpy and pygltflib", locate_python)?;
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/make_unseen_targets.py");
+    let result =
+        run(Command::new(&python).arg(&script).arg(&ict).arg(out_dir), "make_unseen_targets.py");
+    assert!(
+        result.status.success(),
+        "make_unseen_targets.py failed:\n{}",
+        tail(&String::from_utf8_lossy(&result.stderr), 20)
+    );
+    Ok(())
+}
+
 fn locate_python() -> Result<PathBuf, String> {
     let python = find_on_path("python3").ok_or_else(|| "python3 is not on PATH".to_string())?;
     let probe = Command::new(&python).args(["-c", "import numpy, pygltflib"]).output();

@@ -26,10 +26,22 @@ pub struct Run {
 
 /// Transfers the ICT source rig onto `target_dev_<name>.glb`.
 pub fn transfer_ict(name: &str, dir: &Path, options: Option<&Path>) -> Run {
-    let output = dir.join(format!("{name}.glb"));
-    let report = dir.join(format!("{name}.json"));
     let target = ict(&format!("target_dev_{name}.glb"));
     let target_lm = ict(&format!("target_dev_{name}_landmarks.json"));
+    transfer_onto(&target, &target_lm, name, dir, options)
+}
+
+/// Transfers the ICT source rig onto `target` (with `target_lm`), writing `<name>.glb`
+/// and `<name>.json` into `dir`.
+pub fn transfer_onto(
+    target: &Path,
+    target_lm: &Path,
+    name: &str,
+    dir: &Path,
+    options: Option<&Path>,
+) -> Run {
+    let output = dir.join(format!("{name}.glb"));
+    let report = dir.join(format!("{name}.json"));
     let source = ict("source_rig.glb");
     let source_lm = ict("source_landmarks.json");
     let mut args: Vec<&std::ffi::OsStr> = vec![

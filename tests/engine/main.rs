@@ -13,3 +13,4 @@ mod helpers;
 mod ict;
 mod self_transfer;
 mod tidy;
+mod unseen;

@@ -1,0 +1,56 @@
+//! Targets of kinds the method was not tuned on, derived from the development truth files
+//! by `tests/tools/make_unseen_targets.py` (see its table): a cropped front scan, a noisy
+//! scan, millimetres in an oblique pose, a dense (45k) subdivision, a doubled caricature
+//! with 12 landmarks and a voxel remesh (vertex clustering, non-manifold in places). Each has an exact truth file, so the same evaluator scores it.
+
+use std::path::PathBuf;
+
+use crate::external;
+use crate::ict::{Guard, check_guards_on};
+
+/// The default pipeline's figures (README's table), with about 3 % headroom.
+const GUARDS: [Guard; 6] = [
+    Guard { name: "cropped", corr_mm: 1.39, shape_rel: 0.096, inner_mm: 2.64, eye_joint_mm: 1.20 },
+    Guard { name: "noisy", corr_mm: 1.41, shape_rel: 0.098, inner_mm: 1.89, eye_joint_mm: 1.00 },
+    Guard { name: "oblique", corr_mm: 2.00, shape_rel: 0.097, inner_mm: 2.66, eye_joint_mm: 1.09 },
+    Guard { name: "dense", corr_mm: 1.38, shape_rel: 0.086, inner_mm: 1.85, eye_joint_mm: 0.94 },
+    Guard { name: "remeshed", corr_mm: 1.60, shape_rel: 0.105, inner_mm: 2.25, eye_joint_mm: 1.89 },
+    Guard {
+        name: "caricature12",
+        corr_mm: 3.16,
+        shape_rel: 0.199,
+        inner_mm: 3.78,
+        eye_joint_mm: 1.94,
+    },
+];
+
+#[test]
+fn issue_4_unseen_kinds_of_target_meet_their_guards() {
+    let dir = tempfile::tempdir().unwrap();
+    if let Err(skip) = external::make_unseen_targets(dir.path()) {
+        eprintln!("{skip}");
+        return;
+    }
+    let files = |name: &str| -> [PathBuf; 3] {
+        ["glb", "landmarks.json", "truth.glb"].map(|suffix| {
+            let sep = if suffix == "glb" { "." } else { "_" };
+            dir.path().join(format!("target_unseen_{name}{sep}{suffix}"))
+        })
+    };
+    let reports = check_guards_on(&GUARDS, None, files);
+    for (guard, report) in GUARDS.iter().zip(&reports) {
+        let n_matches = |key: &str| -> u64 {
+            report["refine"]["iterations"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|it| it[key].as_u64().unwrap())
+                .sum()
+        };
+        // The cropped scan's cut is a target border: matches onto it are refused.
+        if guard.name == "cropped" {
+            assert!(n_matches("rejected_border") > 0, "{}", report["refine"]);
+        }
+        assert!(n_matches("trusted") > 0, "{}", guard.name);
+    }
+}
