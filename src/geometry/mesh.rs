@@ -16,6 +16,8 @@
 //! accepted because real scans contain them; every query handles them, and
 //! [`TriMesh::n_degenerate_triangles`] counts them so a caller can report them.
 
+use rayon::prelude::*;
+
 use crate::geometry::closest::{SurfacePoint, is_degenerate_triangle};
 use crate::geometry::math::{MAX_COORDINATE_ABS, Point3, Vector3};
 
@@ -403,7 +405,7 @@ impl TriMesh {
                 edges.push((edge, (t as u32) * 3 + k as u32));
             }
         }
-        edges.sort_unstable();
+        edges.par_sort_unstable();
         let mut mask = vec![0u8; self.triangles.len()];
         let mut i = 0;
         while i < edges.len() {
@@ -423,8 +425,13 @@ impl TriMesh {
     /// Per vertex, whether it touches a border edge (see [`TriMesh::boundary_edges`]).
     #[must_use]
     pub fn boundary_vertices(&self) -> Vec<bool> {
+        self.vertices_of_edges(&self.boundary_edges())
+    }
+
+    /// The vertices touching any edge of `mask` (per triangle, as [`TriMesh::boundary_edges`]).
+    fn vertices_of_edges(&self, mask: &[u8]) -> Vec<bool> {
         let mut on_border = vec![false; self.positions.len()];
-        for (tri, mask) in self.triangles.iter().zip(self.boundary_edges()) {
+        for (tri, &mask) in self.triangles.iter().zip(mask) {
             for k in 0..3 {
                 if mask & (1 << k) != 0 {
                     on_border[tri[k] as usize] = true;
@@ -453,7 +460,9 @@ impl Border {
     /// The border of `mesh`.
     #[must_use]
     pub fn of(mesh: &TriMesh) -> Self {
-        Self { edges: mesh.boundary_edges(), vertices: mesh.boundary_vertices() }
+        let edges = mesh.boundary_edges();
+        let vertices = mesh.vertices_of_edges(&edges);
+        Self { edges, vertices }
     }
 
     /// The border edges as `(triangle, corner k)`: the edge from corner `k` to `k + 1`.

@@ -162,17 +162,39 @@ fn run(
     if iterations == 0 {
         return Ok(());
     }
-    let mut current = field.to_vec();
-    let mut next = vec![Vector3::zeros(); n];
-    for _ in 0..iterations {
-        for &factor in factors {
-            step(adjacency, &current, &mut next, factor, pinned);
-            std::mem::swap(&mut current, &mut next);
+    SCRATCH.with_borrow_mut(|scratch| {
+        // Ping-pong between `field` and one scratch buffer kept per thread: a film-
+        // resolution skin smooths 50 shapes of millions of vertices, and a fresh buffer per
+        // call would fault in gigabytes of new pages.
+        scratch.clear();
+        scratch.resize(n, Vector3::zeros());
+        let mut in_field = true;
+        for _ in 0..iterations {
+            for &factor in factors {
+                if in_field {
+                    step(adjacency, field, scratch, factor, pinned);
+                } else {
+                    step(adjacency, scratch, field, factor, pinned);
+                }
+                in_field = !in_field;
+            }
         }
-    }
-    field.copy_from_slice(&current);
+        if !in_field {
+            field.copy_from_slice(scratch);
+        }
+        if scratch.capacity() > SCRATCH_KEEP {
+            *scratch = Vec::new();
+        }
+    });
     Ok(())
 }
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Vec<Vector3>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Largest scratch buffer (elements) kept between calls; 4 M vertices is 48 MB.
+const SCRATCH_KEEP: usize = 4 << 20;
 
 /// One Jacobi step `next_i = x_i + factor (mean_j x_j − x_i)`.
 fn step(

@@ -10,7 +10,7 @@
 //! - no slice is taken without a bounds check, so truncated input is an `Err`, never a
 //!   panic.
 //!
-//! [`assemble_glb`] writes the inverse: a 12-byte header, a space-padded JSON chunk and a
+//! [`assemble_glb_in_place`] writes the inverse: a 12-byte header, a space-padded JSON chunk and a
 //! zero-padded BIN chunk, all little-endian.
 
 use super::GltfError;
@@ -126,31 +126,34 @@ fn read_chunk(bytes: &[u8], offset: usize, chunk_idx: usize) -> Result<(u32, &[u
 ///
 /// # Errors
 /// [`GltfError::OutputTooLarge`] when the file would not fit the GLB's 32-bit length.
-pub(crate) fn assemble_glb(json: &[u8], bin: &[u8]) -> Result<Vec<u8>, GltfError> {
+/// Reuses `bin`'s allocation: the header and JSON chunk are moved in front of the buffer,
+/// so a gigabyte buffer is never held twice.
+pub(crate) fn assemble_glb_in_place(json: &[u8], mut bin: Vec<u8>) -> Result<Vec<u8>, GltfError> {
     let json_len = json.len().next_multiple_of(4);
     let bin_len = bin.len().next_multiple_of(4);
-    let bin_total = if bin.is_empty() { 0 } else { CHUNK_HEADER_LEN + bin_len };
+    let has_bin = !bin.is_empty();
+    let bin_total = if has_bin { CHUNK_HEADER_LEN + bin_len } else { 0 };
     let total = (HEADER_LEN + CHUNK_HEADER_LEN + json_len + bin_total) as u64;
     let to_u32 =
         |n: usize| u32::try_from(n).map_err(|_| GltfError::OutputTooLarge { bytes: total });
     let total_u32 = u32::try_from(total).map_err(|_| GltfError::OutputTooLarge { bytes: total })?;
 
-    let mut out = Vec::with_capacity(total as usize);
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&total_u32.to_le_bytes());
-    out.extend_from_slice(&to_u32(json_len)?.to_le_bytes());
-    out.extend_from_slice(&CHUNK_JSON.to_le_bytes());
-    out.extend_from_slice(json);
-    out.resize(out.len() + json_len - json.len(), b' ');
-    if !bin.is_empty() {
-        out.extend_from_slice(&to_u32(bin_len)?.to_le_bytes());
-        out.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-        out.extend_from_slice(bin);
-        out.resize(out.len() + bin_len - bin.len(), 0);
+    let mut prefix = Vec::with_capacity(HEADER_LEN + 2 * CHUNK_HEADER_LEN + json_len);
+    prefix.extend_from_slice(MAGIC);
+    prefix.extend_from_slice(&2u32.to_le_bytes());
+    prefix.extend_from_slice(&total_u32.to_le_bytes());
+    prefix.extend_from_slice(&to_u32(json_len)?.to_le_bytes());
+    prefix.extend_from_slice(&CHUNK_JSON.to_le_bytes());
+    prefix.extend_from_slice(json);
+    prefix.resize(prefix.len() + json_len - json.len(), b' ');
+    if has_bin {
+        prefix.extend_from_slice(&to_u32(bin_len)?.to_le_bytes());
+        prefix.extend_from_slice(&CHUNK_BIN.to_le_bytes());
+        bin.resize(bin_len, 0);
     }
-    debug_assert_eq!(out.len() as u64, total);
-    Ok(out)
+    bin.splice(0..0, prefix);
+    debug_assert_eq!(bin.len() as u64, total);
+    Ok(bin)
 }
 
 #[cfg(test)]
@@ -258,7 +261,7 @@ mod tests {
 
     #[test]
     fn assembled_glb_parses_back() {
-        let out = assemble_glb(b"{\"a\":1}", &[9, 8, 7]).expect("small");
+        let out = assemble_glb_in_place(b"{\"a\":1}", vec![9, 8, 7]).expect("small");
         assert_eq!(out.len() % 4, 0);
         let c = parse_container(&out).expect("round trip");
         assert_eq!(c.json, b"{\"a\":1} ");

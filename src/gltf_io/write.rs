@@ -21,7 +21,7 @@ use serde_json::{Map, Value, json};
 
 use super::GltfError;
 use super::frame::Frame;
-use super::glb::assemble_glb;
+use super::glb::assemble_glb_in_place;
 use super::write_animation::animations;
 use super::write_bin::BinWriter;
 use super::write_mesh::{influence_mesh, skin_mesh};
@@ -76,6 +76,9 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
     let (nodes, rotations) = rounded_nodes(&rig.nodes)?;
     let world = world_matrices(&nodes);
     let mut bin = BinWriter::default();
+    // The shapes dominate a dense skin's output: reserve them (and the skin's own vertex
+    // data) at once, so the buffer never doubles through reallocations.
+    bin.bin.reserve(estimated_bin_bytes(rig));
     let mut node_json: Vec<Map<String, Value>> =
         nodes.iter().zip(&rotations).map(|(n, r)| node_object(n, r)).collect();
     add_children(&nodes, &mut node_json);
@@ -119,7 +122,16 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
         what: "the glTF JSON".into(),
         problem: e.to_string(),
     })?;
-    assemble_glb(&json, &bin.bin)
+    assemble_glb_in_place(&json, bin.bin)
+}
+
+/// The bytes the skin's vertex data and shapes take in the buffer, plus 1 MiB for the
+/// header and JSON that [`assemble_glb_in_place`] puts in front.
+fn estimated_bin_bytes(rig: &Rig) -> usize {
+    let n = rig.skin.surface.positions.len();
+    let per_shape: usize =
+        rig.skin.shapes.iter().map(|s| 12 + if s.normal_deltas.is_some() { 12 } else { 0 }).sum();
+    n.saturating_mul(per_shape + 48).saturating_add(1 << 20)
 }
 
 /// Nodes with TRS rounded to what glTF stores (`f32`), checked finite, and each node's

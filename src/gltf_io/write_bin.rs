@@ -6,6 +6,7 @@
 //! `f32` bounds of the data, written as the `f64` of each `f32` so that a reader
 //! compares equal values.
 
+use rayon::prelude::*;
 use serde_json::{Value, json};
 
 /// `bufferView.target` for vertex attributes.
@@ -39,8 +40,13 @@ pub(crate) struct BinWriter {
 
 impl BinWriter {
     fn view(&mut self, bytes: impl IntoIterator<Item = u8>, target: Option<u32>) -> usize {
+        self.view_with(|bin| bin.extend(bytes), target)
+    }
+
+    /// A buffer view of whatever `write` appends to the buffer.
+    fn view_with(&mut self, write: impl FnOnce(&mut Vec<u8>), target: Option<u32>) -> usize {
         let offset = self.bin.len();
-        self.bin.extend(bytes);
+        write(&mut self.bin);
         let length = self.bin.len() - offset;
         self.bin.resize(self.bin.len().next_multiple_of(4), 0);
         let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": length});
@@ -64,7 +70,7 @@ impl BinWriter {
         target: Option<u32>,
         bounds: bool,
     ) -> usize {
-        let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()), target);
+        let view = self.view_with(|bin| put_floats(bin, values.iter().copied()), target);
         let mut accessor = json!({
             "bufferView": view,
             "componentType": FLOAT,
@@ -79,10 +85,64 @@ impl BinWriter {
         self.accessor(accessor)
     }
 
+    /// VEC3 float data, `map(value)` for each of `values`, written straight into the
+    /// buffer in parallel chunks (no intermediate copy), with `min`/`max` when `bounds`;
+    /// answers the accessor and whether every value is finite.
+    pub fn vec3s<T: Sync>(
+        &mut self,
+        values: &[T],
+        map: impl Fn(&T) -> [f32; 3] + Sync,
+        target: Option<u32>,
+        bounds: bool,
+    ) -> (usize, bool) {
+        let count = values.len();
+        let mut extent = Extent::EMPTY;
+        let view = self.view_with(
+            |bin| {
+                let start = bin.len();
+                bin.resize(start + count * 12, 0);
+                extent = bin[start..]
+                    .par_chunks_mut(12 * VEC3_CHUNK)
+                    .zip(values.par_chunks(VEC3_CHUNK))
+                    .map(|(bytes, chunk)| {
+                        let mut extent = Extent::EMPTY;
+                        for (out, value) in bytes.chunks_exact_mut(12).zip(chunk) {
+                            let v = map(value);
+                            extent.add(&v);
+                            for c in 0..3 {
+                                out[c * 4..c * 4 + 4].copy_from_slice(&v[c].to_le_bytes());
+                            }
+                        }
+                        extent
+                    })
+                    .reduce(|| Extent::EMPTY, Extent::merge);
+            },
+            target,
+        );
+        let mut accessor = json!({
+            "bufferView": view,
+            "componentType": FLOAT,
+            "count": count,
+            "type": "VEC3",
+        });
+        if bounds {
+            accessor["min"] = json!(extent.min.map(f64::from));
+            accessor["max"] = json!(extent.max.map(f64::from));
+        }
+        (self.accessor(accessor), extent.finite)
+    }
+
     /// Triangle or primitive indices as UNSIGNED_INT.
     pub fn indices(&mut self, values: &[u32]) -> usize {
-        let view =
-            self.view(values.iter().flat_map(|v| v.to_le_bytes()), Some(ELEMENT_ARRAY_BUFFER));
+        let view = self.view_with(
+            |bin| {
+                bin.reserve(values.len() * 4);
+                for v in values {
+                    bin.extend_from_slice(&v.to_le_bytes());
+                }
+            },
+            Some(ELEMENT_ARRAY_BUFFER),
+        );
         self.accessor(json!({
             "bufferView": view,
             "componentType": UNSIGNED_INT,
@@ -107,6 +167,46 @@ impl BinWriter {
             "count": values.len() / 4,
             "type": "VEC4",
         }))
+    }
+}
+
+/// Elements per parallel chunk of [`BinWriter::vec3s`].
+const VEC3_CHUNK: usize = 16 * 1024;
+
+/// Bounds and finiteness of VEC3 data.
+#[derive(Clone, Copy)]
+struct Extent {
+    min: [f32; 3],
+    max: [f32; 3],
+    finite: bool,
+}
+
+impl Extent {
+    const EMPTY: Self = Self { min: [f32::INFINITY; 3], max: [f32::NEG_INFINITY; 3], finite: true };
+
+    fn add(&mut self, v: &[f32; 3]) {
+        for (c, &x) in v.iter().enumerate() {
+            self.min[c] = self.min[c].min(x);
+            self.max[c] = self.max[c].max(x);
+            self.finite &= x.is_finite();
+        }
+    }
+
+    fn merge(a: Self, b: Self) -> Self {
+        let mut out = a;
+        for c in 0..3 {
+            out.min[c] = a.min[c].min(b.min[c]);
+            out.max[c] = a.max[c].max(b.max[c]);
+        }
+        out.finite = a.finite && b.finite;
+        out
+    }
+}
+
+fn put_floats(bin: &mut Vec<u8>, values: impl ExactSizeIterator<Item = f32>) {
+    bin.reserve(values.len() * 4);
+    for v in values {
+        bin.extend_from_slice(&v.to_le_bytes());
     }
 }
 

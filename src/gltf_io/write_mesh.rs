@@ -304,21 +304,42 @@ fn morph_targets(
         .map(|shape| {
             let what = format!("shape {:?}", shape.name);
             check_len(&what, shape.position_deltas.len(), n)?;
-            let deltas: Vec<f32> = shape
-                .position_deltas
-                .iter()
-                .flat_map(|d| <[f32; 3]>::from(to_local.vector((*d).into())))
-                .collect();
-            check_finite(&what, deltas.iter().copied())?;
-            let mut target = json!({"POSITION": bin.floats(&deltas, 3, Some(ARRAY_BUFFER), true)});
+            // Written straight into the buffer: a film-resolution skin has gigabytes of
+            // deltas, so no per-shape copy.
+            let (position, finite) = bin.vec3s(
+                &shape.position_deltas,
+                |d| to_local.vector((*d).into()).into(),
+                Some(ARRAY_BUFFER),
+                true,
+            );
+            if !finite {
+                // Rare: look again for the index to name.
+                check_finite(
+                    &what,
+                    shape
+                        .position_deltas
+                        .iter()
+                        .flat_map(|d| <[f32; 3]>::from(to_local.vector((*d).into()))),
+                )?;
+            }
+            let mut target = json!({ "POSITION": position });
             if let Some(normal_deltas) = &shape.normal_deltas {
                 check_len(&what, normal_deltas.len(), n)?;
-                let local: Vec<f32> = normal_deltas
-                    .iter()
-                    .flat_map(|d| <[f32; 3]>::from(to_local.normal_delta((*d).into())))
-                    .collect();
-                check_finite(&what, local.iter().copied())?;
-                target["NORMAL"] = json!(bin.floats(&local, 3, Some(ARRAY_BUFFER), false));
+                let (normal, finite) = bin.vec3s(
+                    normal_deltas,
+                    |d| to_local.normal_delta((*d).into()).into(),
+                    Some(ARRAY_BUFFER),
+                    false,
+                );
+                if !finite {
+                    check_finite(
+                        &what,
+                        normal_deltas
+                            .iter()
+                            .flat_map(|d| <[f32; 3]>::from(to_local.normal_delta((*d).into()))),
+                    )?;
+                }
+                target["NORMAL"] = json!(normal);
             }
             Ok(target)
         })
