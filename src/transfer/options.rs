@@ -101,8 +101,8 @@ pub struct Options {
     /// In the final stick, vertices whose match is not trusted stay at their (refined)
     /// warped position instead of snapping to the closest target point.
     pub stick_trusted_only: bool,
-    /// How shape deltas are mapped into the target: `linear` (Eq. 5), `jacobian` or
-    /// `local_rotation` (see [`ShapeMapping`]).
+    /// How shape deltas are mapped into the target: `linear` (Eq. 5), `similarity`,
+    /// `jacobian` or `local_rotation` (see [`ShapeMapping`]).
     pub shape_mapping: ShapeMapping,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
     /// target mesh (§6.1 step 6). 0 disables the filter.
