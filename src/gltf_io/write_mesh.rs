@@ -33,6 +33,23 @@ fn check_finite(what: &str, values: impl IntoIterator<Item = f32>) -> Result<(),
     }
 }
 
+/// `map` of every value written straight into the buffer (a film-resolution skin has
+/// gigabytes of deltas: no per-shape copy); an error naming the first non-finite value.
+fn finite_vec3s(
+    bin: &mut BinWriter,
+    what: &str,
+    values: &[Vector3],
+    map: impl Fn(&Vector3) -> [f32; 3] + Sync,
+    bounds: bool,
+) -> Result<usize, GltfError> {
+    let (accessor, finite) = bin.vec3s(values, &map, Some(ARRAY_BUFFER), bounds);
+    if !finite {
+        // Rare: look again for the index to name.
+        check_finite(what, values.iter().flat_map(&map))?;
+    }
+    Ok(accessor)
+}
+
 fn check_len(what: &str, actual: usize, expected: usize) -> Result<(), GltfError> {
     if actual == expected {
         Ok(())
@@ -304,42 +321,14 @@ fn morph_targets(
         .map(|shape| {
             let what = format!("shape {:?}", shape.name);
             check_len(&what, shape.position_deltas.len(), n)?;
-            // Written straight into the buffer: a film-resolution skin has gigabytes of
-            // deltas, so no per-shape copy.
-            let (position, finite) = bin.vec3s(
-                &shape.position_deltas,
-                |d| to_local.vector((*d).into()).into(),
-                Some(ARRAY_BUFFER),
-                true,
-            );
-            if !finite {
-                // Rare: look again for the index to name.
-                check_finite(
-                    &what,
-                    shape
-                        .position_deltas
-                        .iter()
-                        .flat_map(|d| <[f32; 3]>::from(to_local.vector((*d).into()))),
-                )?;
-            }
+            let delta = |d: &Vector3| -> [f32; 3] { to_local.vector((*d).into()).into() };
+            let position = finite_vec3s(bin, &what, &shape.position_deltas, delta, true)?;
             let mut target = json!({ "POSITION": position });
             if let Some(normal_deltas) = &shape.normal_deltas {
                 check_len(&what, normal_deltas.len(), n)?;
-                let (normal, finite) = bin.vec3s(
-                    normal_deltas,
-                    |d| to_local.normal_delta((*d).into()).into(),
-                    Some(ARRAY_BUFFER),
-                    false,
-                );
-                if !finite {
-                    check_finite(
-                        &what,
-                        normal_deltas
-                            .iter()
-                            .flat_map(|d| <[f32; 3]>::from(to_local.normal_delta((*d).into()))),
-                    )?;
-                }
-                target["NORMAL"] = json!(normal);
+                let normal =
+                    |d: &Vector3| -> [f32; 3] { to_local.normal_delta((*d).into()).into() };
+                target["NORMAL"] = json!(finite_vec3s(bin, &what, normal_deltas, normal, false)?);
             }
             Ok(target)
         })

@@ -182,7 +182,8 @@ pub fn warp_influences(
     let source_bvh = MeshBvh::build(source_mesh);
     let frames = SkinFrames::of(skin);
     let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
-    let placed: Vec<(Vec<SurfacePoint>, f32)> = source
+    // Each object's vertices (all primitives), their nearest skin points and mean depth.
+    let placed: Vec<(Vec<Point3>, Vec<SurfacePoint>, f32)> = source
         .influences
         .iter()
         .map(|object| {
@@ -190,23 +191,24 @@ pub fn warp_influences(
                 object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
             let hits = source_bvh.closest_points(source_mesh, &before);
             let depth = hits.iter().map(|h| h.distance).sum::<f32>() / hits.len().max(1) as f32;
-            (hits, depth)
+            (before, hits, depth)
         })
         .collect();
     let shallow = |depth: f32| depth <= surface_depth;
     let deep: Vec<bool> =
-        placed.iter().map(|(_, d)| options.rigid_layers && !shallow(*d)).collect();
-    let pivots = pivots(source, &deep);
+        placed.iter().map(|(_, _, d)| options.rigid_layers && !shallow(*d)).collect();
+    let vertices: Vec<&[Point3]> = placed.iter().map(|(v, _, _)| v.as_slice()).collect();
+    let pivots = pivots(source, &vertices, &deep);
     let mut rigid = Vec::new();
     let objects = source
         .influences
         .iter()
-        .zip(placed)
+        .zip(&placed)
         .zip(deep.iter().zip(&pivots))
-        .map(|((object, (hits, depth)), (&deep, pivot))| {
-            let similarity = deep.then(|| rigid_fit(object, dense, *pivot)).flatten();
-            let (mapping, primitives) = if options.surface_layers && shallow(depth) {
-                (LayerMapping::Surface, carry_on_skin(&object.primitives, &hits, &frames))
+        .map(|((object, (before, hits, depth)), (&deep, pivot))| {
+            let similarity = deep.then(|| rigid_fit(before, dense, *pivot)).flatten();
+            let (mapping, primitives) = if options.surface_layers && shallow(*depth) {
+                (LayerMapping::Surface, carry_on_skin(&object.primitives, hits, &frames))
             } else if let Some(sim) = similarity {
                 rigid.push((object.node, sim));
                 let moved = object.primitives.iter().map(|p| move_rigidly(p, &sim)).collect();
@@ -237,7 +239,7 @@ pub fn warp_influences(
 /// centroid: an eye joint at its eyeball's centre, not the jaw hinge behind the teeth):
 /// the pivot its similarity turns about, pinned where the dense warp puts the joint, so
 /// the joint stays at the centre of what it rotates.
-fn pivots(source: &Rig, deep: &[bool]) -> Vec<Option<Point3d>> {
+fn pivots(source: &Rig, vertices: &[&[Point3]], deep: &[bool]) -> Vec<Option<Point3d>> {
     let world = source.world_matrices();
     let parent = |object: &InfluenceObject| source.nodes.get(object.node.0).and_then(|n| n.parent);
     let mut carried = vec![0usize; source.nodes.len()];
@@ -249,18 +251,18 @@ fn pivots(source: &Rig, deep: &[bool]) -> Vec<Option<Point3d>> {
     source
         .influences
         .iter()
-        .map(|object| {
-            let NodeId(p) = parent(object)?;
+        .zip(vertices.iter().zip(deep))
+        .map(|(object, (points, &deep))| {
+            let NodeId(p) = parent(object).filter(|_| deep)?;
             let pivot = Point3d::new(world[p][(0, 3)], world[p][(1, 3)], world[p][(2, 3)]);
-            (carried[p] == 1 && lies_within(&pivot, object)).then_some(pivot)
+            (carried[p] == 1 && lies_within(&pivot, points)).then_some(pivot)
         })
         .collect()
 }
 
-/// Whether `p` is within the object's RMS radius of its centroid.
-fn lies_within(p: &Point3d, object: &InfluenceObject) -> bool {
-    let points: Vec<Point3d> =
-        object.primitives.iter().flat_map(|q| q.positions.iter().map(to_f64)).collect();
+/// Whether `p` is within the RMS radius of `points` of their centroid.
+fn lies_within(p: &Point3d, points: &[Point3]) -> bool {
+    let points: Vec<Point3d> = points.iter().map(to_f64).collect();
     if points.is_empty() {
         return false;
     }
@@ -270,17 +272,11 @@ fn lies_within(p: &Point3d, object: &InfluenceObject) -> bool {
     (p.coords - centroid).norm() <= rms
 }
 
-/// The similarity that best fits the dense warp over the object's vertices; with a
+/// The similarity that best fits the dense warp over an object's `points`; with a
 /// `pivot`, its translation is then set so the pivot goes where the dense warp puts it.
-fn rigid_fit(
-    object: &InfluenceObject,
-    dense: &DenseWarp,
-    pivot: Option<Point3d>,
-) -> Option<Similarity> {
-    let points: Vec<Point3> =
-        object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
+fn rigid_fit(points: &[Point3], dense: &DenseWarp, pivot: Option<Point3d>) -> Option<Similarity> {
     let from: Vec<Point3d> = points.iter().map(to_f64).collect();
-    let to: Vec<Point3d> = dense.tps.apply_all(&points).iter().map(to_f64).collect();
+    let to: Vec<Point3d> = dense.tps.apply_all(points).iter().map(to_f64).collect();
     let mut sim = fit_similarity(&from, &to)?;
     if let Some(pivot) = pivot {
         sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
