@@ -482,7 +482,7 @@ components:
           properties:
             stage:
               type: [string, 'null']
-              description: claimed, reading, landmarks, tps, refine, stk, correspondence, layers, attributes, shapes, skeleton, animation, writing, storing, done.
+              description: claimed, reading, landmarks, tps, refine, stk, relax, correspondence, layers, attributes, shapes, skeleton, animation, writing, storing, done.
             fraction: { type: number, minimum: 0, maximum: 1 }
         attempts: { type: integer, minimum: 0 }
         max_attempts: { type: integer, minimum: 1 }

@@ -345,10 +345,10 @@ impl MeshBvh {
         assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
         if self.depth + 2 <= STACK_CAPACITY {
             let mut stack = [Pending::default(); STACK_CAPACITY];
-            self.search(query, max_distance, &mut stack)
+            self.search(query, max_distance, &mut stack, |_| true)
         } else {
             let mut stack = vec![Pending::default(); self.depth + 2];
-            self.search(query, max_distance, &mut stack)
+            self.search(query, max_distance, &mut stack, |_| true)
         }
     }
 
@@ -373,7 +373,7 @@ impl MeshBvh {
     pub fn closest_points(&self, mesh: &TriMesh, queries: &[Point3]) -> Vec<SurfacePoint> {
         assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
         let answer = |stack: &mut [Pending], q: Point3| {
-            self.search(q, f32::INFINITY, stack).unwrap_or_else(|| self.no_answer())
+            self.search(q, f32::INFINITY, stack, |_| true).unwrap_or_else(|| self.no_answer())
         };
         let capacity = (self.depth + 2).max(STACK_CAPACITY);
         let init = || vec![Pending::default(); capacity];
@@ -390,13 +390,105 @@ impl MeshBvh {
         out
     }
 
-    /// The branch-and-bound search; `stack` must hold at least `depth + 2` entries.
+    /// [`MeshBvh::closest_points`] when a point of the surface near each query is already
+    /// known (`on_surface[i]`, e.g. the previous answer for a query that moved a little):
+    /// the search starts with that point's distance as its bound, so it visits only the
+    /// boxes nearer than it. Same answers as [`MeshBvh::closest_points`] (up to ties).
+    ///
+    /// # Panics
+    /// If `mesh` is not the mesh the BVH was built from, or the slices differ in length.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::bvh::MeshBvh;
+    /// use rigtransfer::geometry::math::Point3;
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let mesh = face_grid(3, 3);
+    /// let bvh = MeshBvh::build(&mesh);
+    /// let q = [Point3::new(0.5, 0.5, 1.0)];
+    /// let near = bvh.closest_points_near(&mesh, &q, &[Point3::new(0.9, 0.9, 0.0)]);
+    /// assert!((near[0].point - Point3::new(0.5, 0.5, 0.0)).norm() < 1e-6);
+    /// ```
+    #[must_use]
+    pub fn closest_points_near(
+        &self,
+        mesh: &TriMesh,
+        queries: &[Point3],
+        on_surface: &[Point3],
+    ) -> Vec<SurfacePoint> {
+        assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
+        assert_eq!(queries.len(), on_surface.len(), "one surface point per query");
+        let capacity = (self.depth + 2).max(STACK_CAPACITY);
+        queries
+            .par_iter()
+            .zip(on_surface)
+            .map_init(
+                || vec![Pending::default(); capacity],
+                |stack, (&q, hint)| {
+                    // Slack for the rounding of the hint's own distance.
+                    let bound = (q - hint).norm().mul_add(1.0 + 1e-4, f32::EPSILON);
+                    self.search(q, bound, stack, |_| true)
+                        .or_else(|| self.search(q, f32::INFINITY, stack, |_| true))
+                        .unwrap_or_else(|| self.no_answer())
+                },
+            )
+            .collect()
+    }
+
+    /// For every query `i`, the nearest point within `max_distance` on a triangle `t` with
+    /// `accept(i, t)`, or `None` where no accepted triangle is that near. In parallel, in
+    /// query order; the answer does not depend on the thread count.
+    ///
+    /// A filtered query prunes with the accepted triangles only, so it costs more than
+    /// [`MeshBvh::closest_points`] when the nearest triangles are rejected; a finite
+    /// `max_distance` bounds that cost.
+    ///
+    /// # Panics
+    /// If `mesh` is not the mesh the BVH was built from (different triangle count).
+    ///
+    /// ```
+    /// use rigtransfer::geometry::bvh::MeshBvh;
+    /// use rigtransfer::geometry::math::Point3;
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let mesh = face_grid(2, 2); // two triangles per unit cell
+    /// let bvh = MeshBvh::build(&mesh);
+    /// let q = [Point3::new(0.2, 0.2, 0.5)];
+    /// let any = bvh.closest_points_where(&mesh, &q, 1.0, |_, _| true);
+    /// let others = bvh.closest_points_where(&mesh, &q, 1.0, |_, t| t != any[0].unwrap().triangle);
+    /// assert!(others[0].unwrap().triangle != any[0].unwrap().triangle);
+    /// assert!(bvh.closest_points_where(&mesh, &q, 1.0, |_, _| false)[0].is_none());
+    /// ```
+    #[must_use]
+    pub fn closest_points_where<F>(
+        &self,
+        mesh: &TriMesh,
+        queries: &[Point3],
+        max_distance: f32,
+        accept: F,
+    ) -> Vec<Option<SurfacePoint>>
+    where
+        F: Fn(usize, u32) -> bool + Sync,
+    {
+        assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
+        let capacity = (self.depth + 2).max(STACK_CAPACITY);
+        queries
+            .par_iter()
+            .enumerate()
+            .map_init(
+                || vec![Pending::default(); capacity],
+                |stack, (i, &q)| self.search(q, max_distance, stack, |t| accept(i, t)),
+            )
+            .collect()
+    }
+
+    /// The branch-and-bound search over the triangles `accept` admits; `stack` must hold at
+    /// least `depth + 2` entries.
     #[inline]
     fn search(
         &self,
         query: Point3,
         max_distance: f32,
         stack: &mut [Pending],
+        accept: impl Fn(u32) -> bool,
     ) -> Option<SurfacePoint> {
         debug_assert!(stack.len() >= self.depth + 2);
         if !query.coords.iter().all(|x| x.is_finite())
@@ -431,8 +523,11 @@ impl MeshBvh {
                     if triangle_box_distance2(corners, q) > best.d2 {
                         continue;
                     }
-                    let [a, b, c] = *corners;
                     let triangle = id & !DEGENERATE_FLAG;
+                    if !accept(triangle) {
+                        continue;
+                    }
+                    let [a, b, c] = *corners;
                     let degenerate = id & DEGENERATE_FLAG != 0;
                     let (point, bary) =
                         closest_point_on_classified_triangle(query, a, b, c, degenerate);
@@ -559,6 +654,7 @@ pub(crate) fn closest_brute_force(mesh: &TriMesh, query: Point3) -> SurfacePoint
 #[expect(clippy::suboptimal_flops, reason = "test arithmetic, not a hot path")]
 mod tests {
     use super::*;
+    use crate::geometry::math::Vector3;
     use crate::geometry::test_util::{Lcg, face_grid, icosphere, random_soup};
 
     fn check_against_brute_force(mesh: &TriMesh, queries: &[Point3]) {
@@ -670,6 +766,56 @@ mod tests {
                 None => assert!(hit.distance > radius),
             }
         }
+    }
+
+    #[test]
+    fn a_search_started_from_a_known_surface_point_finds_the_closest() {
+        let mesh = icosphere(3);
+        let bvh = MeshBvh::build(&mesh);
+        let mut rng = Lcg::new(5);
+        let queries: Vec<Point3> = (0..400).map(|_| rng.point_in_cube(2.0)).collect();
+        // Hints: surface points near (a slightly moved query's answer) and far away.
+        let near: Vec<Point3> = queries
+            .iter()
+            .map(|q| bvh.closest(&mesh, q + Vector3::new(0.02, -0.01, 0.01)).point)
+            .collect();
+        let far = vec![mesh.positions()[0]; queries.len()];
+        let plain = bvh.closest_points(&mesh, &queries);
+        for hints in [&near, &far] {
+            let started = bvh.closest_points_near(&mesh, &queries, hints);
+            for (a, b) in started.iter().zip(&plain) {
+                assert!((a.distance - b.distance).abs() <= 1e-6, "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_filtered_search_only_answers_with_accepted_triangles() {
+        let mesh = icosphere(2);
+        let bvh = MeshBvh::build(&mesh);
+        let mut rng = Lcg::new(6);
+        let queries: Vec<Point3> = (0..200).map(|_| rng.point_in_cube(1.5)).collect();
+        let even = |_: usize, t: u32| t.is_multiple_of(2);
+        let filtered = bvh.closest_points_where(&mesh, &queries, f32::INFINITY, even);
+        for (q, hit) in queries.iter().zip(&filtered) {
+            let hit = hit.expect("some even triangle is at a finite distance");
+            assert!(hit.triangle.is_multiple_of(2));
+            // Brute force over the even triangles.
+            let best = (0..mesh.n_triangles())
+                .filter(|t| t.is_multiple_of(2))
+                .map(|t| {
+                    let [a, b, c] = mesh.triangle_points(t);
+                    (q - crate::geometry::closest::closest_point_on_triangle(*q, a, b, c).0).norm()
+                })
+                .fold(f32::INFINITY, f32::min);
+            assert!((hit.distance - best).abs() <= 1e-6, "{} vs {best}", hit.distance);
+        }
+        let none = bvh.closest_points_where(&mesh, &queries, 0.01, |_, _| true);
+        assert!(
+            none.iter()
+                .zip(&queries)
+                .all(|(h, q)| h.is_some() == (bvh.closest(&mesh, *q).distance <= 0.01))
+        );
     }
 
     #[test]

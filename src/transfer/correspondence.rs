@@ -4,13 +4,35 @@
 //! topology with the stuck positions, indexed by a BVH. The result, a source triangle
 //! and barycentric coordinates per target vertex, is the one correspondence that
 //! attributes, weights and shapes are all carried by.
+//!
+//! Facing test (beyond the paper; option `facing_correspondence`): where two sheets of the
+//! skin nearly touch (the upper and lower lip where the mouth closes, the eyelids), the
+//! closest stuck point of a target vertex can lie on the other sheet, and the vertex then
+//! gets that sheet's weights and shape deltas (a lower-lip vertex that does not open with
+//! the jaw). A source triangle's orientation is taken from the warped skin, before the
+//! stick (sticking can fold triangles, so their stuck normals are not reliable). When the
+//! nearest triangle faces away from the target vertex's normal by more than
+//! `facing_max_angle`, the vertex is located on the nearest triangle that faces its way,
+//! within `facing_max_distance` of the target's diagonal; where there is none, the plain
+//! closest point stands. The report counts both.
+//!
+//! The default angle, 100°, is past a right angle on purpose: it catches sheets that face
+//! opposite ways (the lips where they meet, normals about 180° apart) but not a surface
+//! met edge-on, such as the seam a voxel remesh leaves where it fused the lips; there the
+//! inner lip is the right answer although it is at about 90° to the seam. Measured on the
+//! ICT targets (shape error with the test on / off): decimated 0.076 / 0.093, units
+//! 0.102 / 0.127, sparse 0.254 / 0.284, remeshed 0.092 / 0.093; at 60° remeshed rose to
+//! 0.105.
+
+use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
+use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::{MeshError, TriMesh};
-use crate::transfer::Report;
 use crate::transfer::report::Summary;
 use crate::transfer::stick::Stuck;
+use crate::transfer::{Options, Report};
 
 /// Per target vertex, its point on the stuck source surface.
 pub struct Correspondence {
@@ -28,21 +50,138 @@ impl Correspondence {
     }
 }
 
+/// The skin the correspondence is looked up on.
+#[derive(Clone, Copy)]
+pub struct StuckSkin<'a> {
+    pub source_mesh: &'a TriMesh,
+    pub stuck: &'a Stuck,
+    /// The warped skin before the stick: it orients the stuck triangles for the facing test.
+    pub warped: &'a [Point3],
+}
+
 /// Locates every target vertex on the stuck source surface.
 ///
 /// # Errors
-/// Only if the stuck positions are not finite (a broken earlier stage).
+/// Only if the stuck or warped positions are not finite (a broken earlier stage).
 pub fn locate(
-    source_mesh: &TriMesh,
-    stuck: &Stuck,
+    skin: StuckSkin<'_>,
     target_mesh: &TriMesh,
+    options: &Options,
     report: &mut Report,
 ) -> Result<Correspondence, MeshError> {
-    let stuck_mesh = source_mesh.with_positions(stuck.positions.clone())?;
+    let source_mesh = skin.source_mesh;
+    let stuck_mesh = source_mesh.with_positions(skin.stuck.positions.clone())?;
     let bvh = MeshBvh::build(&stuck_mesh);
-    let hits = bvh.closest_points(&stuck_mesh, target_mesh.positions());
+    let mut hits = bvh.closest_points(&stuck_mesh, target_mesh.positions());
+    if options.facing_correspondence {
+        let warped_mesh = source_mesh.with_positions(skin.warped.to_vec())?;
+        let max_distance = options.facing_max_distance * target_mesh.diagonal();
+        let min_cos = options.facing_max_angle.to_radians().cos();
+        let (refaced, kept) = face_hits(
+            &mut hits,
+            &bvh,
+            &stuck_mesh,
+            &warped_mesh,
+            target_mesh,
+            min_cos,
+            max_distance,
+        );
+        report.correspondence.refaced = refaced;
+        report.correspondence.facing_kept = kept;
+    }
     let d: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
     report.correspondence.n_target_vertices = hits.len();
     report.correspondence.distance = Summary::of(&d);
     Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec() })
+}
+
+/// Moves every hit whose triangle faces away from its target vertex onto the nearest
+/// triangle that faces its way. Returns (moved, left because none was near enough).
+fn face_hits(
+    hits: &mut [SurfacePoint],
+    bvh: &MeshBvh,
+    stuck_mesh: &TriMesh,
+    warped_mesh: &TriMesh,
+    target_mesh: &TriMesh,
+    min_cos: f32,
+    max_distance: f32,
+) -> (usize, usize) {
+    let orientation: Vec<Vector3> = (0..warped_mesh.n_triangles())
+        .into_par_iter()
+        .map(|t| warped_mesh.face_normal(t).try_normalize(f32::MIN_POSITIVE).unwrap_or_default())
+        .collect();
+    let target_normals = target_mesh.vertex_normals();
+    let faces = |v: usize, t: u32| orientation[t as usize].dot(&target_normals[v]) >= min_cos;
+    // A target vertex without a normal (isolated, degenerate fan) has no side to keep.
+    let away: Vec<usize> = (0..hits.len())
+        .filter(|&v| target_normals[v] != Vector3::zeros() && !faces(v, hits[v].triangle))
+        .collect();
+    let queries: Vec<Point3> = away.iter().map(|&v| target_mesh.positions()[v]).collect();
+    let found =
+        bvh.closest_points_where(stuck_mesh, &queries, max_distance, |i, t| faces(away[i], t));
+    let mut moved = 0;
+    for (&v, hit) in away.iter().zip(found) {
+        if let Some(hit) = hit {
+            hits[v] = hit;
+            moved += 1;
+        }
+    }
+    (moved, away.len() - moved)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::test_util::face_grid;
+
+    /// Two sheets 1 cm apart facing each other, like the lips where the mouth closes: the
+    /// lower one (z = 0) faces +z, the upper one (z = 0.01) faces −z.
+    fn lips() -> TriMesh {
+        let lower = face_grid(4, 4);
+        let n = lower.n_vertices() as u32;
+        let mut positions = lower.positions().to_vec();
+        positions.extend(lower.positions().iter().map(|p| Point3::new(p.x, p.y, 0.01)));
+        let mut triangles = lower.triangles().to_vec();
+        triangles.extend(lower.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+        TriMesh::new(positions, triangles).expect("two sheets")
+    }
+
+    /// A target vertex of the lower lip, 6 mm up (nearer the upper sheet), facing +z.
+    fn lower_lip_vertex() -> TriMesh {
+        let p = |x, y| Point3::new(x, y, 0.006);
+        TriMesh::new(vec![p(0.5, 0.5), p(0.6, 0.5), p(0.5, 0.6)], vec![[0, 1, 2]]).expect("one")
+    }
+
+    fn locate_on_lips(options: &Options) -> (Correspondence, Report) {
+        let source = lips();
+        let target = lower_lip_vertex();
+        let stuck_bvh = MeshBvh::build(&target);
+        let stuck = Stuck { positions: source.positions().to_vec(), target_bvh: stuck_bvh };
+        let skin = StuckSkin { source_mesh: &source, stuck: &stuck, warped: source.positions() };
+        let options = Options { facing_max_distance: 0.5, ..options.clone() };
+        let mut report = Report::default();
+        let corr = locate(skin, &target, &options, &mut report).expect("finite");
+        (corr, report)
+    }
+
+    #[test]
+    fn a_vertex_is_located_on_the_sheet_that_faces_its_way() {
+        let (corr, report) = locate_on_lips(&Options::default());
+        let lower_triangles = face_grid(4, 4).n_triangles() as u32;
+        for hit in &corr.hits {
+            assert!(hit.triangle < lower_triangles, "on the lower sheet: {hit:?}");
+            assert!((hit.distance - 0.006).abs() < 1e-6);
+        }
+        assert_eq!(report.correspondence.refaced, 3);
+        assert_eq!(report.correspondence.facing_kept, 0);
+    }
+
+    #[test]
+    fn without_the_facing_test_the_nearest_sheet_wins() {
+        let options = Options { facing_correspondence: false, ..Options::default() };
+        let (corr, report) = locate_on_lips(&options);
+        let lower_triangles = face_grid(4, 4).n_triangles() as u32;
+        assert!(corr.hits.iter().all(|h| h.triangle >= lower_triangles));
+        assert_eq!(report.correspondence.refaced, 0);
+    }
 }

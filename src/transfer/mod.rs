@@ -11,13 +11,17 @@
 //! 2. [`refine`] (beyond the paper; `refine_iterations: 0` skips it): the warp re-fitted
 //!    on trusted closest-point, border-to-border and landmark pairs with falling stiffness.
 //! 3. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
-//! 4. [`correspondence`]: every target vertex located on the stuck source surface (§5.5).
-//! 5. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
+//! 4. [`relax`] (beyond the paper; `relax_iterations: 0` skips it): the stick's correction
+//!    smoothed over the skin and re-projected, so neighbours slide together.
+//! 5. [`correspondence`]: every target vertex located on the stuck source surface (§5.5),
+//!    on a triangle facing its way (beyond the paper; `facing_correspondence`).
+//! 6. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
 //!    objects (§5.4), with the paper's Fig. 15 distances.
-//! 6. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
-//! 7. [`shapes`]: shape deltas mapped by the linear part (Eq. 5), carried, smoothed (§6.1).
-//! 8. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
-//! 9. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
+//! 7. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
+//! 8. [`shapes`]: shape deltas mapped by the similarity part of the landmark TPS (or its
+//!    linear part, Eq. 5), carried, smoothed (§6.1).
+//! 9. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
+//! 10. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
 //!
 //! Invariant: the pipeline is pure. It never touches files, the network or a clock other
 //! than for the stage timings in the report; results do not depend on the thread count.
@@ -28,6 +32,7 @@ pub mod correspondence;
 pub mod layers;
 pub mod options;
 pub mod refine;
+pub mod relax;
 pub mod report;
 pub mod shapes;
 pub mod skeleton;
@@ -54,6 +59,7 @@ pub enum Stage {
     Tps,
     Refine,
     Stick,
+    Relax,
     Correspondence,
     Layers,
     Attributes,
@@ -64,11 +70,12 @@ pub enum Stage {
 
 impl Stage {
     /// All stages in order.
-    pub const ALL: [Stage; 10] = [
+    pub const ALL: [Stage; 11] = [
         Stage::Landmarks,
         Stage::Tps,
         Stage::Refine,
         Stage::Stick,
+        Stage::Relax,
         Stage::Correspondence,
         Stage::Layers,
         Stage::Attributes,
@@ -85,6 +92,7 @@ impl Stage {
             Stage::Tps => "tps",
             Stage::Refine => "refine",
             Stage::Stick => "stk",
+            Stage::Relax => "relax",
             Stage::Correspondence => "correspondence",
             Stage::Layers => "layers",
             Stage::Attributes => "attributes",
@@ -248,8 +256,21 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         &mut report,
     );
 
+    clock.enter(Stage::Relax)?;
+    let mut stuck = stuck;
+    relax::relax(
+        &source_mesh,
+        warped,
+        &mut stuck,
+        &target_mesh,
+        options.stick_trusted_only.then_some(&filter),
+        options,
+        &mut report,
+    );
+
     clock.enter(Stage::Correspondence)?;
-    let corr = correspondence::locate(&source_mesh, &stuck, &target_mesh, &mut report)
+    let skin = correspondence::StuckSkin { source_mesh: &source_mesh, stuck: &stuck, warped };
+    let corr = correspondence::locate(skin, &target_mesh, options, &mut report)
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;

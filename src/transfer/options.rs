@@ -101,11 +101,33 @@ pub struct Options {
     /// In the final stick, vertices whose match is not trusted stay at their (refined)
     /// warped position instead of snapping to the closest target point.
     pub stick_trusted_only: bool,
+    /// Rounds of the `relax` stage (smooth the stick's correction over the skin, project
+    /// again onto the target); 0 keeps the paper's plain stick.
+    pub relax_iterations: usize,
+    /// Umbrella steps (λ = 1/2) applied to the correction in each `relax` round.
+    pub relax_smoothing_steps: usize,
+    /// Locate each target vertex on the nearest stuck source triangle that faces its way
+    /// (see `facing_max_angle`), not merely the nearest one, so a vertex of one lip or
+    /// eyelid is not given the other's weights and shapes.
+    pub facing_correspondence: bool,
+    /// Largest angle, in degrees, between a target vertex's normal and the (warped) source
+    /// triangle it is located on, for `facing_correspondence`.
+    pub facing_max_angle: f32,
+    /// How far (a fraction of the target's bounding-box diagonal) a target vertex may be
+    /// moved to reach a triangle facing its way, for `facing_correspondence`.
+    pub facing_max_distance: f32,
     /// How shape deltas are mapped into the target: `linear` (Eq. 5), `similarity`,
-    /// `jacobian` or `local_rotation` (see [`ShapeMapping`]).
+    /// `jacobian` or `local_rotation` (see [`ShapeMapping`]). Default `similarity`: an
+    /// expression moves a wider face's skin as far as a narrower one's (scaled with the
+    /// face's size, turned with its pose), so the axis stretch in Eq. 5's A, which comes
+    /// from the identity, not the expression, only adds error (on the ICT targets shape
+    /// error 0.086 → 0.072 permuted, 0.193 → 0.164 on a 12-landmark caricature).
     pub shape_mapping: ShapeMapping,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
-    /// target mesh (§6.1 step 6). 0 disables the filter.
+    /// target mesh (§6.1 step 6). 0 disables the filter. Default 1: with the relaxed,
+    /// facing correspondence there is little noise left to filter, and more steps blur
+    /// the eyelid and lip deltas (shape error on permuted 0.060 at 1 step, 0.063 at 2,
+    /// 0.071 at 4; at 0 steps the 12-landmark caricature gets worse).
     pub shape_smoothing_iterations: usize,
     /// Step of each smoothing iteration, in (0, 1], at the source's resolution (scaled down
     /// on coarser targets so the smoothing radius stays the same on the face).
@@ -146,8 +168,13 @@ impl Default for Options {
             match_max_angle: 45.0,
             reject_border_matches: true,
             stick_trusted_only: true,
-            shape_mapping: ShapeMapping::Linear,
-            shape_smoothing_iterations: 2,
+            relax_iterations: 40,
+            relax_smoothing_steps: 5,
+            facing_correspondence: true,
+            facing_max_angle: 100.0,
+            facing_max_distance: 0.01,
+            shape_mapping: ShapeMapping::Similarity,
+            shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
             max_influences: 4,
             label_attributes: Vec::new(),
@@ -240,6 +267,30 @@ impl Options {
         }
         if !(self.match_max_angle > 0.0 && self.match_max_angle <= 180.0) {
             return bad("match_max_angle", self.match_max_angle.to_string(), "must be in (0, 180]");
+        }
+        if self.relax_iterations > 1000 {
+            return bad("relax_iterations", self.relax_iterations.to_string(), "must be <= 1000");
+        }
+        if !(1..=100).contains(&self.relax_smoothing_steps) {
+            return bad(
+                "relax_smoothing_steps",
+                self.relax_smoothing_steps.to_string(),
+                "must be between 1 and 100",
+            );
+        }
+        if !(self.facing_max_angle > 0.0 && self.facing_max_angle <= 180.0) {
+            return bad(
+                "facing_max_angle",
+                self.facing_max_angle.to_string(),
+                "must be in (0, 180]",
+            );
+        }
+        if !(self.facing_max_distance.is_finite() && self.facing_max_distance > 0.0) {
+            return bad(
+                "facing_max_distance",
+                self.facing_max_distance.to_string(),
+                "must be finite and > 0",
+            );
         }
         if self.shape_smoothing_iterations > 1000 {
             return bad(

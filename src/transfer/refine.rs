@@ -142,6 +142,22 @@ pub fn match_to_target(
     (hits, verdicts)
 }
 
+/// [`match_to_target`] for points that moved a little from `previous`, their earlier
+/// matches on the target (a cheaper search; the same matches).
+#[must_use]
+pub fn match_near(
+    source_mesh: &TriMesh,
+    points: &[Point3],
+    previous: &[Point3],
+    target_bvh: &MeshBvh,
+    filter: &MatchFilter<'_>,
+) -> (Vec<SurfacePoint>, Vec<Verdict>) {
+    let hits = target_bvh.closest_points_near(filter.target, points, previous);
+    let normals = warped_normals(source_mesh, points);
+    let verdicts = hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect();
+    (hits, verdicts)
+}
+
 /// Area-weighted vertex normals of the source topology at `positions`.
 fn warped_normals(source_mesh: &TriMesh, positions: &[Point3]) -> Vec<Vector3> {
     source_mesh

@@ -102,6 +102,20 @@ pub struct StickReport {
     pub kept_border: usize,
 }
 
+/// The `relax` stage: the stuck skin evened out over the target.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct RelaxReport {
+    /// Smooth-and-project rounds run (0: the stage was off).
+    pub iterations: usize,
+    /// Umbrella steps of the correction per round.
+    pub smoothing_steps: usize,
+    /// How far each stuck skin vertex moved along the target, target units.
+    pub shift: Summary,
+    /// Source triangles folded (orientation flipped against the warp) before and after.
+    pub folds_before: usize,
+    pub folds_after: usize,
+}
+
 /// One refit of the `refine` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct RefineIteration {
@@ -140,6 +154,13 @@ pub struct CorrespondenceReport {
     pub n_target_vertices: usize,
     /// Distance of each target vertex to the stuck source surface, target units.
     pub distance: Summary,
+    /// Facing test (`facing_correspondence`): target vertices whose closest stuck triangle
+    /// faced away from them (the other lip, the other eyelid) and that were located on the
+    /// nearest triangle facing their way instead.
+    pub refaced: usize,
+    /// Target vertices whose closest triangle faced away but that kept it, because no
+    /// triangle facing their way lay within `match_max_distance`.
+    pub facing_kept: usize,
 }
 
 /// The dense warp of the layer structures (§5.4).
@@ -231,6 +252,7 @@ pub struct Report {
     pub landmarks: LandmarkReport,
     pub refine: RefineReport,
     pub stick: StickReport,
+    pub relax: RelaxReport,
     pub correspondence: CorrespondenceReport,
     pub layers: LayerReport,
     pub influence_objects: Vec<InfluenceReport>,

@@ -1,8 +1,11 @@
 //! Stage 6: shapes (§6.1, Eq. 5).
 //!
 //! For each shape, the source displacement Δx of every skin vertex is mapped by the
-//! linear part A of the landmark TPS, Δx' = A Δx (Eq. 5), so a target ten times larger
-//! gets displacements ten times larger and a turned target gets them turned. The mapped
+//! linear part A of the landmark TPS, Δx' = A Δx (Eq. 5, `shape_mapping: linear`), or by
+//! its similarity part, Δx' = s R Δx with R the polar rotation of A and s = ∛|det A|
+//! (the default, `similarity`), so a target ten times larger gets displacements ten times
+//! larger and a turned target gets them turned. The default drops A's axis stretch, which
+//! measures how the identity differs from the source's, not how far its expressions move. The mapped
 //! field is carried to each target vertex by the barycentric blend at its correspondence
 //! point, then smoothed on the target mesh (§6.1 step 6) with the umbrella operator
 //! Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i), `shape_smoothing_iterations` times.

@@ -13,10 +13,11 @@
 use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
+use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::Point3;
 use crate::geometry::mesh::TriMesh;
 use crate::transfer::Report;
-use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, match_to_target};
+use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, match_near, match_to_target};
 use crate::transfer::report::{Histogram, Summary};
 
 /// Area ratio under which a stuck triangle counts as collapsed.
@@ -40,18 +41,8 @@ pub fn stick(
     filter: Option<&MatchFilter<'_>>,
     report: &mut Report,
 ) -> Stuck {
-    let (hits, verdicts) = match filter {
-        Some(f) => match_to_target(source_mesh, warped, &target_bvh, f),
-        None => (target_bvh.closest_points(target_mesh, warped), Vec::new()),
-    };
-    let positions: Vec<Point3> = hits
-        .iter()
-        .enumerate()
-        .map(|(i, h)| match verdicts.get(i) {
-            Some(Verdict::Trusted) | None => h.point,
-            Some(_) => warped[i],
-        })
-        .collect();
+    let (positions, hits, verdicts) =
+        project(source_mesh, warped, target_mesh, &target_bvh, filter, None);
     let kept = Verdicts::count(&verdicts);
     report.stick.kept_too_far = kept.too_far;
     report.stick.kept_normal = kept.normal_mismatch;
@@ -71,6 +62,39 @@ pub fn stick(
         ));
     }
     Stuck { positions, target_bvh }
+}
+
+/// Every point moved to its closest target point, except, with `filter`, the points whose
+/// match is not trusted, which stay. Returns the moved points, the matches and (with
+/// `filter`) the verdicts.
+///
+/// `previous`, when given, holds earlier matches of the same points (on the target, one
+/// per point), which makes the search cheaper when the points moved little since.
+pub fn project(
+    source_mesh: &TriMesh,
+    points: &[Point3],
+    target_mesh: &TriMesh,
+    target_bvh: &MeshBvh,
+    filter: Option<&MatchFilter<'_>>,
+    previous: Option<&[Point3]>,
+) -> (Vec<Point3>, Vec<SurfacePoint>, Vec<Verdict>) {
+    let (hits, verdicts) = match (filter, previous) {
+        (Some(f), Some(prev)) => match_near(source_mesh, points, prev, target_bvh, f),
+        (Some(f), None) => match_to_target(source_mesh, points, target_bvh, f),
+        (None, Some(prev)) => {
+            (target_bvh.closest_points_near(target_mesh, points, prev), Vec::new())
+        }
+        (None, None) => (target_bvh.closest_points(target_mesh, points), Vec::new()),
+    };
+    let positions = hits
+        .iter()
+        .enumerate()
+        .map(|(i, h)| match verdicts.get(i) {
+            Some(Verdict::Trusted) | None => h.point,
+            Some(_) => points[i],
+        })
+        .collect();
+    (positions, hits, verdicts)
 }
 
 /// Counts triangles whose orientation flips, and those that collapse, between two

@@ -9,7 +9,8 @@ use crate::helpers::{ict, transfer_ict, transfer_onto};
 /// The options of the straight method: the paper as printed (one stick of the landmark
 /// warp, every layer through the dense TPS).
 pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_only": false,
-    "surface_layers": false, "rigid_layers": false}"#;
+    "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
+    "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2}"#;
 
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
@@ -22,19 +23,20 @@ pub(crate) struct Guard {
     pub eye_joint_mm: f64,
 }
 
-/// Defaults: the `refine` stage (iterated warp and projection with border matching), and
+/// Defaults: the `refine` stage (iterated warp and projection with border matching), the
+/// `relax` stage, the facing test of the correspondence, similarity shape mapping, and
 /// surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 1.38, shape_rel: 0.089, inner_mm: 1.85, eye_joint_mm: 0.94 },
+    Guard { name: "permuted", corr_mm: 0.98, shape_rel: 0.062, inner_mm: 1.80, eye_joint_mm: 0.94 },
     Guard {
         name: "decimated",
-        corr_mm: 2.01,
-        shape_rel: 0.097,
-        inner_mm: 2.65,
+        corr_mm: 1.71,
+        shape_rel: 0.070,
+        inner_mm: 2.64,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.42, shape_rel: 0.137, inner_mm: 1.30, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 7.96, shape_rel: 0.289, inner_mm: 3.62, eye_joint_mm: 1.20 },
+    Guard { name: "units", corr_mm: 1.24, shape_rel: 0.106, inner_mm: 1.32, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 7.08, shape_rel: 0.231, inner_mm: 3.46, eye_joint_mm: 1.20 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -124,6 +126,20 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         assert_eq!(iterations.len(), 10, "{}", report["refine"]);
         assert!(iterations.iter().all(|it| it["border_pairs"].as_u64().unwrap() > 0));
         assert!(report["refine"]["folds_straight"].is_u64());
+        // The relax stage ran and evened the stuck skin out: fewer folds than the stick left.
+        let relax = &report["relax"];
+        assert_eq!(relax["iterations"], 40, "{relax}");
+        assert!(relax["shift"]["mean"].as_f64().unwrap() > 0.0, "{relax}");
+        assert!(
+            relax["folds_after"].as_u64().unwrap() < relax["folds_before"].as_u64().unwrap(),
+            "{relax}"
+        );
+        // The facing test moved some target vertices off the other lip or eyelid.
+        assert!(
+            report["correspondence"]["refaced"].as_u64().unwrap() > 0,
+            "{}",
+            report["correspondence"]
+        );
         // Muscle sheets are surface layers; teeth, tongue and eyeballs are rigid ones.
         for object in report["influence_objects"].as_array().unwrap() {
             let name = object["name"].as_str().unwrap();

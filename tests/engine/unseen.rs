@@ -10,16 +10,16 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 6] = [
-    Guard { name: "cropped", corr_mm: 1.39, shape_rel: 0.096, inner_mm: 2.64, eye_joint_mm: 1.20 },
-    Guard { name: "noisy", corr_mm: 1.41, shape_rel: 0.098, inner_mm: 1.89, eye_joint_mm: 1.00 },
-    Guard { name: "oblique", corr_mm: 2.00, shape_rel: 0.097, inner_mm: 2.66, eye_joint_mm: 1.09 },
-    Guard { name: "dense", corr_mm: 1.38, shape_rel: 0.086, inner_mm: 1.85, eye_joint_mm: 0.94 },
-    Guard { name: "remeshed", corr_mm: 1.60, shape_rel: 0.105, inner_mm: 2.25, eye_joint_mm: 1.89 },
+    Guard { name: "cropped", corr_mm: 1.29, shape_rel: 0.073, inner_mm: 2.64, eye_joint_mm: 1.20 },
+    Guard { name: "noisy", corr_mm: 1.15, shape_rel: 0.073, inner_mm: 1.90, eye_joint_mm: 1.00 },
+    Guard { name: "oblique", corr_mm: 1.71, shape_rel: 0.070, inner_mm: 2.65, eye_joint_mm: 1.09 },
+    Guard { name: "dense", corr_mm: 0.98, shape_rel: 0.061, inner_mm: 1.80, eye_joint_mm: 0.94 },
+    Guard { name: "remeshed", corr_mm: 1.32, shape_rel: 0.083, inner_mm: 2.20, eye_joint_mm: 1.89 },
     Guard {
         name: "caricature12",
-        corr_mm: 3.16,
-        shape_rel: 0.199,
-        inner_mm: 3.78,
+        corr_mm: 2.39,
+        shape_rel: 0.136,
+        inner_mm: 3.61,
         eye_joint_mm: 1.94,
     },
 ];

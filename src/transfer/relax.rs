@@ -1,0 +1,148 @@
+//! Stage 3b (beyond the paper): `relax`, the stuck skin evened out over the target.
+//!
+//! STK (Eq. 4) moves every warped vertex straight to its closest target point. Where the
+//! warp sits off the surface the feet of those projections bunch up on ridges and spread
+//! out in hollows (the ear's folds, the nasolabial crease, the crown when the warp is a
+//! little small), so the stuck skin slides sideways by an amount that changes from one
+//! vertex to the next; every target vertex located on it inherits that slide. Relaxing
+//! takes the stick's correction c = stuck − warped and, `relax_iterations` times,
+//!
+//! ```text
+//! c ← umbrella(c), relax_smoothing_steps steps of λ = 1/2 over the source mesh
+//! s_i = closest target point to w_i + c_i          (trusted matches only, as in stk)
+//! c_i = s_i − w_i
+//! ```
+//!
+//! a projected gradient flow of the correction's Dirichlet energy ∑_edges |c_i − c_j|²
+//! constrained to the target surface: the skin keeps the shape the refined warp gave it
+//! and lies on the target with the least variation of its correction, so neighbouring
+//! vertices slide together instead of each taking its own foot point. Untrusted vertices
+//! (a cropped scan's missing part) move with their smoothed correction and stay off the
+//! surface, as in `stk`.
+//!
+//! The report gives how far the skin moved along the target (`shift`) and the folds of
+//! the stuck skin before and after.
+
+use crate::geometry::math::{Point3, Vector3};
+use crate::geometry::mesh::TriMesh;
+use crate::geometry::smooth::smooth_vector_field;
+use crate::transfer::refine::MatchFilter;
+use crate::transfer::report::{RelaxReport, Summary};
+use crate::transfer::stick::{Stuck, count_folds, project};
+use crate::transfer::{Options, Report};
+
+/// Umbrella step of the correction smoothing.
+const RELAX_LAMBDA: f32 = 0.5;
+
+/// Relaxes `stuck` in place (see the module docs); `filter` as for the stick.
+pub fn relax(
+    source_mesh: &TriMesh,
+    warped: &[Point3],
+    stuck: &mut Stuck,
+    target_mesh: &TriMesh,
+    filter: Option<&MatchFilter<'_>>,
+    options: &Options,
+    report: &mut Report,
+) {
+    let iterations = options.relax_iterations;
+    if iterations == 0 {
+        return;
+    }
+    let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
+    let adjacency = source_mesh.vertex_adjacency();
+    let start = stuck.positions.clone();
+    let mut correction: Vec<Vector3> =
+        stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
+    let mut moved = vec![Point3::origin(); warped.len()];
+    // The last matches on the target: each round's points move little, so the search
+    // starts from them.
+    let mut feet: Option<Vec<Point3>> = None;
+    for _ in 0..iterations {
+        smooth_vector_field(
+            &adjacency,
+            &mut correction,
+            options.relax_smoothing_steps,
+            RELAX_LAMBDA,
+        );
+        for ((m, w), c) in moved.iter_mut().zip(warped).zip(&correction) {
+            *m = w + c;
+        }
+        let (positions, hits, _) =
+            project(source_mesh, &moved, target_mesh, &stuck.target_bvh, filter, feet.as_deref());
+        stuck.positions = positions;
+        feet = Some(hits.iter().map(|h| h.point).collect());
+        for ((c, s), w) in correction.iter_mut().zip(&stuck.positions).zip(warped) {
+            *c = s - w;
+        }
+    }
+    let shift: Vec<f64> =
+        stuck.positions.iter().zip(&start).map(|(a, b)| f64::from((a - b).norm())).collect();
+    report.relax = RelaxReport {
+        iterations,
+        smoothing_steps: options.relax_smoothing_steps,
+        shift: Summary::of(&shift),
+        folds_before,
+        folds_after: count_folds(source_mesh.triangles(), warped, &stuck.positions).0,
+    };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::bvh::MeshBvh;
+    use crate::geometry::test_util::face_grid;
+    use crate::transfer::stick::stick;
+
+    /// A flat sheet held above a target folded into a sharp ridge along x = 1/2 (a tent,
+    /// z = −|x − 1/2|): every warped vertex near the ridge has the ridge line as its
+    /// closest point, so the stick piles them onto it.
+    fn sheet_over_a_ridge() -> (TriMesh, Vec<Point3>, TriMesh) {
+        let source = face_grid(24, 8);
+        let warped: Vec<Point3> =
+            source.positions().iter().map(|p| Point3::new(p.x, p.y, 0.05)).collect();
+        let flat = face_grid(24, 8);
+        let ridge: Vec<Point3> =
+            flat.positions().iter().map(|p| Point3::new(p.x, p.y, -(p.x - 0.5).abs())).collect();
+        let target = flat.with_positions(ridge).expect("finite");
+        (source, warped, target)
+    }
+
+    fn on_the_ridge(positions: &[Point3]) -> usize {
+        positions.iter().filter(|p| (p.x - 0.5).abs() < 1e-4).count()
+    }
+
+    #[test]
+    fn relaxing_spreads_the_vertices_a_stick_piles_onto_a_ridge() {
+        let (source, warped, target) = sheet_over_a_ridge();
+        let mut report = Report::default();
+        let mut stuck =
+            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut report);
+        let piled = on_the_ridge(&stuck.positions);
+        let options = Options::default();
+        relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);
+        let left = on_the_ridge(&stuck.positions);
+        // The 9 vertices on x = 1/2 belong there; the stick adds its neighbours' columns.
+        assert!(piled >= 27, "the stick piles columns onto the ridge: {piled}");
+        assert!(left < piled / 2, "relaxed: {left} of {piled} left on the ridge");
+        // Still on the target surface.
+        let bvh = MeshBvh::build(&target);
+        let off =
+            stuck.positions.iter().map(|p| bvh.closest(&target, *p).distance).fold(0.0, f32::max);
+        assert!(off < 1e-5, "relaxed skin is {off} off the target");
+        assert_eq!(report.relax.iterations, options.relax_iterations);
+        assert!(report.relax.shift.mean > 0.0);
+    }
+
+    #[test]
+    fn zero_iterations_leave_the_stick_as_it_was() {
+        let (source, warped, target) = sheet_over_a_ridge();
+        let mut report = Report::default();
+        let mut stuck =
+            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut report);
+        let before = stuck.positions.clone();
+        let options = Options { relax_iterations: 0, ..Options::default() };
+        relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);
+        assert_eq!(stuck.positions, before);
+        assert_eq!(report.relax, RelaxReport::default());
+    }
+}
