@@ -75,10 +75,9 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
     rig.validate()?;
     let (nodes, rotations) = rounded_nodes(&rig.nodes)?;
     let world = world_matrices(&nodes);
-    let mut bin = BinWriter::default();
-    // The shapes dominate a dense skin's output: reserve them (and the skin's own vertex
-    // data) at once, so the buffer never doubles through reallocations.
-    bin.bin.reserve(estimated_bin_bytes(rig));
+    // The shapes dominate a dense skin's output: allocate for them (and the skin's own
+    // vertex data) at once, so the buffer never doubles through reallocations.
+    let mut bin = BinWriter::with_capacity(estimated_bin_bytes(rig));
     let mut node_json: Vec<Map<String, Value>> =
         nodes.iter().zip(&rotations).map(|(n, r)| node_object(n, r)).collect();
     add_children(&nodes, &mut node_json);
@@ -107,6 +106,7 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
         meshes.push(influence_mesh(inf, &frame_into(&nodes, &world, inf.node)?, &mut bin)?);
     }
     let animations = animations(rig, &mut bin)?;
+    let bin_len = bin.len();
     let document = document(
         extras,
         &nodes,
@@ -114,24 +114,29 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
         meshes,
         skin,
         animations,
-        bin.views,
-        bin.accessors,
-        bin.bin.len(),
+        std::mem::take(&mut bin.views),
+        std::mem::take(&mut bin.accessors),
+        bin_len,
     );
     let json = serde_json::to_vec(&document).map_err(|e| GltfError::Unwritable {
         what: "the glTF JSON".into(),
         problem: e.to_string(),
     })?;
-    assemble_glb_in_place(&json, bin.bin)
+    assemble_glb_in_place(&json, bin.into_bin())
 }
 
-/// The bytes the skin's vertex data and shapes take in the buffer, plus 1 MiB for the
-/// header and JSON that [`assemble_glb_in_place`] puts in front.
+/// An upper bound, in the common case, of the bytes the buffer takes: the skin's
+/// shapes, 256 bytes per skin vertex for its own attributes (POSITION, NORMAL, up to
+/// 8 influences, custom attributes), its indices, and 16 MiB for the influence objects,
+/// the animation and the header and JSON that [`assemble_glb_in_place`] puts in front.
+/// Erring high costs nothing (pages never written are never touched, see
+/// `BinWriter::with_capacity`); erring low makes the buffer grow once more.
 fn estimated_bin_bytes(rig: &Rig) -> usize {
     let n = rig.skin.surface.positions.len();
     let per_shape: usize =
         rig.skin.shapes.iter().map(|s| 12 + if s.normal_deltas.is_some() { 12 } else { 0 }).sum();
-    n.saturating_mul(per_shape + 48).saturating_add(1 << 20)
+    let indices = rig.skin.surface.triangles.len().saturating_mul(12);
+    n.saturating_mul(per_shape + 256).saturating_add(indices).saturating_add(16 << 20)
 }
 
 /// Nodes with TRS rounded to what glTF stores (`f32`), checked finite, and each node's

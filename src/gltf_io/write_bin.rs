@@ -31,24 +31,57 @@ pub(crate) fn type_name(components: usize) -> &'static str {
 }
 
 /// Builds the BIN chunk and the JSON arrays that describe it.
+///
+/// The buffer is allocated zeroed up front at the estimated size (`vec![0u8; n]` asks the
+/// allocator for zeroed memory, which the kernel hands out as untouched pages), and
+/// `len` counts the bytes written so far. A view's bytes are then filled where they lie,
+/// in parallel for the big ones, and each page is first touched by the thread that fills
+/// it: growing a `Vec` with `resize` would instead zero every new page on one thread
+/// before the fill writes it again (at film resolution, 1.5 GB zeroed twice).
 #[derive(Debug, Default)]
 pub(crate) struct BinWriter {
-    pub bin: Vec<u8>,
+    bin: Vec<u8>,
+    len: usize,
     pub views: Vec<Value>,
     pub accessors: Vec<Value>,
 }
 
 impl BinWriter {
-    fn view(&mut self, bytes: impl IntoIterator<Item = u8>, target: Option<u32>) -> usize {
-        self.view_with(|bin| bin.extend(bytes), target)
+    /// A writer whose buffer holds `bytes` before it has to grow.
+    pub fn with_capacity(bytes: usize) -> Self {
+        Self { bin: vec![0; bytes], ..Self::default() }
     }
 
-    /// A buffer view of whatever `write` appends to the buffer.
-    fn view_with(&mut self, write: impl FnOnce(&mut Vec<u8>), target: Option<u32>) -> usize {
-        let offset = self.bin.len();
-        write(&mut self.bin);
-        let length = self.bin.len() - offset;
-        self.bin.resize(self.bin.len().next_multiple_of(4), 0);
+    /// Bytes written so far (a multiple of 4).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// The buffer, cut to what was written.
+    pub fn into_bin(mut self) -> Vec<u8> {
+        self.bin.truncate(self.len);
+        self.bin
+    }
+
+    fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
+        self.view_with(bytes.len(), |out| out.copy_from_slice(bytes), target)
+    }
+
+    /// A buffer view of `length` bytes that `fill` writes (they start zeroed).
+    fn view_with(
+        &mut self,
+        length: usize,
+        fill: impl FnOnce(&mut [u8]),
+        target: Option<u32>,
+    ) -> usize {
+        let offset = self.len;
+        let end = offset + length.next_multiple_of(4);
+        if self.bin.len() < end {
+            // Past the estimate: grow by half (the new bytes are zeroed, on this thread).
+            self.bin.resize(end.max(self.bin.len() + self.bin.len() / 2), 0);
+        }
+        fill(&mut self.bin[offset..offset + length]);
+        self.len = end;
         let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": length});
         if let Some(target) = target {
             view["target"] = json!(target);
@@ -70,7 +103,7 @@ impl BinWriter {
         target: Option<u32>,
         bounds: bool,
     ) -> usize {
-        let view = self.view_with(|bin| put_floats(bin, values.iter().copied()), target);
+        let view = self.view_with(values.len() * 4, |out| put_le(out, values), target);
         let mut accessor = json!({
             "bufferView": view,
             "componentType": FLOAT,
@@ -98,10 +131,9 @@ impl BinWriter {
         let count = values.len();
         let mut extent = Extent::EMPTY;
         let view = self.view_with(
-            |bin| {
-                let start = bin.len();
-                bin.resize(start + count * 12, 0);
-                extent = bin[start..]
+            count * 12,
+            |out| {
+                extent = out
                     .par_chunks_mut(12 * VEC3_CHUNK)
                     .zip(values.par_chunks(VEC3_CHUNK))
                     .map(|(bytes, chunk)| {
@@ -135,10 +167,10 @@ impl BinWriter {
     /// Triangle or primitive indices as UNSIGNED_INT.
     pub fn indices(&mut self, values: &[u32]) -> usize {
         let view = self.view_with(
-            |bin| {
-                bin.reserve(values.len() * 4);
-                for v in values {
-                    bin.extend_from_slice(&v.to_le_bytes());
+            values.len() * 4,
+            |out| {
+                for (o, v) in out.chunks_exact_mut(4).zip(values) {
+                    o.copy_from_slice(&v.to_le_bytes());
                 }
             },
             Some(ELEMENT_ARRAY_BUFFER),
@@ -154,12 +186,11 @@ impl BinWriter {
     /// JOINTS_n data (VEC4), as UNSIGNED_BYTE when every index fits, else UNSIGNED_SHORT.
     pub fn joints(&mut self, values: &[u16], n_joints: usize) -> usize {
         let (view, component_type) = if n_joints <= 256 {
-            (self.view(values.iter().map(|&j| j as u8), Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
+            let bytes: Vec<u8> = values.iter().map(|&j| j as u8).collect();
+            (self.view(&bytes, Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
         } else {
-            (
-                self.view(values.iter().flat_map(|j| j.to_le_bytes()), Some(ARRAY_BUFFER)),
-                UNSIGNED_SHORT,
-            )
+            let bytes: Vec<u8> = values.iter().flat_map(|j| j.to_le_bytes()).collect();
+            (self.view(&bytes, Some(ARRAY_BUFFER)), UNSIGNED_SHORT)
         };
         self.accessor(json!({
             "bufferView": view,
@@ -203,10 +234,9 @@ impl Extent {
     }
 }
 
-fn put_floats(bin: &mut Vec<u8>, values: impl ExactSizeIterator<Item = f32>) {
-    bin.reserve(values.len() * 4);
-    for v in values {
-        bin.extend_from_slice(&v.to_le_bytes());
+fn put_le(out: &mut [u8], values: &[f32]) {
+    for (o, v) in out.chunks_exact_mut(4).zip(values) {
+        o.copy_from_slice(&v.to_le_bytes());
     }
 }
 
@@ -237,6 +267,7 @@ mod tests {
         assert_eq!(w.accessors[1]["min"], json!([f64::from(0.1f32), -2.0, -3.0]));
         assert_eq!(w.accessors[1]["max"], json!([0.5, 2.0, 3.0]));
         assert_eq!(w.accessors[0]["componentType"], UNSIGNED_BYTE);
-        assert_eq!(w.bin.len() % 4, 0);
+        assert_eq!(w.len() % 4, 0);
+        assert_eq!(w.into_bin().len(), 8 + 24);
     }
 }
