@@ -267,6 +267,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
         options,
         &mut report,
     );
+    report.warnings.extend(stick::fold_warning(&report));
 
     clock.enter(Stage::Correspondence)?;
     let skin = correspondence::StuckSkin { source_mesh: &source_mesh, stuck: &stuck, warped };

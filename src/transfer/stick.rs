@@ -55,13 +55,24 @@ pub fn stick(
     report.stick.projection_histogram = Histogram::of(&d64, summary.max, 20);
     report.stick.folds = folds;
     report.stick.collapsed = collapsed;
-    if folds > 0 {
-        report.warnings.push(format!(
-            "{folds} source triangles fold over after sticking to the target (§5.3); \
-             more landmarks near them usually help"
-        ));
-    }
     Stuck { positions, target_bvh }
+}
+
+/// The warning for source triangles left folded over on the target (§5.3): after `relax`
+/// when it ran (it unfolds most of what the stick folds), else after the stick.
+#[must_use]
+pub fn fold_warning(report: &Report) -> Option<String> {
+    let (folds, after) = if report.relax.iterations > 0 {
+        (report.relax.folds_after, "sticking and relaxing")
+    } else {
+        (report.stick.folds, "sticking")
+    };
+    (folds > 0).then(|| {
+        format!(
+            "{folds} source triangles fold over after {after} to the target (§5.3); \
+             more landmarks near them usually help"
+        )
+    })
 }
 
 /// Every point moved to its closest target point, except, with `filter`, the points whose
@@ -123,4 +134,21 @@ pub fn count_folds(triangles: &[[u32; 3]], before: &[Point3], after: &[Point3]) 
             }
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+}
+
+#[cfg(test)]
+mod fold_warning_tests {
+    use super::*;
+
+    #[test]
+    fn the_warning_counts_the_folds_the_correspondence_is_left_with() {
+        let mut report = Report::default();
+        report.stick.folds = 5;
+        assert!(fold_warning(&report).is_some_and(|w| w.starts_with("5 source triangles")));
+        report.relax.iterations = 40;
+        report.relax.folds_before = 5;
+        assert_eq!(fold_warning(&report), None, "relax unfolded them all");
+        report.relax.folds_after = 2;
+        assert!(fold_warning(&report).is_some_and(|w| w.starts_with("2 source triangles")));
+    }
 }
