@@ -63,10 +63,6 @@ impl BinWriter {
         self.bin
     }
 
-    fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
-        self.view_with(bytes.len(), |out| out.copy_from_slice(bytes), target)
-    }
-
     /// A buffer view of `length` bytes that `fill` writes (they start zeroed).
     fn view_with(
         &mut self,
@@ -186,11 +182,19 @@ impl BinWriter {
     /// JOINTS_n data (VEC4), as UNSIGNED_BYTE when every index fits, else UNSIGNED_SHORT.
     pub fn joints(&mut self, values: &[u16], n_joints: usize) -> usize {
         let (view, component_type) = if n_joints <= 256 {
-            let bytes: Vec<u8> = values.iter().map(|&j| j as u8).collect();
-            (self.view(&bytes, Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
+            let fill = |out: &mut [u8]| {
+                for (o, &j) in out.iter_mut().zip(values) {
+                    *o = j as u8;
+                }
+            };
+            (self.view_with(values.len(), fill, Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
         } else {
-            let bytes: Vec<u8> = values.iter().flat_map(|j| j.to_le_bytes()).collect();
-            (self.view(&bytes, Some(ARRAY_BUFFER)), UNSIGNED_SHORT)
+            let fill = |out: &mut [u8]| {
+                for (o, j) in out.chunks_exact_mut(2).zip(values) {
+                    o.copy_from_slice(&j.to_le_bytes());
+                }
+            };
+            (self.view_with(values.len() * 2, fill, Some(ARRAY_BUFFER)), UNSIGNED_SHORT)
         };
         self.accessor(json!({
             "bufferView": view,

@@ -247,7 +247,7 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     let warped = refined.as_ref().map_or(&warp.warped, |r| &r.warped);
 
     clock.enter(Stage::Stick)?;
-    let stuck = stick::stick(
+    let mut stuck = stick::stick(
         &source_mesh,
         warped,
         &target_mesh,
@@ -257,7 +257,6 @@ pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Outp
     );
 
     clock.enter(Stage::Relax)?;
-    let mut stuck = stuck;
     relax::relax(
         &source_mesh,
         warped,

@@ -128,34 +128,17 @@ impl Verdicts {
     }
 }
 
-/// Closest target points of `warped` and their verdicts.
+/// The verdicts on `hits`, the target matches of `points` (the source skin at those
+/// positions, whose normals the angle test uses), however the matches were found.
 #[must_use]
-pub fn match_to_target(
-    source_mesh: &TriMesh,
-    warped: &[Point3],
-    target_bvh: &MeshBvh,
-    filter: &MatchFilter<'_>,
-) -> (Vec<SurfacePoint>, Vec<Verdict>) {
-    let hits = target_bvh.closest_points(filter.target, warped);
-    let normals = warped_normals(source_mesh, warped);
-    let verdicts = hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect();
-    (hits, verdicts)
-}
-
-/// [`match_to_target`] for points that moved a little from `previous`, their earlier
-/// matches on the target (a cheaper search; the same matches).
-#[must_use]
-pub fn match_near(
+pub fn judge_matches(
     source_mesh: &TriMesh,
     points: &[Point3],
-    previous: &[Point3],
-    target_bvh: &MeshBvh,
+    hits: &[SurfacePoint],
     filter: &MatchFilter<'_>,
-) -> (Vec<SurfacePoint>, Vec<Verdict>) {
-    let hits = target_bvh.closest_points_near(filter.target, points, previous);
+) -> Vec<Verdict> {
     let normals = warped_normals(source_mesh, points);
-    let verdicts = hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect();
-    (hits, verdicts)
+    hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect()
 }
 
 /// Area-weighted vertex normals of the source topology at `positions`.

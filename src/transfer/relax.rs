@@ -1,4 +1,4 @@
-//! Stage 3b (beyond the paper): `relax`, the stuck skin evened out over the target.
+//! Stage 4 (beyond the paper): `relax`, the stuck skin evened out over the target.
 //!
 //! STK (Eq. 4) moves every warped vertex straight to its closest target point. Where the
 //! warp sits off the surface the feet of those projections bunch up on ridges and spread
@@ -111,12 +111,17 @@ mod tests {
         positions.iter().filter(|p| (p.x - 0.5).abs() < 1e-4).count()
     }
 
-    #[test]
-    fn relaxing_spreads_the_vertices_a_stick_piles_onto_a_ridge() {
+    /// [`sheet_over_a_ridge`] stuck onto the ridge, with the stick's report.
+    fn stuck_over_a_ridge() -> (TriMesh, Vec<Point3>, TriMesh, Stuck, Report) {
         let (source, warped, target) = sheet_over_a_ridge();
         let mut report = Report::default();
-        let mut stuck =
-            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut report);
+        let stuck = stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut report);
+        (source, warped, target, stuck, report)
+    }
+
+    #[test]
+    fn relaxing_spreads_the_vertices_a_stick_piles_onto_a_ridge() {
+        let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
         let piled = on_the_ridge(&stuck.positions);
         let options = Options::default();
         relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);
@@ -135,10 +140,7 @@ mod tests {
 
     #[test]
     fn zero_iterations_leave_the_stick_as_it_was() {
-        let (source, warped, target) = sheet_over_a_ridge();
-        let mut report = Report::default();
-        let mut stuck =
-            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut report);
+        let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
         let before = stuck.positions.clone();
         let options = Options { relax_iterations: 0, ..Options::default() };
         relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);

@@ -17,7 +17,7 @@ use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::Point3;
 use crate::geometry::mesh::TriMesh;
 use crate::transfer::Report;
-use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, match_near, match_to_target};
+use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, judge_matches};
 use crate::transfer::report::{Histogram, Summary};
 
 /// Area ratio under which a stuck triangle counts as collapsed.
@@ -89,14 +89,11 @@ pub fn project(
     filter: Option<&MatchFilter<'_>>,
     previous: Option<&[Point3]>,
 ) -> (Vec<Point3>, Vec<SurfacePoint>, Vec<Verdict>) {
-    let (hits, verdicts) = match (filter, previous) {
-        (Some(f), Some(prev)) => match_near(source_mesh, points, prev, target_bvh, f),
-        (Some(f), None) => match_to_target(source_mesh, points, target_bvh, f),
-        (None, Some(prev)) => {
-            (target_bvh.closest_points_near(target_mesh, points, prev), Vec::new())
-        }
-        (None, None) => (target_bvh.closest_points(target_mesh, points), Vec::new()),
+    let hits = match previous {
+        Some(prev) => target_bvh.closest_points_near(target_mesh, points, prev),
+        None => target_bvh.closest_points(target_mesh, points),
     };
+    let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(source_mesh, points, &hits, f));
     let positions = hits
         .iter()
         .enumerate()
