@@ -15,3 +15,4 @@ pub mod smooth;
 #[doc(hidden)]
 pub mod test_util;
 pub mod tps;
+pub mod walk;

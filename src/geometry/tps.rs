@@ -48,7 +48,6 @@
 //! (release build, 2 shared cores, LU plus refinement): 12 ms for 500 centres, 113 ms
 //! for 1000, 0.9–1.2 s for 2000; `apply_all` of 100k points with 2000 centres: 0.18 s.
 
-use faer::linalg::solvers::Solve as _;
 use rayon::prelude::*;
 
 use crate::geometry::math::{
@@ -432,7 +431,7 @@ fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<Matri
     let rhs = faer::Mat::<f64>::from_fn(m, 3, |i, k| if i < n { q[i][k] } else { 0.0 });
     // faer's blocked LU: about ten times faster than nalgebra's unblocked one at n ≈ 1000,
     // where the dense warp of the layer structures spends most of its time.
-    let lu = system.partial_piv_lu();
+    let lu = Lu::factor(system);
     let mut solved = rhs.clone();
     lu.solve_in_place(&mut solved);
     let mut x = MatrixXd::from_fn(m, 3, |i, k| solved[(i, k)]);
@@ -446,6 +445,69 @@ fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<Matri
         }
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Systems with fewer unknowns than this are factored on one thread. Measured in the
+/// pipeline on this project's 2-core machine (2026-12-16, medians of 3–5 runs): the
+/// refine stage's ten 418-unknown fits took twice as long with faer's parallel LU as on
+/// one thread; the 1004-unknown dense warp of the layers stage 356–373 ms parallel
+/// against 266–315 ms on one thread; at 2004 unknowns both took 815 ms. Below a few
+/// thousand unknowns the blocks are too small to pay for the hand-offs between threads.
+const PARALLEL_LU_MIN_UNKNOWNS: usize = 2048;
+
+/// An LU factorisation with partial pivoting (faer's blocked LU, in place), with the
+/// parallelism chosen by size ([`PARALLEL_LU_MIN_UNKNOWNS`]).
+struct Lu {
+    /// L (unit lower, below the diagonal) and U (upper) in one matrix.
+    factors: faer::Mat<f64>,
+    forward: Vec<usize>,
+    inverse: Vec<usize>,
+    par: faer::Par,
+}
+
+impl Lu {
+    fn factor(mut factors: faer::Mat<f64>) -> Self {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::linalg::lu::partial_pivoting::factor;
+        let m = factors.nrows();
+        let par = if m < PARALLEL_LU_MIN_UNKNOWNS { faer::Par::Seq } else { faer::Par::rayon(0) };
+        let mut forward = vec![0usize; m];
+        let mut inverse = vec![0usize; m];
+        let mut scratch = MemBuffer::new(factor::lu_in_place_scratch::<usize, f64>(
+            m,
+            m,
+            par,
+            Default::default(),
+        ));
+        factor::lu_in_place(
+            factors.as_mut(),
+            &mut forward,
+            &mut inverse,
+            par,
+            MemStack::new(&mut scratch),
+            Default::default(),
+        );
+        Self { factors, forward, inverse, par }
+    }
+
+    /// Overwrites `rhs` with the solution of `M x = rhs`.
+    fn solve_in_place(&self, rhs: &mut faer::Mat<f64>) {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::linalg::lu::partial_pivoting::solve;
+        let m = self.factors.nrows();
+        // The factors were made by lu_in_place from these two permutations.
+        let perm = faer::perm::PermRef::new_checked(&self.forward, &self.inverse, m);
+        let mut scratch =
+            MemBuffer::new(solve::solve_in_place_scratch::<usize, f64>(m, rhs.ncols(), self.par));
+        solve::solve_in_place(
+            self.factors.as_ref(),
+            self.factors.as_ref(),
+            perm,
+            rhs.as_mut(),
+            self.par,
+            MemStack::new(&mut scratch),
+        );
+    }
 }
 
 /// `M x` for the system matrix `M`, column-major `(n + 4) × 3`, rows in parallel.

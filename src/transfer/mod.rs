@@ -206,6 +206,23 @@ impl<'a> Clock<'a> {
 /// [`TransferError`] for bad landmarks, degenerate landmark sets, meshes the geometry core
 /// rejects, options out of range, or cancellation.
 pub fn run(input: Input<'_>, options: &Options, hooks: Hooks<'_>) -> Result<Output, TransferError> {
+    // Each parallel loop started from a thread outside rayon's pool is handed to a pool
+    // thread and waited for, even when it is too small to split; on a worker thread it
+    // runs inline. The pipeline has dozens of such loops over the 11k-vertex skin, so it
+    // runs on a worker (the service's jobs already do; the CLI and library callers get
+    // the global pool).
+    if rayon::current_thread_index().is_none() {
+        return rayon::scope(|_| run_on_worker(input, options, hooks));
+    }
+    run_on_worker(input, options, hooks)
+}
+
+/// [`run`], on a rayon worker thread.
+fn run_on_worker(
+    input: Input<'_>,
+    options: &Options,
+    hooks: Hooks<'_>,
+) -> Result<Output, TransferError> {
     options.validate()?;
     input.source.validate()?;
     let mut clock = Clock::new(hooks);

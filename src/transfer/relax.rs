@@ -9,7 +9,7 @@
 //!
 //! ```text
 //! c ← umbrella(c), relax_smoothing_steps steps of λ = 1/2 over the source mesh
-//! s_i = closest target point to w_i + c_i          (trusted matches only, as in stk)
+//! s_i = nearest target point to w_i + c_i          (trusted matches only, as in stk)
 //! c_i = s_i − w_i
 //! ```
 //!
@@ -20,19 +20,40 @@
 //! (a cropped scan's missing part) move with their smoothed correction and stay off the
 //! surface, as in `stk`.
 //!
+//! The nearest point is the global one (a BVH search bounded by the last foot point)
+//! every [`GLOBAL_ROUND_EVERY`] rounds and in the last; the rounds between walk the target
+//! from the last foot point to a local nearest point ([`crate::geometry::walk`]), a few
+//! triangle tests per vertex instead of a tree search, since each round moves the points
+//! by about 10⁻⁵ of the target's size. The walk never jumps to another sheet, which
+//! suits a flow that should slide along the surface; the global rounds let a vertex
+//! change sheets where the smoothed correction carries it nearer to another one.
+//! Measured on the ICT targets: the same accuracy as a global search every round (corr
+//! within 1 %), relax about half the time.
+//!
 //! The report gives how far the skin moved along the target (`shift`) and the folds of
 //! the stuck skin before and after.
 
+use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::smooth::smooth_vector_field;
+use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::refine::MatchFilter;
 use crate::transfer::report::{RelaxReport, Summary};
-use crate::transfer::stick::{Stuck, count_folds, project};
+use crate::transfer::stick::{Search, Stuck, count_folds, project};
 use crate::transfer::{Options, Report};
 
 /// Umbrella step of the correction smoothing.
 const RELAX_LAMBDA: f32 = 0.5;
+
+/// Every this many rounds, and in the last, the matches are the global nearest points
+/// (a BVH search); the rounds between walk the target from the last matches.
+const GLOBAL_ROUND_EVERY: usize = 8;
+
+/// Whether round `round` of `iterations` searches globally (see [`GLOBAL_ROUND_EVERY`]).
+fn is_global_round(round: usize, iterations: usize) -> bool {
+    round + 1 == iterations || (round + 1) % GLOBAL_ROUND_EVERY == 0
+}
 
 /// Relaxes `stuck` in place (see the module docs); `filter` as for the stick.
 pub fn relax(
@@ -54,10 +75,11 @@ pub fn relax(
     let mut correction: Vec<Vector3> =
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
     let mut moved = vec![Point3::origin(); warped.len()];
+    let walk = SurfaceWalk::new(target_mesh);
     // The last matches on the target: each round's points move little, so the search
     // starts from them.
-    let mut feet: Option<Vec<Point3>> = None;
-    for _ in 0..iterations {
+    let mut feet: Option<Vec<SurfacePoint>> = None;
+    for round in 0..iterations {
         smooth_vector_field(
             &adjacency,
             &mut correction,
@@ -67,10 +89,15 @@ pub fn relax(
         for ((m, w), c) in moved.iter_mut().zip(warped).zip(&correction) {
             *m = w + c;
         }
+        let search = match &feet {
+            None => Search::Fresh,
+            Some(f) if is_global_round(round, iterations) => Search::Near(f),
+            Some(f) => Search::Walk(&walk, f),
+        };
         let (positions, hits, _) =
-            project(source_mesh, &moved, target_mesh, &stuck.target_bvh, filter, feet.as_deref());
+            project(source_mesh, &moved, target_mesh, &stuck.target_bvh, filter, search);
         stuck.positions = positions;
-        feet = Some(hits.iter().map(|h| h.point).collect());
+        feet = Some(hits);
         for ((c, s), w) in correction.iter_mut().zip(&stuck.positions).zip(warped) {
             *c = s - w;
         }

@@ -16,6 +16,7 @@ use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::Point3;
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::Report;
 use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, judge_matches};
 use crate::transfer::report::{Histogram, Summary};
@@ -42,7 +43,7 @@ pub fn stick(
     report: &mut Report,
 ) -> Stuck {
     let (positions, hits, verdicts) =
-        project(source_mesh, warped, target_mesh, &target_bvh, filter, None);
+        project(source_mesh, warped, target_mesh, &target_bvh, filter, Search::Fresh);
     let kept = Verdicts::count(&verdicts);
     report.stick.kept_too_far = kept.too_far;
     report.stick.kept_normal = kept.normal_mismatch;
@@ -75,23 +76,48 @@ pub fn fold_warning(report: &Report) -> Option<String> {
     })
 }
 
-/// Every point moved to its closest target point, except, with `filter`, the points whose
-/// match is not trusted, which stay. Returns the moved points, the matches and (with
-/// `filter`) the verdicts.
-///
-/// `previous`, when given, holds earlier matches of the same points (on the target, one
-/// per point), which makes the search cheaper when the points moved little since.
+/// How [`project`] finds each point's match on the target.
+#[derive(Clone, Copy)]
+pub enum Search<'a> {
+    /// The global nearest point, by a BVH search from scratch.
+    Fresh,
+    /// The global nearest point, by a BVH search bounded by earlier matches of the same
+    /// points (one per point): cheaper when the points moved little since.
+    Near(&'a [SurfacePoint]),
+    /// A local nearest point, walked over the target from earlier matches of the same
+    /// points (see [`crate::geometry::walk`]): a few triangle tests per point when the
+    /// points moved little, but it never jumps to another sheet. A walk that does not
+    /// settle falls back to the bounded search.
+    Walk(&'a SurfaceWalk, &'a [SurfacePoint]),
+}
+
+/// Every point moved to its match on the target (found as `search` says), except, with
+/// `filter`, the points whose match is not trusted, which stay. Returns the moved points,
+/// the matches and (with `filter`) the verdicts.
 pub fn project(
     source_mesh: &TriMesh,
     points: &[Point3],
     target_mesh: &TriMesh,
     target_bvh: &MeshBvh,
     filter: Option<&MatchFilter<'_>>,
-    previous: Option<&[Point3]>,
+    search: Search<'_>,
 ) -> (Vec<Point3>, Vec<SurfacePoint>, Vec<Verdict>) {
-    let hits = match previous {
-        Some(prev) => target_bvh.closest_points_near(target_mesh, points, prev),
-        None => target_bvh.closest_points(target_mesh, points),
+    let hits = match search {
+        Search::Fresh => target_bvh.closest_points(target_mesh, points),
+        Search::Near(previous) => {
+            let feet: Vec<Point3> = previous.iter().map(|h| h.point).collect();
+            target_bvh.closest_points_near(target_mesh, points, &feet)
+        }
+        Search::Walk(walk, previous) => points
+            .par_iter()
+            .zip(previous)
+            .map(|(&q, start)| match walk.walk(target_mesh, q, start) {
+                (hit, true) => hit,
+                (hit, false) => target_bvh
+                    .closest_within(target_mesh, q, hit.distance * (1.0 + 1e-4) + f32::EPSILON)
+                    .unwrap_or(hit),
+            })
+            .collect(),
     };
     let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(source_mesh, points, &hits, f));
     let positions = hits
