@@ -186,7 +186,7 @@ mod tests {
             assert!(done);
             assert!(
                 hit.distance >= truth.distance - 1e-6
-                    && hit.distance < truth.distance * 1.01 + 1e-6,
+                    && hit.distance < truth.distance.mul_add(1.01, 1e-6),
                 "walked to {} where the nearest is {}",
                 hit.distance,
                 truth.distance

@@ -52,7 +52,7 @@ const GLOBAL_ROUND_EVERY: usize = 8;
 
 /// Whether round `round` of `iterations` searches globally (see [`GLOBAL_ROUND_EVERY`]).
 fn is_global_round(round: usize, iterations: usize) -> bool {
-    round + 1 == iterations || (round + 1) % GLOBAL_ROUND_EVERY == 0
+    round + 1 == iterations || (round + 1).is_multiple_of(GLOBAL_ROUND_EVERY)
 }
 
 /// Relaxes `stuck` in place (see the module docs); `filter` as for the stick.

@@ -114,7 +114,7 @@ pub fn project(
             .map(|(&q, start)| match walk.walk(target_mesh, q, start) {
                 (hit, true) => hit,
                 (hit, false) => target_bvh
-                    .closest_within(target_mesh, q, hit.distance * (1.0 + 1e-4) + f32::EPSILON)
+                    .closest_within(target_mesh, q, hit.distance.mul_add(1.0 + 1e-4, f32::EPSILON))
                     .unwrap_or(hit),
             })
             .collect(),
