@@ -423,15 +423,31 @@ impl MeshBvh {
             .zip(on_surface)
             .map_init(
                 || vec![Pending::default(); capacity],
-                |stack, (&q, hint)| {
-                    // Slack for the rounding of the hint's own distance.
-                    let bound = (q - hint).norm().mul_add(1.0 + 1e-4, f32::EPSILON);
-                    self.search(q, bound, stack, |_| true)
-                        .or_else(|| self.search(q, f32::INFINITY, stack, |_| true))
-                        .unwrap_or_else(|| self.no_answer())
-                },
+                |stack, (&q, &hint)| self.search_near(q, hint, stack),
             )
             .collect()
+    }
+
+    /// [`MeshBvh::closest_points_near`] for one query: the nearest surface point, found
+    /// with the distance to `on_surface` (a point of the surface near `query`) as the
+    /// search's first bound.
+    ///
+    /// # Panics
+    /// If `mesh` is not the mesh the BVH was built from (different triangle count).
+    #[must_use]
+    pub fn closest_near(&self, mesh: &TriMesh, query: Point3, on_surface: Point3) -> SurfacePoint {
+        assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
+        let mut stack = vec![Pending::default(); (self.depth + 2).max(STACK_CAPACITY)];
+        self.search_near(query, on_surface, &mut stack)
+    }
+
+    /// The bounded search from a known surface point, falling back to an unbounded one.
+    fn search_near(&self, query: Point3, hint: Point3, stack: &mut [Pending]) -> SurfacePoint {
+        // Slack for the rounding of the hint's own distance.
+        let bound = (query - hint).norm().mul_add(1.0 + 1e-4, f32::EPSILON);
+        self.search(query, bound, stack, |_| true)
+            .or_else(|| self.search(query, f32::INFINITY, stack, |_| true))
+            .unwrap_or_else(|| self.no_answer())
     }
 
     /// For every query `i`, the nearest point within `max_distance` on a triangle `t` with

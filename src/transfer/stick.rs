@@ -113,9 +113,7 @@ pub fn project(
             .zip(previous)
             .map(|(&q, start)| match walk.walk(target_mesh, q, start) {
                 (hit, true) => hit,
-                (hit, false) => target_bvh
-                    .closest_within(target_mesh, q, hit.distance.mul_add(1.0 + 1e-4, f32::EPSILON))
-                    .unwrap_or(hit),
+                (hit, false) => target_bvh.closest_near(target_mesh, q, hit.point),
             })
             .collect(),
     };
