@@ -114,6 +114,34 @@ impl Adjacency {
 }
 
 /// Checks one position against the coordinate invariants.
+/// Sums each triangle's unnormalised face normal into its corners, then normalises.
+///
+/// The face normals and the normalisation run in parallel; the sums run in triangle
+/// order on one thread, so the result does not depend on the thread count.
+fn area_weighted_normals(triangles: &[[u32; 3]], positions: &[Point3]) -> Vec<Vector3> {
+    let faces: Vec<Vector3> = triangles
+        .par_iter()
+        .with_min_len(PARALLEL_MIN_LEN)
+        .map(|tri| {
+            let [a, b, c] = tri.map(|v| positions[v as usize]);
+            (b - a).cross(&(c - a))
+        })
+        .collect();
+    let mut normals = vec![Vector3::zeros(); positions.len()];
+    for (tri, n) in triangles.iter().zip(&faces) {
+        for &v in tri {
+            normals[v as usize] += n;
+        }
+    }
+    normals.par_iter_mut().with_min_len(PARALLEL_MIN_LEN).for_each(|n| {
+        *n = n.try_normalize(f32::MIN_POSITIVE).unwrap_or_else(Vector3::zeros);
+    });
+    normals
+}
+
+/// Smallest piece of a per-vertex or per-triangle loop given to one rayon task.
+const PARALLEL_MIN_LEN: usize = 4096;
+
 fn check_position(vertex_idx: usize, p: &Point3) -> Result<(), MeshError> {
     if !p.coords.iter().all(|x| x.is_finite()) {
         return Err(MeshError::NonFinite { vertex_idx });
@@ -273,17 +301,36 @@ impl TriMesh {
     /// ```
     #[must_use]
     pub fn vertex_normals(&self) -> Vec<Vector3> {
-        let mut normals = vec![Vector3::zeros(); self.positions.len()];
-        for (t, tri) in self.triangles.iter().enumerate() {
-            let n = self.face_normal(t);
-            for &v in tri {
-                normals[v as usize] += n;
-            }
+        area_weighted_normals(&self.triangles, &self.positions)
+    }
+
+    /// [`TriMesh::vertex_normals`] of this topology at other `positions` (the warped or
+    /// stuck skin), without building that mesh: the same checks as
+    /// [`TriMesh::with_positions`], no copy of the triangles.
+    ///
+    /// # Errors
+    /// As [`TriMesh::with_positions`].
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Vector3;
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let mesh = face_grid(2, 2);
+    /// let flipped: Vec<_> = mesh.positions().iter().map(|p| p.xzy().into()).collect();
+    /// let normals = mesh.vertex_normals_at(&flipped).expect("same count, finite");
+    /// assert!(normals.iter().all(|n| (n + Vector3::y()).norm() < 1e-6));
+    /// assert!(mesh.vertex_normals_at(&flipped[1..]).is_err());
+    /// ```
+    pub fn vertex_normals_at(&self, positions: &[Point3]) -> Result<Vec<Vector3>, MeshError> {
+        if positions.len() != self.positions.len() {
+            return Err(MeshError::CountMismatch {
+                expected: self.positions.len(),
+                found: positions.len(),
+            });
         }
-        for n in &mut normals {
-            *n = n.try_normalize(f32::MIN_POSITIVE).unwrap_or_else(Vector3::zeros);
+        for (vertex_idx, p) in positions.iter().enumerate() {
+            check_position(vertex_idx, p)?;
         }
-        normals
+        Ok(area_weighted_normals(&self.triangles, positions))
     }
 
     /// The axis-aligned bounding box `(min, max)` of all vertices.

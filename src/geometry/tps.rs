@@ -421,11 +421,13 @@ fn affine_basis(p: &Vector3d, k: usize) -> f64 {
 fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<MatrixXd> {
     let n = p.len();
     let m = n + 4;
-    // Column-major fill, one column per rayon task.
-    let columns: Vec<f64> = (0..m)
-        .into_par_iter()
-        .flat_map_iter(|j| (0..m).map(move |i| system_entry(p, lambda, i, j)))
-        .collect();
+    // Column-major fill in place, one column per rayon task.
+    let mut columns = vec![0.0f64; m * m];
+    columns.par_chunks_mut(m).enumerate().for_each(|(j, column)| {
+        for (i, entry) in column.iter_mut().enumerate() {
+            *entry = system_entry(p, lambda, i, j);
+        }
+    });
     let system = faer::Mat::<f64>::from_fn(m, m, |i, j| columns[j * m + i]);
     drop(columns);
     let rhs = faer::Mat::<f64>::from_fn(m, 3, |i, k| if i < n { q[i][k] } else { 0.0 });

@@ -15,7 +15,7 @@
 //! - normalized integers become `f32` as §3.11 defines (`c / 255`, `max(c / 127, −1)`, ...);
 //! - every float read is finite; otherwise the error names the attribute and element.
 
-use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use gltf::json;
 use gltf::json::accessor::{ComponentType as Ct, Type};
@@ -167,12 +167,13 @@ impl Layout {
 pub(crate) struct AccessorReader<'d> {
     doc: &'d Document<'d>,
     limits: &'d Limits,
-    decoded_bytes: Cell<u64>,
+    /// Shared by the threads that read morph targets in parallel.
+    decoded_bytes: AtomicU64,
 }
 
 impl<'d> AccessorReader<'d> {
     pub fn new(doc: &'d Document<'d>, limits: &'d Limits) -> Self {
-        Self { doc, limits, decoded_bytes: Cell::new(0) }
+        Self { doc, limits, decoded_bytes: AtomicU64::new(0) }
     }
 
     pub fn root(&self) -> &'d json::Root {
@@ -199,8 +200,13 @@ impl<'d> AccessorReader<'d> {
         expect: &Expect,
     ) -> Result<Floats, GltfError> {
         let layout = self.layout(accessor_idx, attribute, expect)?;
-        let read = float_reader(layout.component_type, layout.normalized);
-        let values = self.gather(&layout, read)?;
+        // Float data (nearly all of a rig's bytes: positions, normals, morph deltas) gets a
+        // reader the compiler can inline; the rest goes through a function pointer.
+        let values = if layout.component_type == Ct::F32 {
+            self.gather(&layout, |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))?
+        } else {
+            self.gather(&layout, float_reader(layout.component_type, layout.normalized))?
+        };
         check_finite(&values, layout.components, accessor_idx, attribute)?;
         let from_integers = layout.component_type != Ct::F32 && !layout.normalized;
         Ok(Floats { values, components: layout.components, from_integers })
@@ -322,7 +328,7 @@ impl<'d> AccessorReader<'d> {
     fn gather<T: Copy + Default>(
         &self,
         layout: &Layout,
-        read: fn(&[u8]) -> T,
+        read: impl Fn(&[u8]) -> T + Copy,
     ) -> Result<Vec<T>, GltfError> {
         // `count` is within `max_accessor_count`; saturate anyway so that a configuration
         // with huge limits fails the budget instead of overflowing.
@@ -342,10 +348,26 @@ impl<'d> AccessorReader<'d> {
     }
 
     fn charge(&self, bytes: u64) -> Result<(), GltfError> {
-        let total = self.decoded_bytes.get().saturating_add(bytes);
-        limits::check("total decoded accessor bytes", total, self.limits.max_decoded_bytes)?;
-        self.decoded_bytes.set(total);
-        Ok(())
+        let mut refused = None;
+        let charged =
+            self.decoded_bytes.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |before| {
+                let total = before.saturating_add(bytes);
+                match limits::check(
+                    "total decoded accessor bytes",
+                    total,
+                    self.limits.max_decoded_bytes,
+                ) {
+                    Ok(()) => Some(total),
+                    Err(e) => {
+                        refused = Some(e);
+                        None
+                    }
+                }
+            });
+        match (charged, refused) {
+            (Err(_), Some(e)) => Err(e),
+            _ => Ok(()),
+        }
     }
 
     fn dense<T: Copy>(
@@ -353,7 +375,7 @@ impl<'d> AccessorReader<'d> {
         layout: &Layout,
         view_idx: usize,
         byte_offset: u64,
-        read: fn(&[u8]) -> T,
+        read: impl Fn(&[u8]) -> T,
     ) -> Result<Vec<T>, GltfError> {
         let (view, stride) = self.view(view_idx)?;
         let element_size = layout.element_size();
@@ -400,7 +422,7 @@ impl<'d> AccessorReader<'d> {
         layout: &Layout,
         sparse: &json::accessor::sparse::Sparse,
         out: &mut [T],
-        read: fn(&[u8]) -> T,
+        read: impl Fn(&[u8]) -> T,
     ) -> Result<(), GltfError> {
         let accessor_idx = layout.accessor_idx;
         let n_sparse = sparse.count.0;

@@ -20,6 +20,9 @@ pub(crate) struct Frame {
     linear: Matrix3d,
     normal: Matrix3d,
     mirrors: bool,
+    /// The linear part is exactly the identity (the usual case): vectors pass unchanged,
+    /// which is what the f64 product gives them too, without the per-vertex work.
+    identity_linear: bool,
 }
 
 impl Frame {
@@ -27,7 +30,13 @@ impl Frame {
     pub fn new(matrix: &Matrix4d) -> Self {
         let linear: Matrix3d = matrix.fixed_view::<3, 3>(0, 0).into_owned();
         let normal = linear.try_inverse().map_or_else(|| cofactor(&linear), |inv| inv.transpose());
-        Self { matrix: *matrix, linear, normal, mirrors: linear.determinant() < 0.0 }
+        Self {
+            matrix: *matrix,
+            linear,
+            normal,
+            mirrors: linear.determinant() < 0.0,
+            identity_linear: linear == Matrix3d::identity(),
+        }
     }
 
     /// True when the map reverses orientation (negative determinant).
@@ -42,6 +51,9 @@ impl Frame {
     }
 
     pub fn vector(&self, v: [f32; 3]) -> Vector3 {
+        if self.identity_linear {
+            return Vector3::from(v);
+        }
         (self.linear * to_f64(v)).cast::<f32>()
     }
 
@@ -59,6 +71,9 @@ impl Frame {
     }
 
     pub fn normal_delta(&self, d: [f32; 3]) -> Vector3 {
+        if self.identity_linear {
+            return Vector3::from(d);
+        }
         (self.normal * to_f64(d)).cast::<f32>()
     }
 }

@@ -13,6 +13,7 @@
 //!   the wrong length is replaced by zeros with a warning.
 
 use gltf::json;
+use rayon::prelude::*;
 
 use super::GltfError;
 use super::accessor::{AccessorReader, expect};
@@ -45,11 +46,23 @@ pub(crate) fn read_shapes(
         reader.limits().max_shapes,
     )?;
     let names = target_names(mesh, n_targets, warnings);
-    let shapes = names
-        .into_iter()
+    // In parallel: a rig's morph data is most of its bytes (14 MB of the ICT rig's 16).
+    let read: Vec<(Result<Shape, GltfError>, Vec<String>)> = names
+        .into_par_iter()
         .enumerate()
-        .map(|(target_idx, name)| read_shape(reader, mesh, ranges, target_idx, name, warnings))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|(target_idx, name)| {
+            let mut shape_warnings = Vec::new();
+            (
+                read_shape(reader, mesh, ranges, target_idx, name, &mut shape_warnings),
+                shape_warnings,
+            )
+        })
+        .collect();
+    let mut shapes = Vec::with_capacity(read.len());
+    for (shape, shape_warnings) in read {
+        warnings.extend(shape_warnings);
+        shapes.push(shape?);
+    }
     let default_weights = default_weights(mesh, node_weights, n_targets, warnings);
     Ok(ShapesRead { shapes, default_weights })
 }

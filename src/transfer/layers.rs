@@ -42,7 +42,7 @@ use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::Tps;
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{InfluenceObject, NodeId, Primitive, Rig};
-use crate::transfer::refine::fit_dropping_coincident;
+use crate::transfer::refine::{LastRefit, fit_dropping_coincident};
 use crate::transfer::report::{InfluenceReport, Summary};
 use crate::transfer::{Options, Report, TransferError};
 
@@ -88,20 +88,27 @@ pub fn fit_dense_warp(
     Ok(DenseWarp { tps })
 }
 
-/// Fits the dense warp on the pairs of the `refine` stage's last refit (trusted samples,
+/// The dense warp from the pairs of the `refine` stage's last refit (trusted samples,
 /// border and landmark pairs) with `dense_regularisation`: the refit already averages the
 /// stick's sideways jitter out, so the layers need no second sampling of the stuck skin.
+/// With the default options the last refit's smoothing equals `dense_regularisation`, and
+/// its TPS and its warp of the skin (`warped`) are the answer, not fitted again.
 ///
 /// # Errors
 /// [`TransferError::DenseTps`] when the pairs are degenerate.
 pub fn fit_refined_warp(
     source_mesh: &TriMesh,
     stuck: &[Point3],
-    (p, q): (Vec<Point3d>, Vec<Point3d>),
+    (refit, warped): (&LastRefit, &[Point3]),
     options: &Options,
     report: &mut Report,
 ) -> Result<DenseWarp, TransferError> {
-    let tps = fit_dropping_coincident(&p, &q, options.dense_regularisation)
+    if refit.stiffness == options.dense_regularisation {
+        report_residual_of(&refit.tps, warped, stuck, options, report);
+        return Ok(DenseWarp { tps: refit.tps.clone() });
+    }
+    let (p, q) = &refit.pairs;
+    let tps = fit_dropping_coincident(p, q, options.dense_regularisation)
         .map_err(TransferError::DenseTps)?;
     report_residual(&tps, source_mesh, stuck, options, report);
     Ok(DenseWarp { tps })
@@ -114,7 +121,17 @@ fn report_residual(
     options: &Options,
     report: &mut Report,
 ) {
-    let fitted = tps.apply_all(source_mesh.positions());
+    report_residual_of(tps, &tps.apply_all(source_mesh.positions()), stuck, options, report);
+}
+
+/// The residual |TPS(r) − STK(r)| over the skin, given `fitted` = TPS(r).
+fn report_residual_of(
+    tps: &Tps,
+    fitted: &[Point3],
+    stuck: &[Point3],
+    options: &Options,
+    report: &mut Report,
+) {
     let residual: Vec<f64> =
         fitted.iter().zip(stuck).map(|(a, b)| f64::from((a - b).norm())).collect();
     report.layers.n_centres = tps.n_centres();
@@ -183,55 +200,75 @@ pub fn warp_influences(
     let frames = SkinFrames::of(skin);
     let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
     // Each object's vertices (all primitives), their nearest skin points and mean depth.
-    let placed: Vec<(Vec<Point3>, Vec<SurfacePoint>, f32)> = source
+    // One batch of queries for all objects: most are deep (teeth, eyeballs), where each
+    // search is slow, and one large batch is searched in Morton order on every thread.
+    let before: Vec<Vec<Point3>> = source
         .influences
         .iter()
-        .map(|object| {
-            let before: Vec<Point3> =
-                object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
-            let hits = source_bvh.closest_points(source_mesh, &before);
-            let depth = hits.iter().map(|h| h.distance).sum::<f32>() / hits.len().max(1) as f32;
-            (before, hits, depth)
-        })
+        .map(|object| object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect())
+        .collect();
+    let hits = split_like(&before, source_bvh.closest_points(source_mesh, &before.concat()));
+    let depths: Vec<f32> = hits
+        .iter()
+        .map(|h| h.iter().map(|h| h.distance).sum::<f32>() / h.len().max(1) as f32)
         .collect();
     let shallow = |depth: f32| depth <= surface_depth;
-    let deep: Vec<bool> =
-        placed.iter().map(|(_, _, d)| options.rigid_layers && !shallow(*d)).collect();
-    let vertices: Vec<&[Point3]> = placed.iter().map(|(v, _, _)| v.as_slice()).collect();
+    let deep: Vec<bool> = depths.iter().map(|&d| options.rigid_layers && !shallow(d)).collect();
+    let vertices: Vec<&[Point3]> = before.iter().map(Vec::as_slice).collect();
     let pivots = pivots(source, &vertices, &deep);
     let mut rigid = Vec::new();
+    let carried: Vec<(LayerMapping, Vec<Primitive>)> = source
+        .influences
+        .iter()
+        .enumerate()
+        .map(|(k, object)| {
+            let similarity = deep[k].then(|| rigid_fit(&before[k], dense, pivots[k])).flatten();
+            if options.surface_layers && shallow(depths[k]) {
+                (LayerMapping::Surface, carry_on_skin(&object.primitives, &hits[k], &frames))
+            } else if let Some(sim) = similarity {
+                rigid.push((object.node, sim));
+                (
+                    LayerMapping::Rigid,
+                    object.primitives.iter().map(|p| move_rigidly(p, &sim)).collect(),
+                )
+            } else {
+                (
+                    LayerMapping::Warp,
+                    object.primitives.iter().map(|p| warp_primitive(p, dense)).collect(),
+                )
+            }
+        })
+        .collect();
+    let after: Vec<Vec<Point3>> = carried
+        .iter()
+        .map(|(_, primitives)| {
+            primitives.iter().flat_map(|p| p.positions.iter().copied()).collect()
+        })
+        .collect();
+    let target_hits = split_like(&after, target_bvh.closest_points(target_mesh, &after.concat()));
     let objects = source
         .influences
         .iter()
-        .zip(&placed)
-        .zip(deep.iter().zip(&pivots))
-        .map(|((object, (before, hits, depth)), (&deep, pivot))| {
-            let similarity = deep.then(|| rigid_fit(before, dense, *pivot)).flatten();
-            let (mapping, primitives) = if options.surface_layers && shallow(*depth) {
-                (LayerMapping::Surface, carry_on_skin(&object.primitives, hits, &frames))
-            } else if let Some(sim) = similarity {
-                rigid.push((object.node, sim));
-                let moved = object.primitives.iter().map(|p| move_rigidly(p, &sim)).collect();
-                (LayerMapping::Rigid, moved)
-            } else {
-                let warped = object.primitives.iter().map(|p| warp_primitive(p, dense)).collect();
-                (LayerMapping::Warp, warped)
-            };
-            let after: Vec<Point3> =
-                primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
-            let target_d: Vec<f32> =
-                target_bvh.closest_points(target_mesh, &after).iter().map(|h| h.distance).collect();
+        .zip(carried)
+        .zip(hits.iter().zip(&target_hits))
+        .map(|((object, (mapping, primitives)), (hits, target_hits))| {
             report.influence_objects.push(influence_report(
                 &object.mesh_name,
                 mapping,
                 hits.iter().map(|h| h.distance).collect(),
-                target_d,
+                target_hits.iter().map(|h| h.distance).collect(),
                 skin.scale,
             ));
             InfluenceObject { node: object.node, mesh_name: object.mesh_name.clone(), primitives }
         })
         .collect();
     Layers { objects, rigid }
+}
+
+/// `flat` cut into consecutive pieces as long as the `parts`.
+fn split_like<T, U>(parts: &[Vec<T>], flat: Vec<U>) -> Vec<Vec<U>> {
+    let mut rest = flat.into_iter();
+    parts.iter().map(|part| rest.by_ref().take(part.len()).collect()).collect()
 }
 
 /// Per influence object, the world origin of the node carrying its node when that node
@@ -308,8 +345,8 @@ impl<'a> SkinFrames<'a> {
         // be built) keeps the source normals, so offsets are only scaled, not turned.
         let stuck_normals = skin
             .source_mesh
-            .with_positions(skin.stuck.to_vec())
-            .map_or_else(|_| source_normals.clone(), |m| m.vertex_normals());
+            .vertex_normals_at(skin.stuck)
+            .unwrap_or_else(|_| source_normals.clone());
         let rotation = Quaternion::from_matrix(&skin.rotation);
         Self { skin, rotation, source_normals, stuck_normals }
     }

@@ -291,7 +291,8 @@ fn run_on_worker(
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;
-    let dense = match refined.and_then(|r| r.pairs) {
+    let refit = refined.as_ref().and_then(|r| Some((r.last.as_ref()?, r.warped.as_slice())));
+    let dense = match refit {
         Some(refit) if options.layers_from_refine => {
             layers::fit_refined_warp(&source_mesh, &stuck.positions, refit, options, &mut report)?
         }

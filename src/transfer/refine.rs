@@ -144,17 +144,25 @@ pub fn judge_matches(
 /// Area-weighted vertex normals of the source topology at `positions`.
 fn warped_normals(source_mesh: &TriMesh, positions: &[Point3]) -> Vec<Vector3> {
     source_mesh
-        .with_positions(positions.to_vec())
-        .map_or_else(|_| vec![Vector3::zeros(); positions.len()], |m| m.vertex_normals())
+        .vertex_normals_at(positions)
+        .unwrap_or_else(|_| vec![Vector3::zeros(); positions.len()])
 }
 
 /// What the refinement produced.
 pub struct Refined {
     /// The refined warp of every skin vertex.
     pub warped: Vec<Point3>,
-    /// The pairs of the last refit, source and target points: the dense correspondence
-    /// the layer structures are warped by.
-    pub pairs: Option<(Vec<Point3d>, Vec<Point3d>)>,
+    /// The last refit: the dense correspondence the layer structures are warped by.
+    pub last: Option<LastRefit>,
+}
+
+/// The last refit of the refinement.
+pub struct LastRefit {
+    /// Its pairs, source and target points.
+    pub pairs: (Vec<Point3d>, Vec<Point3d>),
+    /// The TPS fitted on them, and the smoothing λ it was fitted with.
+    pub tps: Tps,
+    pub stiffness: f64,
 }
 
 /// Runs the refinement, starting from the landmark TPS; `None` when
@@ -200,7 +208,7 @@ pub fn refine(
     let mut current = landmark_tps.clone();
     let mut positions = vec![Point3::origin(); rest.len()];
     let mut normals = vec![Vector3::zeros(); rest.len()];
-    let mut last_pairs = None;
+    let mut last = None;
     for k in 0..n {
         let stiffness = stiffness_at(options, k);
         warp_vertices(&current, rest, &rest_normals, &active, &mut positions, &mut normals);
@@ -245,10 +253,11 @@ pub fn refine(
             reverse_pairs: n_reverse_pairs,
             sample_distance: Summary::of(&distance),
         });
+        last = Some(LastRefit { pairs: (p, q), tps: tps.clone(), stiffness });
         current = tps;
-        last_pairs = Some((p, q));
     }
-    Ok(Some(Refined { warped: current.apply_all(rest), pairs: last_pairs }))
+    let warped = current.apply_all(rest);
+    Ok(Some(Refined { warped, last }))
 }
 
 /// Warps the `active` vertices: positions by `tps`, normals by its Jacobian (J⁻ᵀn).
@@ -432,7 +441,9 @@ impl BorderMatch {
 /// λ_k of iteration `k`: geometric from the start to the end stiffness.
 fn stiffness_at(options: &Options, k: usize) -> f64 {
     let n = options.refine_iterations;
-    if n <= 1 {
+    if n <= 1 || k + 1 >= n {
+        // The last refit uses exactly the end value, so the layers stage can tell when its
+        // own fit would be the same system.
         return options.refine_stiffness_end;
     }
     let t = k as f64 / (n - 1) as f64;

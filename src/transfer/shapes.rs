@@ -64,8 +64,10 @@ pub fn transfer_shapes(
     };
     let rotation = warp.rotation.cast::<f32>();
     let local = local_maps(options.shape_mapping, warp, dense, source_mesh);
-    shapes
-        .iter()
+    // One task per shape: 53 shapes of an 11k skin are each too small to split well, and
+    // the loops inside still split a film-resolution shape.
+    let (shapes, reports): (Vec<Shape>, Vec<ShapeReport>) = shapes
+        .par_iter()
         .map(|shape| {
             let mut deltas = match &local {
                 Some(maps) => {
@@ -79,14 +81,19 @@ pub fn transfer_shapes(
                 smooth_vector_field(adj, &mut deltas, options.shape_smoothing_iterations, lambda);
             }
             let normal_deltas = shape.normal_deltas.as_ref().map(|nd| carry(nd, corr, &rotation));
-            report.shapes.push(ShapeReport {
+            let shape_report = ShapeReport {
                 name: shape.name.clone(),
                 source_max_displacement: max_norm(&shape.position_deltas),
                 target_max_displacement: max_norm(&deltas),
-            });
-            Shape { name: shape.name.clone(), position_deltas: deltas, normal_deltas }
+            };
+            (
+                Shape { name: shape.name.clone(), position_deltas: deltas, normal_deltas },
+                shape_report,
+            )
         })
-        .collect()
+        .unzip();
+    report.shapes.extend(reports);
+    shapes
 }
 
 /// Per source vertex, the map a shape delta there goes through, or `None` for the one
