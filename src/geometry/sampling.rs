@@ -63,18 +63,20 @@ pub fn farthest_point_sample(points: &[Point3], n: usize) -> Vec<usize> {
             .zip(points.par_chunks(CHUNK))
             .enumerate()
             .map(|(c, (d_chunk, p_chunk))| {
-                let mut best: Option<(f32, usize)> = None;
+                // Distances here are never NaN (they start infinite and only take smaller
+                // values, and NaN is never smaller), so a plain strict `>` over ascending
+                // indices is the same order as `better`: larger first, lower index on ties.
+                let (mut best_d, mut best_i) = (CHOSEN, usize::MAX);
                 for (i, (d, p)) in d_chunk.iter_mut().zip(p_chunk).enumerate() {
                     if *d == CHOSEN {
                         continue;
                     }
-                    let d_new = (p - from).norm_squared();
-                    if d_new < *d {
-                        *d = d_new;
+                    *d = d.min((p - from).norm_squared());
+                    if *d > best_d {
+                        (best_d, best_i) = (*d, i);
                     }
-                    best = better(best, Some((*d, c * CHUNK + i)));
                 }
-                best
+                (best_i != usize::MAX).then(|| (best_d, c * CHUNK + best_i))
             })
             .reduce(|| None, better)
             .map_or(0, |(_, i)| i);

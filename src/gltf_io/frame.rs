@@ -23,6 +23,8 @@ pub(crate) struct Frame {
     /// The linear part is exactly the identity (the usual case): vectors pass unchanged,
     /// which is what the f64 product gives them too, without the per-vertex work.
     identity_linear: bool,
+    /// The whole map is exactly the identity: points pass unchanged too.
+    identity: bool,
 }
 
 impl Frame {
@@ -36,6 +38,7 @@ impl Frame {
             normal,
             mirrors: linear.determinant() < 0.0,
             identity_linear: linear == Matrix3d::identity(),
+            identity: *matrix == Matrix4d::identity(),
         }
     }
 
@@ -45,6 +48,9 @@ impl Frame {
     }
 
     pub fn point(&self, p: [f32; 3]) -> Point3 {
+        if self.identity {
+            return Point3::from(p);
+        }
         let v = self.matrix
             * nalgebra::Vector4::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]), 1.0);
         Point3::new(v.x as f32, v.y as f32, v.z as f32)
