@@ -114,6 +114,37 @@ impl Adjacency {
 }
 
 /// Checks one position against the coordinate invariants.
+/// Rows of values per vertex in compressed sparse row form: `each(t, triangle)` yields
+/// the `(vertex, value)` pairs of triangle `t`, and row `v` holds the values paired with
+/// `v`, in triangle order. Returns the `n + 1` row offsets and the values. `each` is
+/// called twice per triangle (count, then fill), so it must yield the same pairs both
+/// times.
+pub(crate) fn vertex_rows<I: IntoIterator<Item = (u32, u32)>>(
+    n: usize,
+    triangles: &[[u32; 3]],
+    each: impl Fn(u32, [u32; 3]) -> I,
+) -> (Vec<u32>, Vec<u32>) {
+    let mut offsets = vec![0u32; n + 1];
+    // The mesh constructor bounds the triangle count by u32.
+    for (t, &tri) in triangles.iter().enumerate() {
+        for (v, _) in each(t as u32, tri) {
+            offsets[v as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        offsets[i + 1] += offsets[i];
+    }
+    let mut cursor = offsets.clone();
+    let mut values = vec![0u32; offsets[n] as usize];
+    for (t, &tri) in triangles.iter().enumerate() {
+        for (v, value) in each(t as u32, tri) {
+            values[cursor[v as usize] as usize] = value;
+            cursor[v as usize] += 1;
+        }
+    }
+    (offsets, values)
+}
+
 /// Sums each triangle's unnormalised face normal into its corners, then normalises.
 ///
 /// The face normals and the normalisation run in parallel; the sums run in triangle
@@ -217,6 +248,13 @@ impl TriMesh {
     /// assert!(mesh.with_positions(vec![]).is_err());
     /// ```
     pub fn with_positions(&self, positions: Vec<Point3>) -> Result<Self, MeshError> {
+        self.check_replacement(&positions)?;
+        Ok(Self { positions, triangles: self.triangles.clone() })
+    }
+
+    /// Whether `positions` may stand in for this mesh's: one per vertex, each finite and
+    /// within range.
+    fn check_replacement(&self, positions: &[Point3]) -> Result<(), MeshError> {
         if positions.len() != self.positions.len() {
             return Err(MeshError::CountMismatch {
                 expected: self.positions.len(),
@@ -226,7 +264,7 @@ impl TriMesh {
         for (vertex_idx, p) in positions.iter().enumerate() {
             check_position(vertex_idx, p)?;
         }
-        Ok(Self { positions, triangles: self.triangles.clone() })
+        Ok(())
     }
 
     /// The vertex positions.
@@ -321,15 +359,7 @@ impl TriMesh {
     /// assert!(mesh.vertex_normals_at(&flipped[1..]).is_err());
     /// ```
     pub fn vertex_normals_at(&self, positions: &[Point3]) -> Result<Vec<Vector3>, MeshError> {
-        if positions.len() != self.positions.len() {
-            return Err(MeshError::CountMismatch {
-                expected: self.positions.len(),
-                found: positions.len(),
-            });
-        }
-        for (vertex_idx, p) in positions.iter().enumerate() {
-            check_position(vertex_idx, p)?;
-        }
+        self.check_replacement(positions)?;
         Ok(area_weighted_normals(&self.triangles, positions))
     }
 
@@ -366,30 +396,10 @@ impl TriMesh {
     #[must_use]
     pub fn vertex_adjacency(&self) -> Adjacency {
         let n = self.positions.len();
-        // Count with duplicates: each corner names its two triangle neighbours.
-        let mut counts = vec![0u32; n + 1];
-        for tri in &self.triangles {
-            for k in 0..3 {
-                let (v, a, b) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
-                counts[v as usize + 1] += u32::from(a != v) + u32::from(b != v);
-            }
-        }
-        for i in 0..n {
-            counts[i + 1] += counts[i];
-        }
-        let mut cursor = counts.clone();
-        let mut raw = vec![0u32; counts[n] as usize];
-        for tri in &self.triangles {
-            for k in 0..3 {
-                let v = tri[k];
-                for u in [tri[(k + 1) % 3], tri[(k + 2) % 3]] {
-                    if u != v {
-                        raw[cursor[v as usize] as usize] = u;
-                        cursor[v as usize] += 1;
-                    }
-                }
-            }
-        }
+        // With duplicates: each corner names its two triangle neighbours.
+        let (counts, mut raw) = vertex_rows(n, &self.triangles, |_, [a, b, c]| {
+            [(a, b), (a, c), (b, c), (b, a), (c, a), (c, b)].into_iter().filter(|(v, u)| u != v)
+        });
         // Sort and de-duplicate each row, compacting in place.
         let mut offsets = vec![0u32; n + 1];
         let mut write = 0usize;

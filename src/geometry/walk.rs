@@ -24,7 +24,7 @@
 
 use crate::geometry::closest::{SurfacePoint, closest_point_on_triangle};
 use crate::geometry::math::Point3;
-use crate::geometry::mesh::TriMesh;
+use crate::geometry::mesh::{TriMesh, vertex_rows};
 
 /// Steps after which a walk gives up: the start was far from the answer.
 pub const MAX_STEPS: usize = 32;
@@ -48,30 +48,10 @@ impl SurfaceWalk {
     /// Indexes the triangles around each vertex of `mesh`.
     #[must_use]
     pub fn new(mesh: &TriMesh) -> Self {
-        let n = mesh.n_vertices();
-        let mut offsets = vec![0u32; n + 1];
-        for tri in mesh.triangles() {
-            for (k, &v) in tri.iter().enumerate() {
-                // A corner repeated within a triangle is listed once.
-                if !tri[..k].contains(&v) {
-                    offsets[v as usize + 1] += 1;
-                }
-            }
-        }
-        for i in 0..n {
-            offsets[i + 1] += offsets[i];
-        }
-        let mut cursor = offsets.clone();
-        let mut triangles = vec![0u32; offsets[n] as usize];
-        for (t, tri) in mesh.triangles().iter().enumerate() {
-            for (k, &v) in tri.iter().enumerate() {
-                if !tri[..k].contains(&v) {
-                    // The constructor of TriMesh bounds the triangle count by u32.
-                    triangles[cursor[v as usize] as usize] = t as u32;
-                    cursor[v as usize] += 1;
-                }
-            }
-        }
+        let (offsets, triangles) = vertex_rows(mesh.n_vertices(), mesh.triangles(), |t, tri| {
+            // A corner repeated within a triangle is listed once.
+            (0..3).filter(move |&k| !tri[..k].contains(&tri[k])).map(move |k| (tri[k], t))
+        });
         Self { offsets, triangles }
     }
 
