@@ -128,21 +128,21 @@ impl Verdicts {
     }
 }
 
-/// The verdicts on `hits`, the target matches of `points` (the source skin at those
-/// positions, whose normals the angle test uses), however the matches were found.
+/// The verdicts on `hits`, the target matches of skin points whose unit normals are
+/// `normals` (one per hit), however the matches were found.
 #[must_use]
 pub fn judge_matches(
-    source_mesh: &TriMesh,
-    points: &[Point3],
+    normals: &[Vector3],
     hits: &[SurfacePoint],
     filter: &MatchFilter<'_>,
 ) -> Vec<Verdict> {
-    let normals = warped_normals(source_mesh, points);
-    hits.par_iter().zip(&normals).map(|(h, n)| filter.judge(n, h)).collect()
+    hits.par_iter().zip(normals).map(|(h, n)| filter.judge(n, h)).collect()
 }
 
-/// Area-weighted vertex normals of the source topology at `positions`.
-fn warped_normals(source_mesh: &TriMesh, positions: &[Point3]) -> Vec<Vector3> {
+/// Area-weighted vertex normals of the source topology at `positions` (zero where the
+/// positions cannot form the mesh).
+#[must_use]
+pub fn skin_normals(source_mesh: &TriMesh, positions: &[Point3]) -> Vec<Vector3> {
     source_mesh
         .vertex_normals_at(positions)
         .unwrap_or_else(|_| vec![Vector3::zeros(); positions.len()])

@@ -9,7 +9,7 @@
 //!
 //! ```text
 //! c ← umbrella(c), relax_smoothing_steps steps of λ = 1/2 over the source mesh
-//! s_i = nearest target point to w_i + c_i          (trusted matches only, as in stk)
+//! s_i = nearest target point to w_i + c_i          (trusted matches only, judged as in stk)
 //! c_i = s_i − w_i
 //! ```
 //!
@@ -38,7 +38,7 @@ use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::walk::SurfaceWalk;
-use crate::transfer::refine::MatchFilter;
+use crate::transfer::refine::{MatchFilter, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
 use crate::transfer::stick::{Search, Stuck, count_folds, project};
 use crate::transfer::{Options, Report};
@@ -76,6 +76,11 @@ pub fn relax(
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
     let mut moved = vec![Point3::origin(); warped.len()];
     let walk = SurfaceWalk::new(target_mesh);
+    // Matches are judged by the warped skin's normals, as in `stk`, not by the moving
+    // skin's: the warp says which way each part of the face looks, and it does not drift
+    // with the smoothed correction (measured neutral on the ten ICT targets, corr within
+    // ±0.3 %, and one normal computation instead of one per round).
+    let normals = filter.map_or_else(Vec::new, |_| skin_normals(source_mesh, warped));
     // The last matches on the target: each round's points move little, so the search
     // starts from them.
     let mut feet: Option<Vec<SurfacePoint>> = None;
@@ -95,7 +100,7 @@ pub fn relax(
             Some(f) => Search::Walk(&walk, f),
         };
         let (positions, hits, _) =
-            project(source_mesh, &moved, target_mesh, &stuck.target_bvh, filter, search);
+            project(&normals, &moved, target_mesh, &stuck.target_bvh, filter, search);
         stuck.positions = positions;
         feet = Some(hits);
         for ((c, s), w) in correction.iter_mut().zip(&stuck.positions).zip(warped) {

@@ -14,11 +14,11 @@ use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::math::Point3;
+use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::Report;
-use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, judge_matches};
+use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, judge_matches, skin_normals};
 use crate::transfer::report::{Histogram, Summary};
 
 /// Area ratio under which a stuck triangle counts as collapsed.
@@ -42,8 +42,9 @@ pub fn stick(
     filter: Option<&MatchFilter<'_>>,
     report: &mut Report,
 ) -> Stuck {
+    let normals = filter.map_or_else(Vec::new, |_| skin_normals(source_mesh, warped));
     let (positions, hits, verdicts) =
-        project(source_mesh, warped, target_mesh, &target_bvh, filter, Search::Fresh);
+        project(&normals, warped, target_mesh, &target_bvh, filter, Search::Fresh);
     let kept = Verdicts::count(&verdicts);
     report.stick.kept_too_far = kept.too_far;
     report.stick.kept_normal = kept.normal_mismatch;
@@ -92,10 +93,11 @@ pub enum Search<'a> {
 }
 
 /// Every point moved to its match on the target (found as `search` says), except, with
-/// `filter`, the points whose match is not trusted, which stay. Returns the moved points,
-/// the matches and (with `filter`) the verdicts.
+/// `filter`, the points whose match is not trusted, which stay; the angle test of the
+/// filter uses `normals` (one per point; unused without a filter). Returns the moved
+/// points, the matches and (with `filter`) the verdicts.
 pub fn project(
-    source_mesh: &TriMesh,
+    normals: &[Vector3],
     points: &[Point3],
     target_mesh: &TriMesh,
     target_bvh: &MeshBvh,
@@ -117,7 +119,7 @@ pub fn project(
             })
             .collect(),
     };
-    let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(source_mesh, points, &hits, f));
+    let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(normals, &hits, f));
     let positions = hits
         .iter()
         .enumerate()
