@@ -183,23 +183,20 @@ pub struct SkinPair<'a> {
     pub rotation: Matrix3d,
 }
 
-/// Carries every influence object of `source` onto the target ([`LayerMapping`]) and
-/// reports its distance to the skin on both sides.
+/// Where the influence objects sit under the source skin: each object's vertices (all
+/// primitives), their nearest skin points and their mean depth. It depends on the source
+/// rig alone, so [`crate::transfer::run`] computes it while `refine` runs on the other
+/// core (refine's LU factorisations run on one thread).
+pub struct Placement {
+    before: Vec<Vec<Point3>>,
+    hits: Vec<Vec<SurfacePoint>>,
+    depths: Vec<f32>,
+}
+
+/// Finds the [`Placement`] of every influence object of `source` under its skin.
 #[must_use]
-pub fn warp_influences(
-    source: &Rig,
-    dense: &DenseWarp,
-    skin: &SkinPair<'_>,
-    target_bvh: &MeshBvh,
-    target_mesh: &TriMesh,
-    options: &Options,
-    report: &mut Report,
-) -> Layers {
-    let source_mesh = skin.source_mesh;
+pub fn place_influences(source: &Rig, source_mesh: &TriMesh) -> Placement {
     let source_bvh = MeshBvh::build(source_mesh);
-    let frames = SkinFrames::of(skin);
-    let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
-    // Each object's vertices (all primitives), their nearest skin points and mean depth.
     // One batch of queries for all objects: most are deep (teeth, eyeballs), where each
     // search is slow, and one large batch is searched in Morton order on every thread.
     let before: Vec<Vec<Point3>> = source
@@ -212,6 +209,27 @@ pub fn warp_influences(
         .iter()
         .map(|h| h.iter().map(|h| h.distance).sum::<f32>() / h.len().max(1) as f32)
         .collect();
+    Placement { before, hits, depths }
+}
+
+/// Carries every influence object of `source`, placed under the skin as `placement`
+/// says, onto the target ([`LayerMapping`]) and reports its distance to the skin on both
+/// sides.
+#[must_use]
+pub fn warp_influences(
+    source: &Rig,
+    placement: &Placement,
+    dense: &DenseWarp,
+    skin: &SkinPair<'_>,
+    target: (&MeshBvh, &TriMesh),
+    options: &Options,
+    report: &mut Report,
+) -> Layers {
+    let (target_bvh, target_mesh) = target;
+    let Placement { before, hits, depths } = placement;
+    let source_mesh = skin.source_mesh;
+    let frames = SkinFrames::of(skin);
+    let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
     let shallow = |depth: f32| depth <= surface_depth;
     let deep: Vec<bool> = depths.iter().map(|&d| options.rigid_layers && !shallow(d)).collect();
     let vertices: Vec<&[Point3]> = before.iter().map(Vec::as_slice).collect();

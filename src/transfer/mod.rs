@@ -242,23 +242,34 @@ fn run_on_worker(
     clock.enter(Stage::Refine)?;
     let target_bvh = MeshBvh::build(&target_mesh);
     let filter = refine::MatchFilter::new(&target_mesh, options);
-    let refined = refine::refine(
-        &source_mesh,
-        &warp.tps,
-        &pairs,
-        &target_bvh,
-        &filter,
-        options,
-        &mut report,
-    )?;
-
-    if refined.is_some() {
-        // What the paper's single stick of the landmark warp would have folded, for the
-        // report's before/after comparison.
-        let straight = target_bvh.closest_points(&target_mesh, &warp.warped);
-        let stuck: Vec<_> = straight.iter().map(|h| h.point).collect();
-        report.refine.folds_straight =
-            stick::count_folds(source_mesh.triangles(), &warp.warped, &stuck).0;
+    // Refinement runs its LU factorisations on one thread; the work that needs only the
+    // inputs runs beside it on the other core: where the influence objects sit under the
+    // source skin (the layers stage's slow deep queries), and what the paper's single
+    // stick of the landmark warp would have folded (for the report's before/after).
+    let (refined, (folds_straight, placement)) = rayon::join(
+        || {
+            refine::refine(
+                &source_mesh,
+                &warp.tps,
+                &pairs,
+                &target_bvh,
+                &filter,
+                options,
+                &mut report,
+            )
+        },
+        || {
+            let folds_straight = (options.refine_iterations > 0).then(|| {
+                let straight = target_bvh.closest_points(&target_mesh, &warp.warped);
+                let stuck: Vec<_> = straight.iter().map(|h| h.point).collect();
+                stick::count_folds(source_mesh.triangles(), &warp.warped, &stuck).0
+            });
+            (folds_straight, layers::place_influences(input.source, &source_mesh))
+        },
+    );
+    let refined = refined?;
+    if let Some(folds) = folds_straight {
+        report.refine.folds_straight = folds;
     }
     // Without refinement the landmark warp stands.
     let warped = refined.as_ref().map_or(&warp.warped, |r| &r.warped);
@@ -300,6 +311,7 @@ fn run_on_worker(
     };
     let layers = layers::warp_influences(
         input.source,
+        &placement,
         &dense,
         &layers::SkinPair {
             source_mesh: &source_mesh,
@@ -307,8 +319,7 @@ fn run_on_worker(
             scale: warp.scale,
             rotation: warp.rotation,
         },
-        &stuck.target_bvh,
-        &target_mesh,
+        (&stuck.target_bvh, &target_mesh),
         options,
         &mut report,
     );
