@@ -190,7 +190,7 @@ impl Default for Options {
 pub struct OptionsError {
     pub field: &'static str,
     pub value: String,
-    pub reason: &'static str,
+    pub reason: String,
 }
 
 impl Options {
@@ -209,110 +209,138 @@ impl Options {
     /// # Errors
     /// The first field out of range.
     pub fn validate(&self) -> Result<(), OptionsError> {
-        let bad = |field, value: String, reason| Err(OptionsError { field, value, reason });
-        if !(self.tps_regularisation.is_finite() && self.tps_regularisation >= 0.0) {
-            return bad(
-                "tps_regularisation",
-                self.tps_regularisation.to_string(),
-                "must be finite and >= 0",
-            );
+        use Real::{Angle, Fraction, NonNegative, Positive, Step};
+        // In field order of the checks; the first failing one is reported.
+        let checks = [
+            real("tps_regularisation", self.tps_regularisation, NonNegative),
+            real("dense_regularisation", self.dense_regularisation, NonNegative),
+            count("dense_centres", self.dense_centres, 10, 5000),
+            real("surface_layer_depth", self.surface_layer_depth, Fraction),
+            count("refine_iterations", self.refine_iterations, 0, 50),
+            count("refine_centres", self.refine_centres, 10, 5000),
+            real("refine_stiffness_start", self.refine_stiffness_start, NonNegative),
+            real("refine_stiffness_end", self.refine_stiffness_end, NonNegative),
+            real("match_max_distance", self.match_max_distance, Positive),
+            real("match_max_angle", self.match_max_angle, Angle),
+            count("relax_iterations", self.relax_iterations, 0, 1000),
+            count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
+            real("facing_max_angle", self.facing_max_angle, Angle),
+            real("facing_max_distance", self.facing_max_distance, Positive),
+            count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
+            real("shape_smoothing_lambda", self.shape_smoothing_lambda, Step),
+            count("max_influences", self.max_influences, 1, 8),
+        ];
+        checks.into_iter().find_map(|check| check.err()).map_or(Ok(()), Err)
+    }
+}
+
+/// What a real-valued option must be.
+#[derive(Debug, Clone, Copy)]
+enum Real {
+    NonNegative,
+    Positive,
+    /// In [0, 1].
+    Fraction,
+    /// Degrees in (0, 180].
+    Angle,
+    /// A step factor in (0, 1].
+    Step,
+}
+
+impl Real {
+    fn admits(self, v: f64) -> bool {
+        match self {
+            Real::NonNegative => v.is_finite() && v >= 0.0,
+            Real::Positive => v.is_finite() && v > 0.0,
+            Real::Fraction => (0.0..=1.0).contains(&v),
+            Real::Angle => v > 0.0 && v <= 180.0,
+            Real::Step => v > 0.0 && v <= 1.0,
         }
-        if !(self.dense_regularisation.is_finite() && self.dense_regularisation >= 0.0) {
-            return bad(
-                "dense_regularisation",
-                self.dense_regularisation.to_string(),
-                "must be finite and >= 0",
-            );
+    }
+
+    fn reason(self) -> &'static str {
+        match self {
+            Real::NonNegative => "must be finite and >= 0",
+            Real::Positive => "must be finite and > 0",
+            Real::Fraction => "must be between 0 and 1",
+            Real::Angle => "must be in (0, 180]",
+            Real::Step => "must be in (0, 1]",
         }
-        if !(10..=5000).contains(&self.dense_centres) {
-            return bad(
-                "dense_centres",
-                self.dense_centres.to_string(),
-                "must be between 10 and 5000",
-            );
-        }
-        if !(self.surface_layer_depth.is_finite()
-            && (0.0..=1.0).contains(&self.surface_layer_depth))
-        {
-            return bad(
-                "surface_layer_depth",
-                self.surface_layer_depth.to_string(),
-                "must be between 0 and 1",
-            );
-        }
-        if self.refine_iterations > 50 {
-            return bad("refine_iterations", self.refine_iterations.to_string(), "must be <= 50");
-        }
-        if !(10..=5000).contains(&self.refine_centres) {
-            return bad(
-                "refine_centres",
-                self.refine_centres.to_string(),
-                "must be between 10 and 5000",
-            );
-        }
-        for (field, value) in [
-            ("refine_stiffness_start", self.refine_stiffness_start),
-            ("refine_stiffness_end", self.refine_stiffness_end),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return bad(field, value.to_string(), "must be finite and >= 0");
-            }
-        }
-        if !(self.match_max_distance > 0.0 && self.match_max_distance.is_finite()) {
-            return bad(
-                "match_max_distance",
-                self.match_max_distance.to_string(),
-                "must be finite and > 0",
-            );
-        }
-        if !(self.match_max_angle > 0.0 && self.match_max_angle <= 180.0) {
-            return bad("match_max_angle", self.match_max_angle.to_string(), "must be in (0, 180]");
-        }
-        if self.relax_iterations > 1000 {
-            return bad("relax_iterations", self.relax_iterations.to_string(), "must be <= 1000");
-        }
-        if !(1..=100).contains(&self.relax_smoothing_steps) {
-            return bad(
-                "relax_smoothing_steps",
-                self.relax_smoothing_steps.to_string(),
-                "must be between 1 and 100",
-            );
-        }
-        if !(self.facing_max_angle > 0.0 && self.facing_max_angle <= 180.0) {
-            return bad(
-                "facing_max_angle",
-                self.facing_max_angle.to_string(),
-                "must be in (0, 180]",
-            );
-        }
-        if !(self.facing_max_distance.is_finite() && self.facing_max_distance > 0.0) {
-            return bad(
-                "facing_max_distance",
-                self.facing_max_distance.to_string(),
-                "must be finite and > 0",
-            );
-        }
-        if self.shape_smoothing_iterations > 1000 {
-            return bad(
-                "shape_smoothing_iterations",
-                self.shape_smoothing_iterations.to_string(),
-                "must be <= 1000",
-            );
-        }
-        if !(self.shape_smoothing_lambda > 0.0 && self.shape_smoothing_lambda <= 1.0) {
-            return bad(
-                "shape_smoothing_lambda",
-                self.shape_smoothing_lambda.to_string(),
-                "must be in (0, 1]",
-            );
-        }
-        if !(1..=8).contains(&self.max_influences) {
-            return bad(
-                "max_influences",
-                self.max_influences.to_string(),
-                "must be between 1 and 8",
-            );
-        }
+    }
+}
+
+/// The check of a real option; the value is printed in its own type (an f32 as typed).
+fn real<T: Into<f64> + ToString + Copy>(
+    field: &'static str,
+    value: T,
+    rule: Real,
+) -> Result<(), OptionsError> {
+    if rule.admits(value.into()) {
         Ok(())
+    } else {
+        Err(OptionsError { field, value: value.to_string(), reason: rule.reason().to_owned() })
+    }
+}
+
+/// The check of a count option within `min..=max`.
+fn count(field: &'static str, value: usize, min: usize, max: usize) -> Result<(), OptionsError> {
+    if (min..=max).contains(&value) {
+        return Ok(());
+    }
+    let reason = if min == 0 {
+        format!("must be <= {max}")
+    } else {
+        format!("must be between {min} and {max}")
+    };
+    Err(OptionsError { field, value: value.to_string(), reason })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refusal(json: &str) -> OptionsError {
+        let options: Options = serde_json::from_str(json).expect("well-formed options");
+        options.validate().expect_err("out of range")
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        assert_eq!(Options::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn each_kind_of_range_names_the_field_the_value_and_the_rule() {
+        let e = refusal(r#"{"tps_regularisation": -1}"#);
+        assert_eq!(
+            (e.field, e.value.as_str(), e.reason.as_str()),
+            ("tps_regularisation", "-1", "must be finite and >= 0")
+        );
+        let e = refusal(r#"{"match_max_distance": 0}"#);
+        assert_eq!((e.field, e.reason.as_str()), ("match_max_distance", "must be finite and > 0"));
+        // An f32 option prints as written, not widened to f64.
+        let e = refusal(r#"{"surface_layer_depth": 1.1}"#);
+        assert_eq!(
+            (e.field, e.value.as_str(), e.reason.as_str()),
+            ("surface_layer_depth", "1.1", "must be between 0 and 1")
+        );
+        let e = refusal(r#"{"facing_max_angle": 181}"#);
+        assert_eq!(e.reason, "must be in (0, 180]");
+        let e = refusal(r#"{"shape_smoothing_lambda": 0}"#);
+        assert_eq!(e.reason, "must be in (0, 1]");
+        let e = refusal(r#"{"refine_iterations": 51}"#);
+        assert_eq!(
+            (e.field, e.value.as_str(), e.reason.as_str()),
+            ("refine_iterations", "51", "must be <= 50")
+        );
+        let e = refusal(r#"{"max_influences": 0}"#);
+        assert_eq!(e.reason, "must be between 1 and 8");
+        assert_eq!(e.to_string(), "option max_influences = 0 is invalid: must be between 1 and 8");
+    }
+
+    #[test]
+    fn the_first_failing_check_in_field_order_is_reported() {
+        let e = refusal(r#"{"max_influences": 0, "dense_centres": 1}"#);
+        assert_eq!(e.field, "dense_centres");
     }
 }
