@@ -99,7 +99,8 @@ impl BinWriter {
         target: Option<u32>,
         bounds: bool,
     ) -> usize {
-        let view = self.view_with(values.len() * 4, |out| put_le(out, values), target);
+        let view =
+            self.view_with(values.len() * 4, |out| put_le(out, values, f32::to_le_bytes), target);
         let mut accessor = json!({
             "bufferView": view,
             "componentType": FLOAT,
@@ -137,9 +138,7 @@ impl BinWriter {
                         for (out, value) in bytes.chunks_exact_mut(12).zip(chunk) {
                             let v = map(value);
                             extent.add(&v);
-                            for c in 0..3 {
-                                out[c * 4..c * 4 + 4].copy_from_slice(&v[c].to_le_bytes());
-                            }
+                            put_le(out, &v, f32::to_le_bytes);
                         }
                         extent
                     })
@@ -164,11 +163,7 @@ impl BinWriter {
     pub fn indices(&mut self, values: &[u32]) -> usize {
         let view = self.view_with(
             values.len() * 4,
-            |out| {
-                for (o, v) in out.chunks_exact_mut(4).zip(values) {
-                    o.copy_from_slice(&v.to_le_bytes());
-                }
-            },
+            |out| put_le(out, values, u32::to_le_bytes),
             Some(ELEMENT_ARRAY_BUFFER),
         );
         self.accessor(json!({
@@ -189,11 +184,7 @@ impl BinWriter {
             };
             (self.view_with(values.len(), fill, Some(ARRAY_BUFFER)), UNSIGNED_BYTE)
         } else {
-            let fill = |out: &mut [u8]| {
-                for (o, j) in out.chunks_exact_mut(2).zip(values) {
-                    o.copy_from_slice(&j.to_le_bytes());
-                }
-            };
+            let fill = |out: &mut [u8]| put_le(out, values, u16::to_le_bytes);
             (self.view_with(values.len() * 2, fill, Some(ARRAY_BUFFER)), UNSIGNED_SHORT)
         };
         self.accessor(json!({
@@ -238,9 +229,10 @@ impl Extent {
     }
 }
 
-fn put_le(out: &mut [u8], values: &[f32]) {
-    for (o, v) in out.chunks_exact_mut(4).zip(values) {
-        o.copy_from_slice(&v.to_le_bytes());
+/// Writes each value's `N` little-endian bytes one after the other.
+fn put_le<const N: usize, T: Copy>(out: &mut [u8], values: &[T], bytes: impl Fn(T) -> [u8; N]) {
+    for (o, &v) in out.chunks_exact_mut(N).zip(values) {
+        o.copy_from_slice(&bytes(v));
     }
 }
 
