@@ -311,31 +311,43 @@ mod tests {
 
     #[test]
     fn each_kind_of_range_names_the_field_the_value_and_the_rule() {
-        let e = refusal(r#"{"tps_regularisation": -1}"#);
+        // One option per rule; an f32 option's value prints as written, not widened.
+        let cases = [
+            (
+                r#"{"tps_regularisation": -1}"#,
+                "tps_regularisation",
+                "-1",
+                "must be finite and >= 0",
+            ),
+            (r#"{"match_max_distance": 0}"#, "match_max_distance", "0", "must be finite and > 0"),
+            (
+                r#"{"surface_layer_depth": 1.1}"#,
+                "surface_layer_depth",
+                "1.1",
+                "must be between 0 and 1",
+            ),
+            (r#"{"facing_max_angle": 181}"#, "facing_max_angle", "181", "must be in (0, 180]"),
+            (
+                r#"{"shape_smoothing_lambda": 0}"#,
+                "shape_smoothing_lambda",
+                "0",
+                "must be in (0, 1]",
+            ),
+            (r#"{"refine_iterations": 51}"#, "refine_iterations", "51", "must be <= 50"),
+            (r#"{"max_influences": 0}"#, "max_influences", "0", "must be between 1 and 8"),
+        ];
+        for (json, field, value, reason) in cases {
+            let e = refusal(json);
+            assert_eq!(
+                (e.field, e.value.as_str(), e.reason.as_str()),
+                (field, value, reason),
+                "{json}"
+            );
+        }
         assert_eq!(
-            (e.field, e.value.as_str(), e.reason.as_str()),
-            ("tps_regularisation", "-1", "must be finite and >= 0")
+            refusal(r#"{"max_influences": 0}"#).to_string(),
+            "option max_influences = 0 is invalid: must be between 1 and 8"
         );
-        let e = refusal(r#"{"match_max_distance": 0}"#);
-        assert_eq!((e.field, e.reason.as_str()), ("match_max_distance", "must be finite and > 0"));
-        // An f32 option prints as written, not widened to f64.
-        let e = refusal(r#"{"surface_layer_depth": 1.1}"#);
-        assert_eq!(
-            (e.field, e.value.as_str(), e.reason.as_str()),
-            ("surface_layer_depth", "1.1", "must be between 0 and 1")
-        );
-        let e = refusal(r#"{"facing_max_angle": 181}"#);
-        assert_eq!(e.reason, "must be in (0, 180]");
-        let e = refusal(r#"{"shape_smoothing_lambda": 0}"#);
-        assert_eq!(e.reason, "must be in (0, 1]");
-        let e = refusal(r#"{"refine_iterations": 51}"#);
-        assert_eq!(
-            (e.field, e.value.as_str(), e.reason.as_str()),
-            ("refine_iterations", "51", "must be <= 50")
-        );
-        let e = refusal(r#"{"max_influences": 0}"#);
-        assert_eq!(e.reason, "must be between 1 and 8");
-        assert_eq!(e.to_string(), "option max_influences = 0 is invalid: must be between 1 and 8");
     }
 
     #[test]
