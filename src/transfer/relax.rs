@@ -21,7 +21,7 @@
 //! surface, as in `stk`.
 //!
 //! The nearest point is the global one (a BVH search bounded by the last foot point)
-//! every [`GLOBAL_ROUND_EVERY`] rounds and in the last; the rounds between walk the target
+//! every `GLOBAL_ROUND_EVERY` (8) rounds and in the last; the rounds between walk the target
 //! from the last foot point to a local nearest point ([`crate::geometry::walk`]), a few
 //! triangle tests per vertex instead of a tree search, since each round moves the points
 //! by about 10⁻⁵ of the target's size. The walk never jumps to another sheet, which
