@@ -156,7 +156,11 @@ mod tests {
         let source = lips();
         let target = lower_lip_vertex();
         let stuck_bvh = MeshBvh::build(&target);
-        let stuck = Stuck { positions: source.positions().to_vec(), target_bvh: stuck_bvh };
+        let stuck = Stuck {
+            positions: source.positions().to_vec(),
+            target_bvh: stuck_bvh,
+            judged_by: Vec::new(),
+        };
         let skin = StuckSkin { source_mesh: &source, stuck: &stuck, warped: source.positions() };
         let options = Options { facing_max_distance: 0.5, ..options.clone() };
         let mut report = Report::default();

@@ -253,10 +253,11 @@ pub fn refine(
             reverse_pairs: n_reverse_pairs,
             sample_distance: Summary::of(&distance),
         });
-        last = Some(LastRefit { pairs: (p, q), tps: tps.clone(), stiffness });
+        last = Some(((p, q), stiffness));
         current = tps;
     }
     let warped = current.apply_all(rest);
+    let last = last.map(|(pairs, stiffness)| LastRefit { pairs, tps: current, stiffness });
     Ok(Some(Refined { warped, last }))
 }
 

@@ -76,11 +76,10 @@ pub fn relax(
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
     let mut moved = vec![Point3::origin(); warped.len()];
     let walk = SurfaceWalk::new(target_mesh);
-    // Matches are judged by the warped skin's normals, as in `stk`, not by the moving
-    // skin's: the warp says which way each part of the face looks, and it does not drift
-    // with the smoothed correction (measured neutral on the ten ICT targets, corr within
-    // ±0.3 %, and one normal computation instead of one per round).
-    let normals = filter.map_or_else(Vec::new, |_| skin_normals(source_mesh, warped));
+    if filter.is_some() && stuck.judged_by.len() != warped.len() {
+        // A stick made without the filter: judge by the warped skin all the same.
+        stuck.judged_by = skin_normals(source_mesh, warped);
+    }
     // The last matches on the target: each round's points move little, so the search
     // starts from them.
     let mut feet: Option<Vec<SurfacePoint>> = None;
@@ -99,8 +98,12 @@ pub fn relax(
             Some(f) if is_global_round(round, iterations) => Search::Near(f),
             Some(f) => Search::Walk(&walk, f),
         };
+        // Matches are judged by the warped skin's normals, as in `stk` (the same ones),
+        // not by the moving skin's: the warp says which way each part of the face looks,
+        // and it does not drift with the smoothed correction (measured neutral on the ten
+        // ICT targets, corr within ±0.3 %).
         let (positions, hits, _) =
-            project(&normals, &moved, target_mesh, &stuck.target_bvh, filter, search);
+            project(&stuck.judged_by, &moved, target_mesh, &stuck.target_bvh, filter, search);
         stuck.positions = positions;
         feet = Some(hits);
         for ((c, s), w) in correction.iter_mut().zip(&stuck.positions).zip(warped) {

@@ -29,6 +29,9 @@ pub struct Stuck {
     /// STK(TPS(r)) per skin vertex, on the target surface.
     pub positions: Vec<Point3>,
     pub target_bvh: MeshBvh,
+    /// The warped skin's vertex normals the matches were judged by (empty without a
+    /// filter); `relax` judges its matches by the same ones.
+    pub judged_by: Vec<Vector3>,
 }
 
 /// Sticks the warped skin onto the target. With `filter` (option `stick_trusted_only`), a
@@ -57,7 +60,7 @@ pub fn stick(
     report.stick.projection_histogram = Histogram::of(&d64, summary.max, 20);
     report.stick.folds = folds;
     report.stick.collapsed = collapsed;
-    Stuck { positions, target_bvh }
+    Stuck { positions, target_bvh, judged_by: normals }
 }
 
 /// The warning for source triangles left folded over on the target (§5.3): after `relax`
