@@ -454,7 +454,10 @@ components:
         source_landmarks:
           type: string
           contentMediaType: application/json
-          description: Landmarks on the source skin.
+          description: |
+            Landmarks on the source skin: `{"units"?: "m"|"cm"|"mm"|"in"|"ft", "landmarks": [{"name", "vertex" | "position" | "triangle"+"barycentric"}]}`.
+            When both landmark files declare `units`, their ratio sizes the transferred shapes
+            (option `shape_scale`); an unknown unit is refused as `invalid_landmarks`.
         target:
           type: string
           contentMediaType: model/gltf-binary
@@ -462,7 +465,7 @@ components:
         target_landmarks:
           type: string
           contentMediaType: application/json
-          description: Landmarks on the target.
+          description: Landmarks on the target, in the same format as `source_landmarks`.
         options:
           type: string
           contentMediaType: application/json
@@ -541,6 +544,17 @@ components:
       required: [version, warnings, timings]
       properties:
         version: { type: integer }
+        scale:
+          type: object
+          description: |
+            `target_per_source` (the landmark TPS's cube root of det A), `declared_target_per_source`
+            (the ratio of the landmark files' units, null unless both declare one), `shapes` (the
+            scale shape deltas were given) and `shapes_from` (`units`, `landmarks` or `linear`).
+          properties:
+            target_per_source: { type: number }
+            declared_target_per_source: { type: [number, 'null'] }
+            shapes: { type: number }
+            shapes_from: { type: string, enum: [units, landmarks, linear] }
         warnings: { type: array, items: { type: string } }
         timings:
           type: array

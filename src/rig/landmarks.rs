@@ -2,8 +2,12 @@
 //! scene positions on the mesh they belong to.
 //!
 //! The file format is `{"landmarks": [{"name": .., "vertex": i} | {"name": ..,
-//! "position": [x, y, z]} | {"name": .., "triangle": t, "barycentric": [u, v, w]}]}`;
-//! other top-level keys (`units`, `space`, `mesh`) are allowed and ignored. Positions are
+//! "position": [x, y, z]} | {"name": .., "triangle": t, "barycentric": [u, v, w]}]}`,
+//! with an optional top-level `"units"` naming the length unit of the model's scene
+//! (`m`, `cm`, `mm`, `in`, `ft`, or the words: `metres`, `centimeters`, ...; see
+//! [`LengthUnit::parse`]); other top-level keys (`space`, `mesh`) are allowed and
+//! ignored. An unknown unit is refused rather than ignored: a declared unit scales the
+//! transferred shapes, so guessing would be worse than saying no. Positions are
 //! in the model's scene (world) coordinates. An entry may carry several forms; resolution
 //! prefers `vertex`, then `triangle`, then `position`, because an index is exact on the
 //! mesh while a position may have been rounded by the tool that wrote it.
@@ -27,6 +31,49 @@ pub struct LandmarkSpec {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Landmarks {
     pub entries: Vec<LandmarkSpec>,
+    /// The scene's length unit, when the file declares one.
+    pub units: Option<LengthUnit>,
+}
+
+/// A length unit a landmark file may declare for its model's scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LengthUnit {
+    Metre,
+    Centimetre,
+    Millimetre,
+    Inch,
+    Foot,
+}
+
+impl LengthUnit {
+    /// Reads a unit name: the symbol or the word, singular or plural, either spelling,
+    /// any case (`"cm"`, `"Centimeters"`, `"centimetre"`).
+    #[must_use]
+    pub fn parse(name: &str) -> Option<Self> {
+        let n = name.trim().to_ascii_lowercase();
+        // Plurals only for the words: "ms" is not metres.
+        let word = if n.len() > 2 { n.strip_suffix('s').unwrap_or(&n) } else { &n };
+        Some(match word {
+            "m" | "metre" | "meter" => Self::Metre,
+            "cm" | "centimetre" | "centimeter" => Self::Centimetre,
+            "mm" | "millimetre" | "millimeter" => Self::Millimetre,
+            "in" | "inch" | "inche" => Self::Inch,
+            "ft" | "foot" | "feet" => Self::Foot,
+            _ => return None,
+        })
+    }
+
+    /// How many metres one unit is.
+    #[must_use]
+    pub fn metres(self) -> f64 {
+        match self {
+            Self::Metre => 1.0,
+            Self::Centimetre => 0.01,
+            Self::Millimetre => 0.001,
+            Self::Inch => 0.0254,
+            Self::Foot => 0.3048,
+        }
+    }
 }
 
 /// Why a landmark file or one of its entries cannot be used.
@@ -56,6 +103,10 @@ pub enum LandmarkError {
         "landmark {name:?} uses triangle {triangle_idx}, but the {mesh} mesh has {n_triangles} triangles"
     )]
     TriangleOutOfRange { name: String, triangle_idx: u32, n_triangles: usize, mesh: String },
+    #[error(
+        "the landmark file declares \"units\": {units:?}, which is not a known length unit (m, cm, mm, in, ft)"
+    )]
+    UnknownUnits { units: String },
     #[error("the landmark file has {count} landmarks, more than the limit of {limit}")]
     TooMany { count: usize, limit: usize },
 }
@@ -66,6 +117,8 @@ pub const MAX_LANDMARKS: usize = 100_000;
 #[derive(serde::Deserialize)]
 struct FileDto {
     landmarks: Vec<EntryDto>,
+    #[serde(default)]
+    units: Option<String>,
 }
 
 #[derive(serde::Deserialize)]
@@ -95,6 +148,12 @@ impl Landmarks {
                 limit: MAX_LANDMARKS,
             });
         }
+        let units = match dto.units {
+            Some(name) => {
+                Some(LengthUnit::parse(&name).ok_or(LandmarkError::UnknownUnits { units: name })?)
+            }
+            None => None,
+        };
         let mut seen = std::collections::HashMap::new();
         let mut entries = Vec::with_capacity(dto.landmarks.len());
         for (index, e) in dto.landmarks.into_iter().enumerate() {
@@ -106,7 +165,7 @@ impl Landmarks {
             }
             entries.push(validate_entry(e)?);
         }
-        Ok(Self { entries })
+        Ok(Self { entries, units })
     }
 
     /// Scene positions of every landmark on a mesh (`mesh` names it in messages).
@@ -259,6 +318,22 @@ mod tests {
     }
 
     #[test]
+    fn declared_units_are_read_in_any_common_spelling() {
+        let units = |u: &str| {
+            let json = format!(r#"{{"units":"{u}","landmarks":[{{"name":"a","vertex":1}}]}}"#);
+            Landmarks::from_json(json.as_bytes()).expect("valid file").units
+        };
+        assert_eq!(units("m"), Some(LengthUnit::Metre));
+        assert_eq!(units("Centimeters"), Some(LengthUnit::Centimetre));
+        assert_eq!(units(" mm "), Some(LengthUnit::Millimetre));
+        assert_eq!(units("inches"), Some(LengthUnit::Inch));
+        assert_eq!(units("feet"), Some(LengthUnit::Foot));
+        let none = Landmarks::from_json(br#"{"landmarks":[{"name":"a","vertex":1}]}"#);
+        assert_eq!(none.expect("valid file").units, None);
+        assert!((LengthUnit::Inch.metres() / LengthUnit::Millimetre.metres() - 25.4).abs() < 1e-9);
+    }
+
+    #[test]
     fn malformed_entries_are_named() {
         let cases: &[(&[u8], &str)] = &[
             (
@@ -271,6 +346,9 @@ mod tests {
             (br#"{"landmarks":[{"name":"a","triangle":1,"barycentric":[1,1,1]}]}"#, "do not sum"),
             (br#"{"landmarks":[{"name":"a","vertex":-1}]}"#, "not valid JSON"),
             (br#"[1,2]"#, "not valid JSON"),
+            (br#"{"units":"furlong","landmarks":[{"name":"a","vertex":1}]}"#, "\"furlong\""),
+            (br#"{"units":"ms","landmarks":[{"name":"a","vertex":1}]}"#, "not a known length"),
+            (br#"{"units":3,"landmarks":[{"name":"a","vertex":1}]}"#, "not valid JSON"),
         ];
         for (json, expect) in cases {
             let err = Landmarks::from_json(json).expect_err("must be rejected").to_string();

@@ -237,7 +237,8 @@ fn run_on_worker(
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
 
     clock.enter(Stage::Tps)?;
-    let warp = sparse::fit(&pairs, &source_mesh, options, &mut report)?;
+    let warp =
+        sparse::fit(&pairs, sparse::declared_scale(&input), &source_mesh, options, &mut report)?;
 
     clock.enter(Stage::Refine)?;
     let target_bvh = MeshBvh::build(&target_mesh);

@@ -26,6 +26,20 @@ pub enum ShapeMapping {
     Similarity,
 }
 
+/// Where the size of a shape's displacement on the target comes from (§6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeScale {
+    /// The ratio of the length units both landmark files declare (`"units"`), so an
+    /// expression moves the skin as many millimetres on the target as on the source.
+    /// Falls back to `landmarks` when a file declares none, or when the declared ratio and
+    /// the landmarks' scale disagree by more than 2× (a wrong declaration, or a character
+    /// of another size); the report says which was used.
+    Units,
+    /// The landmark TPS's uniform scale ∛|det A|: displacements grow with the face.
+    Landmarks,
+}
+
 /// Options of one transfer. `Options::default()` is what an empty `{}` means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -123,6 +137,14 @@ pub struct Options {
     /// from the identity, not the expression, only adds error (on the ICT targets shape
     /// error 0.086 → 0.072 permuted, 0.193 → 0.164 on a 12-landmark caricature).
     pub shape_mapping: ShapeMapping,
+    /// How big mapped deltas are (`similarity`, `jacobian`, `local_rotation`; the paper's
+    /// `linear` keeps A as printed): `units` (default) or `landmarks` (see [`ShapeScale`]).
+    /// Default `units`: the size of a face says little about how far its expressions move
+    /// the skin (ICT's scanned model is identity + expression, linear: its expression
+    /// deltas are the same millimetres on every identity), while the landmark scale carries
+    /// the identity's size: 2 % to 13 % off on the ICT targets, and 9 % on a target in
+    /// centimetres, whose unit ratio the landmark files state exactly.
+    pub shape_scale: ShapeScale,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
     /// target mesh (§6.1 step 6). 0 disables the filter. Default 1: with the relaxed,
     /// facing correspondence there is little noise left to filter, and more steps blur
@@ -174,6 +196,7 @@ impl Default for Options {
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,
             shape_mapping: ShapeMapping::Similarity,
+            shape_scale: ShapeScale::Units,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
             max_influences: 4,

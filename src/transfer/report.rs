@@ -242,6 +242,14 @@ pub struct StageTime {
 pub struct ScaleReport {
     /// Cube root of |det A| of the landmark TPS's linear part: target units per source unit.
     pub target_per_source: f64,
+    /// Target units per source unit by the units both landmark files declare (`null`
+    /// unless both do).
+    pub declared_target_per_source: Option<f64>,
+    /// The scale shape deltas were mapped with (see the `shape_scale` option).
+    pub shapes: f64,
+    /// Where `shapes` came from: `units` (the declared ratio), `landmarks` (∛|det A|) or
+    /// `linear` (the `linear` mapping's A, as Eq. 5 prints it).
+    pub shapes_from: String,
 }
 
 /// Everything a transfer reports.

@@ -2,10 +2,12 @@
 //!
 //! For each shape, the source displacement Δx of every skin vertex is mapped by the
 //! linear part A of the landmark TPS, Δx' = A Δx (Eq. 5, `shape_mapping: linear`), or by
-//! its similarity part, Δx' = s R Δx with R the polar rotation of A and s = ∛|det A|
-//! (the default, `similarity`), so a target ten times larger gets displacements ten times
-//! larger and a turned target gets them turned. The default drops A's axis stretch, which
-//! measures how the identity differs from the source's, not how far its expressions move. The mapped
+//! a similarity, Δx' = s R Δx with R the landmarks' rigid rotation (the turn of the
+//! target, see [`crate::transfer::sparse`]) and s the unit scale below (the default,
+//! `similarity`), so a target in centimetres gets displacements a hundred times larger
+//! than a source in metres and a turned target gets them turned. The default drops A's
+//! axis stretch, which measures how the identity differs from the source's, not how far
+//! its expressions move. The mapped
 //! field is carried to each target vertex by the barycentric blend at its correspondence
 //! point, then smoothed on the target mesh (§6.1 step 6) with the umbrella operator
 //! Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i), `shape_smoothing_iterations` times.
@@ -13,9 +15,17 @@
 //! The filter is defined at the source's resolution: one umbrella step diffuses over about
 //! one edge length h, so on a target whose edges are longer than the source's (scaled to
 //! target units) the same λ would blur a larger patch of face. The step applied is
-//! therefore λ · min(1, (s h_source / h_target)²), s the TPS scale, which keeps the
+//! therefore λ · min(1, (s h_source / h_target)²), s = ∛|det A| the TPS scale, which keeps the
 //! smoothing radius the same in face terms whatever the target's density.
-//! Normal deltas, when the source has them, are blended and turned by A's rotation only.
+//! Normal deltas, when the source has them, are blended and turned by R only.
+//!
+//! The scale s of the similarity (and of the local maps, which are rescaled by s over
+//! ∛|det A|) is by default the ratio of the units the two landmark files declare, not the
+//! landmarks' ∛|det A| (`shape_scale`): how far an expression moves the skin does not
+//! grow with the size of the face (ICT's model, fitted to scans, adds the same expression
+//! deltas to every identity), and ∛|det A| mixes the identity's size into the unit ratio.
+//! A declared ratio more than 2× from ∛|det A| is not trusted (a mislabelled file would
+//! scale every expression 100×): the landmark scale is used and the report warns.
 
 use rayon::prelude::*;
 
@@ -26,7 +36,7 @@ use crate::geometry::smooth::smooth_vector_field;
 use crate::rig::Shape;
 use crate::transfer::correspondence::Correspondence;
 use crate::transfer::layers::DenseWarp;
-use crate::transfer::options::ShapeMapping;
+use crate::transfer::options::{ShapeMapping, ShapeScale};
 use crate::transfer::report::ShapeReport;
 use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report};
@@ -58,12 +68,13 @@ pub fn transfer_shapes(
         source_mesh,
         target_mesh,
     );
+    let scale = delta_scale(warp, options, report);
     let linear = match options.shape_mapping {
-        ShapeMapping::Similarity => (warp.rotation * warp.scale).cast::<f32>(),
+        ShapeMapping::Similarity => (warp.rotation * scale).cast::<f32>(),
         _ => warp.linear.cast::<f32>(),
     };
     let rotation = warp.rotation.cast::<f32>();
-    let local = local_maps(options.shape_mapping, warp, dense, source_mesh);
+    let local = local_maps(options.shape_mapping, warp, dense, source_mesh, scale / warp.scale);
     // One task per shape: 53 shapes of an 11k skin are each too small to split well, and
     // the loops inside still split a film-resolution shape.
     let (shapes, reports): (Vec<Shape>, Vec<ShapeReport>) = shapes
@@ -96,13 +107,42 @@ pub fn transfer_shapes(
     shapes
 }
 
-/// Per source vertex, the map a shape delta there goes through, or `None` for the one
-/// global map A of Eq. 5.
+/// The uniform scale of mapped deltas (module docs), recorded in the report's `scale`.
+fn delta_scale(warp: &SparseWarp, options: &Options, report: &mut Report) -> f64 {
+    let (scale, from) = match (options.shape_mapping, options.shape_scale, warp.declared_scale) {
+        (ShapeMapping::Linear, ..) => (warp.scale, "linear"),
+        (_, ShapeScale::Units, Some(declared)) if agrees(declared, warp.scale) => {
+            (declared, "units")
+        }
+        (_, ShapeScale::Units, Some(declared)) => {
+            report.warnings.push(format!(
+                "the landmark files' units say {declared} target units per source unit but the \
+                 landmarks say {:.4}: shapes were scaled by the landmarks (are the units right?)",
+                warp.scale
+            ));
+            (warp.scale, "landmarks")
+        }
+        _ => (warp.scale, "landmarks"),
+    };
+    report.scale.shapes = scale;
+    report.scale.shapes_from = from.to_owned();
+    scale
+}
+
+/// Whether a declared unit ratio is within 2× of the landmarks' scale.
+fn agrees(declared: f64, landmarks: f64) -> bool {
+    let ratio = declared / landmarks;
+    ratio.is_finite() && (0.5..=2.0).contains(&ratio)
+}
+
+/// Per source vertex, the map a shape delta there goes through (times `rescale`), or
+/// `None` for one global map.
 fn local_maps(
     mapping: ShapeMapping,
     warp: &SparseWarp,
     dense: &DenseWarp,
     source_mesh: &TriMesh,
+    rescale: f64,
 ) -> Option<Vec<nalgebra::Matrix3<f32>>> {
     let stretch = warp.rotation.transpose() * warp.linear;
     match mapping {
@@ -118,7 +158,7 @@ fn local_maps(
                     } else {
                         polar_rotation(&j).map_or(warp.linear, |r| r * stretch)
                     };
-                    m.cast::<f32>()
+                    (m * rescale).cast::<f32>()
                 })
                 .collect(),
         ),

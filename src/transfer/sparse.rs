@@ -6,10 +6,13 @@
 //! paper prints), and warps every skin vertex: R'_S = TPS(R_S).
 //!
 //! The linear part A of the TPS's affine term is kept: Eq. 5 maps shape displacements
-//! with it, and its rotation (polar decomposition) turns the joint frames.
+//! with it. How the target is turned (joint frames, similarity-mapped shape deltas,
+//! inner offsets) is the rotation of the landmarks' least-squares similarity, which
+//! few landmarks pin down better than A's polar rotation.
 
 use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::Tps;
 use crate::rig::NamedPoint;
@@ -26,10 +29,12 @@ pub struct SparseWarp {
     pub tps: Tps,
     /// Linear part A of the affine term (Eq. 5).
     pub linear: Matrix3d,
-    /// Rotation part of A (polar decomposition): how the target is turned.
+    /// How the target is turned: the landmarks' least-squares rigid rotation.
     pub rotation: Matrix3d,
     /// Target units per source unit: cube root of |det A|.
     pub scale: f64,
+    /// Target units per source unit by the units both landmark files declare, if they do.
+    pub declared_scale: Option<f64>,
     /// TPS(r) for every skin vertex, in target scene space.
     pub warped: Vec<Point3>,
 }
@@ -80,12 +85,34 @@ pub fn pair_landmarks(
     Ok((pairs, target))
 }
 
-/// Fits the landmark TPS and warps the skin.
+/// How the target is turned: the rotation of the least-squares similarity of the landmark
+/// pairs (Umeyama), or the polar rotation of A when that fit fails. Not A's own polar
+/// rotation: the TPS's affine term is the one the bending energy leaves, not the best
+/// rigid fit, and with few landmarks its rotation strays (4.4° on a 10-landmark caricature
+/// against 1.3° for the rigid fit, 2.2° against 2.0° with 68; the ICT truths' own turn is
+/// known), which turns every transferred shape delta with it.
+fn pose_rotation(p: &[Point3d], q: &[Point3d], linear: &Matrix3d) -> Matrix3d {
+    fit_similarity(p, q)
+        .map(|s| s.rotation)
+        .unwrap_or_else(|| polar_rotation(linear).unwrap_or_else(Matrix3d::identity))
+}
+
+/// Target units per source unit by the units the two landmark files declare; `None`
+/// unless both declare one.
+#[must_use]
+pub fn declared_scale(input: &Input<'_>) -> Option<f64> {
+    let source = input.source_landmarks.units?;
+    let target = input.target_landmarks.units?;
+    Some(source.metres() / target.metres())
+}
+
+/// Fits the landmark TPS and warps the skin; `declared_scale` is [`declared_scale`]'s.
 ///
 /// # Errors
 /// Degenerate landmark sets (coincident, coplanar) from the TPS fit.
 pub fn fit(
     pairs: &LandmarkPairs,
+    declared_scale: Option<f64>,
     source_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
@@ -102,9 +129,10 @@ pub fn fit(
                 .into(),
         );
     }
-    let rotation = polar_rotation(&linear).unwrap_or_else(Matrix3d::identity);
+    let rotation = pose_rotation(&p, &q, &linear);
     let scale = det.abs().cbrt();
     report.scale.target_per_source = scale;
+    report.scale.declared_target_per_source = declared_scale;
     let warped = tps.apply_all(source_mesh.positions());
-    Ok(SparseWarp { tps, linear, rotation, scale, warped })
+    Ok(SparseWarp { tps, linear, rotation, scale, declared_scale, warped })
 }

@@ -118,6 +118,14 @@ async fn bad_parts_are_refused_at_submission_naming_the_part() {
     assert!(body["detail"].as_str().unwrap().contains("source_landmarks"), "{body}");
 
     let mut parts = Parts::example();
+    parts.target_landmarks =
+        file("lm.json", br#"{"units": "furlong", "landmarks": [{"name": "a", "vertex": 1}]}"#);
+    let body =
+        assert_problem(app.submit(TOKEN_A, parts.form()).await, 422, "invalid_landmarks").await;
+    let detail = body["detail"].as_str().unwrap();
+    assert!(detail.contains("target_landmarks") && detail.contains("furlong"), "{body}");
+
+    let mut parts = Parts::example();
     parts.options = Some(r#"{"max_influences": 99}"#.into());
     let body =
         assert_problem(app.submit(TOKEN_A, parts.form()).await, 422, "invalid_options").await;

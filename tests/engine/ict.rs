@@ -27,16 +27,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping, and
 /// surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.98, shape_rel: 0.062, inner_mm: 1.80, eye_joint_mm: 0.94 },
+    Guard { name: "permuted", corr_mm: 0.98, shape_rel: 0.057, inner_mm: 1.80, eye_joint_mm: 0.94 },
     Guard {
         name: "decimated",
         corr_mm: 1.71,
-        shape_rel: 0.070,
+        shape_rel: 0.066,
         inner_mm: 2.64,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.24, shape_rel: 0.106, inner_mm: 1.32, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 7.08, shape_rel: 0.231, inner_mm: 3.46, eye_joint_mm: 1.20 },
+    Guard { name: "units", corr_mm: 1.24, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 7.08, shape_rel: 0.169, inner_mm: 3.46, eye_joint_mm: 1.20 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's

@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rigtransfer::geometry::math::Point3;
 use rigtransfer::gltf_io::{self, Limits};
-use rigtransfer::rig::landmarks::Landmarks;
+use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
 use rigtransfer::rig::{Rig, SurfaceMesh};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
@@ -83,7 +83,9 @@ fn a_hundred_times_larger_turned_target_gets_shapes_a_hundred_times_larger_and_t
     let mut target = rig.skin.surface.clone();
     target.positions = target.positions.iter().map(map).collect();
     target.normals = None;
-    let out = run(&rig, &lm, &target, &lm);
+    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    let out = run(&rig, &lm, &target, &target_lm);
+    assert_eq!(out.report.scale.shapes_from, "units");
     let linear: Matrix3<f32> = r.matrix() * 100.0;
     for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
         let scale = a.position_deltas.iter().map(|x| x.norm()).fold(0.0, f32::max).max(1e-9);
@@ -109,4 +111,63 @@ fn a_hundred_times_larger_turned_target_gets_shapes_a_hundred_times_larger_and_t
             .fold(0.0f32, f32::max);
         assert!(err < 0.01, "{}: inner structure off by {err} cm", a.mesh_name);
     }
+}
+
+/// The source grown by `grow` (a larger face), given in centimetres and turned 15°.
+fn grown_in_centimetres(rig: &Rig, grow: f32) -> SurfaceMesh {
+    let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians());
+    let mut target = rig.skin.surface.clone();
+    target.positions =
+        target.positions.iter().map(|p| Point3::from(r * (p.coords * 100.0 * grow))).collect();
+    target.normals = None;
+    target
+}
+
+/// Largest |s R Δ − Δ'| over all shapes and vertices, relative to the largest s |Δ|.
+fn worst_shape_error(rig: &Rig, out: &transfer::Output, s: f32) -> f32 {
+    let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians());
+    let linear: Matrix3<f32> = r.matrix() * s;
+    let mut worst = 0.0f32;
+    for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
+        let size = a.position_deltas.iter().map(|x| x.norm()).fold(0.0, f32::max).max(1e-9) * s;
+        for (x, y) in a.position_deltas.iter().zip(&b.position_deltas) {
+            worst = worst.max((linear * x - y).norm() / size);
+        }
+    }
+    worst
+}
+
+#[test]
+fn declared_units_size_the_shapes_not_the_size_of_the_face() {
+    let (rig, lm) = source();
+    let target = grown_in_centimetres(&rig, 1.1);
+    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    let out = run(&rig, &lm, &target, &target_lm);
+    let scale = &out.report.scale;
+    assert_eq!(scale.shapes_from, "units");
+    assert!((scale.shapes - 100.0).abs() < 1e-9, "shapes scaled by {}", scale.shapes);
+    assert!(
+        (scale.target_per_source - 110.0).abs() < 0.1,
+        "landmarks say {}",
+        scale.target_per_source
+    );
+    let err = worst_shape_error(&rig, &out, 100.0);
+    assert!(err < 1e-3, "shapes off the declared 100x by {err} of their size");
+}
+
+#[test]
+fn units_that_contradict_the_landmarks_are_not_trusted_and_are_reported() {
+    let (rig, lm) = source();
+    // Centimetres, declared as metres (like the source): a 110x disagreement.
+    let target = grown_in_centimetres(&rig, 1.1);
+    let out = run(&rig, &lm, &target, &lm);
+    assert_eq!(out.report.scale.shapes_from, "landmarks");
+    assert_eq!(out.report.scale.declared_target_per_source, Some(1.0));
+    assert!(
+        out.report.warnings.iter().any(|w| w.contains("are the units right?")),
+        "{:?}",
+        out.report.warnings
+    );
+    let err = worst_shape_error(&rig, &out, 110.0);
+    assert!(err < 1e-3, "shapes off the landmarks' 110x by {err} of their size");
 }
