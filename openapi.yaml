@@ -556,6 +556,9 @@ components:
             shapes: { type: number }
             shapes_from: { type: string, enum: [units, landmarks, linear] }
         warnings: { type: array, items: { type: string } }
+        source_from_cache:
+          type: boolean
+          description: The worker reused the source rig a previous job read from the same bytes with the same skin_mesh and limits options.
         timings:
           type: array
           items:

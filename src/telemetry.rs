@@ -71,6 +71,8 @@ pub struct Metrics {
     outcomes: Mutex<Vec<(String, u64)>>,
     stage_seconds: Mutex<Vec<(String, Histogram)>>,
     job_seconds: Mutex<Histogram>,
+    source_cache_hits: AtomicU64,
+    source_cache_misses: AtomicU64,
 }
 
 impl Metrics {
@@ -93,6 +95,12 @@ impl Metrics {
         }
         drop(outcomes);
         self.job_seconds.lock().unwrap_or_else(std::sync::PoisonError::into_inner).observe(seconds);
+    }
+
+    /// Counts one look-up of a job's source among the parsed sources kept.
+    pub fn source_lookup(&self, hit: bool) {
+        let counter = if hit { &self.source_cache_hits } else { &self.source_cache_misses };
+        counter.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Records one stage's duration.
@@ -145,6 +153,18 @@ impl Metrics {
             self.outcomes.lock().unwrap_or_else(std::sync::PoisonError::into_inner).iter()
         {
             let _ = writeln!(out, "rigtransfer_job_attempts_total{{outcome=\"{outcome}\"}} {n}");
+        }
+        out.push_str(
+            "# HELP rigtransfer_source_cache_lookups_total Look-ups of a job's source among the \
+             parsed sources this worker keeps, by result.\n",
+        );
+        out.push_str("# TYPE rigtransfer_source_cache_lookups_total counter\n");
+        for (result, counter) in
+            [("hit", &self.source_cache_hits), ("miss", &self.source_cache_misses)]
+        {
+            let n = counter.load(Ordering::Relaxed);
+            let _ =
+                writeln!(out, "rigtransfer_source_cache_lookups_total{{result=\"{result}\"}} {n}");
         }
         out.push_str("# HELP rigtransfer_job_duration_seconds Duration of job attempts.\n");
         out.push_str("# TYPE rigtransfer_job_duration_seconds histogram\n");

@@ -8,6 +8,7 @@
 
 pub mod pipeline;
 pub mod relay;
+pub mod source_cache;
 pub mod worker;
 
 use std::collections::HashMap;

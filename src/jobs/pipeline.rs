@@ -5,18 +5,35 @@
 //! naming the part at fault and the engine's own message, so a client sees why its job
 //! failed and a retry is never attempted for bad input.
 
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use crate::gltf_io;
 use crate::jobs::Failure;
+use crate::rig::Rig;
 use crate::rig::landmarks::Landmarks;
 use crate::transfer::{self, Hooks, Input, Options, Stage};
+
+/// A source rig as read from its file, with the reader's warnings.
+#[derive(Debug)]
+pub struct ParsedSource {
+    pub rig: Rig,
+    pub warnings: Vec<String>,
+}
+
+/// The source of a job: its file, or the rig a previous job read from the same file
+/// with the same reading options (see [`crate::jobs::source_cache`]).
+#[derive(Debug, Clone)]
+pub enum Source {
+    Bytes(bytes::Bytes),
+    Parsed(Arc<ParsedSource>),
+}
 
 /// The input files of a job.
 #[derive(Debug, Clone)]
 pub struct Inputs {
-    pub source: bytes::Bytes,
+    pub source: Source,
     pub source_landmarks: bytes::Bytes,
     pub target: bytes::Bytes,
     pub target_landmarks: bytes::Bytes,
@@ -33,6 +50,8 @@ pub struct Produced {
     pub report_json: Vec<u8>,
     /// The counts that the demo and the logs print.
     pub summary: String,
+    /// The source rig the job used, for the worker to keep for the next job.
+    pub source: Arc<ParsedSource>,
 }
 
 /// Progress of the whole job as the worker reports it: stage name and fraction done.
@@ -73,9 +92,15 @@ pub fn transfer(
     let t_read = Instant::now();
     let options = parse_options(inputs.options.as_deref())?;
     let limits = &options.limits;
-    let (source, source_warnings) =
-        gltf_io::read_rig(&inputs.source, options.skin_mesh.as_deref(), limits)
-            .map_err(|e| permanent("invalid_source", format!("part source: {e}")))?;
+    let (parsed, source_from_cache) = match &inputs.source {
+        Source::Parsed(parsed) => (Arc::clone(parsed), true),
+        Source::Bytes(bytes) => {
+            let (rig, warnings) = gltf_io::read_rig(bytes, options.skin_mesh.as_deref(), limits)
+                .map_err(|e| permanent("invalid_source", format!("part source: {e}")))?;
+            (Arc::new(ParsedSource { rig, warnings }), false)
+        }
+    };
+    let source = &parsed.rig;
     let source_landmarks = Landmarks::from_json(&inputs.source_landmarks)
         .map_err(|e| permanent("invalid_landmarks", format!("part source_landmarks: {e}")))?;
     let (target, target_warnings) =
@@ -90,7 +115,7 @@ pub fn transfer(
         progress(stage.name(), f);
     };
     let input = Input {
-        source: &source,
+        source,
         source_landmarks: &source_landmarks,
         target: &target,
         target_landmarks: &target_landmarks,
@@ -107,7 +132,13 @@ pub fn transfer(
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
     let glb = gltf_io::write_glb(&out.rig, &extras).map_err(|e| permanent("internal", e))?;
     let mut report = out.report;
-    report.add_io(source_warnings, target_warnings, read_ms, t_write.elapsed().as_secs_f64() * 1e3);
+    report.add_io(
+        parsed.warnings.clone(),
+        target_warnings,
+        read_ms,
+        t_write.elapsed().as_secs_f64() * 1e3,
+    );
+    report.source_from_cache = source_from_cache;
     let report_json = serde_json::to_vec_pretty(&report).map_err(|e| permanent("internal", e))?;
     let summary = format!(
         "{} target vertices, {} shapes, {} joints, {} influence objects, {} clips; \
@@ -121,5 +152,5 @@ pub fn transfer(
         report.stick.projection_distance.max,
         report.warnings.len(),
     );
-    Ok(Produced { glb, report_json, summary })
+    Ok(Produced { glb, report_json, summary, source: parsed })
 }

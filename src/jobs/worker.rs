@@ -2,7 +2,8 @@
 //! job. This is the imperative shell around the pure engine:
 //!
 //! 1. claim a job (a lease, renewed by heartbeats every third of its length),
-//! 2. fetch the input blobs,
+//! 2. fetch the input blobs (the source only when it is not among the parsed sources
+//!    kept, [`crate::jobs::source_cache`]),
 //! 3. `run_cpu(pipeline::transfer)`: read, `transfer::run`, write the GLB and report,
 //! 4. store the outputs under attempt-scoped keys,
 //! 5. mark the job succeeded, guarded by the lease, in one transaction.
@@ -27,7 +28,8 @@ use tracing::Instrument as _;
 use crate::blobs::{BlobKey, BlobStore};
 use crate::config::QueueConfig;
 use crate::cpu::{CpuError, run_cpu};
-use crate::jobs::pipeline::{self, Inputs};
+use crate::jobs::pipeline::{self, Inputs, Source};
+use crate::jobs::source_cache::{self, SourceCache};
 use crate::jobs::{Bus, Failure, now_ms};
 use crate::store::{JobRow, Lease, Outputs, Store};
 use crate::telemetry::Metrics;
@@ -47,6 +49,7 @@ struct Inner {
     owner: String,
     bus: Arc<Bus>,
     metrics: Arc<Metrics>,
+    sources: SourceCache,
 }
 
 /// A job claimed by this worker, not yet run.
@@ -121,7 +124,8 @@ impl Worker {
             std::process::id(),
             &uuid::Uuid::new_v4().simple().to_string()[..8]
         );
-        Self { inner: Arc::new(Inner { store, blobs, pool, queue, owner, bus, metrics }) }
+        let sources = SourceCache::default();
+        Self { inner: Arc::new(Inner { store, blobs, pool, queue, owner, bus, metrics, sources }) }
     }
 
     /// This worker's lease owner name.
@@ -248,7 +252,11 @@ impl Worker {
     ) -> Result<(Outputs, String), Failure> {
         let store = &self.inner.store;
         let inputs = store.job_inputs(&row.id).await.map_err(Failure::Transient)?;
-        let mut parts: [Option<Bytes>; 4] = Default::default();
+        // Bad options fail the job in the pipeline, with its message; here they only mean
+        // the source cannot be looked up.
+        let options = pipeline::parse_options(row.options_json.as_deref()).ok();
+        let mut source_key = None;
+        let mut parts: [Option<Source>; 4] = Default::default();
         for input in &inputs {
             let idx = match input.role.as_str() {
                 "source" => 0,
@@ -257,6 +265,16 @@ impl Worker {
                 "target_landmarks" => 3,
                 _ => continue,
             };
+            if let (0, Some(options)) = (idx, &options) {
+                let key = source_cache::key(&input.sha256, options);
+                let cached = self.inner.sources.get(&key);
+                self.inner.metrics.source_lookup(cached.is_some());
+                source_key = Some(key);
+                if let Some(parsed) = cached {
+                    parts[0] = Some(Source::Parsed(parsed));
+                    continue;
+                }
+            }
             let key = BlobKey::content(&input.sha256);
             let bytes = self
                 .inner
@@ -265,14 +283,23 @@ impl Worker {
                 .await
                 .with_context(|| format!("loading input {} of job {}", input.role, row.id))
                 .map_err(Failure::Transient)?;
-            parts[idx] = Some(bytes);
+            parts[idx] = Some(Source::Bytes(bytes));
         }
-        let [Some(source), Some(source_landmarks), Some(target), Some(target_landmarks)] = parts
+        let bytes = |part: Option<Source>| match part {
+            Some(Source::Bytes(b)) => Some(b),
+            _ => None,
+        };
+        let [Some(source), source_landmarks, target, target_landmarks] = parts else {
+            return Err(incomplete());
+        };
+        let (Some(source_landmarks), Some(target), Some(target_landmarks)) =
+            (bytes(source_landmarks), bytes(target), bytes(target_landmarks))
         else {
-            return Err(Failure::Permanent {
-                code: "internal",
-                detail: "the job's input records are incomplete".into(),
-            });
+            return Err(incomplete());
+        };
+        let source_bytes = match &source {
+            Source::Bytes(b) => Some(b.len()),
+            Source::Parsed(_) => None,
         };
         let inputs = Inputs {
             source,
@@ -328,6 +355,9 @@ impl Worker {
             }
             Err(e @ CpuError::Dropped) => return Err(Failure::Transient(e.into())),
         };
+        if let (Some(key), Some(bytes)) = (source_key, source_bytes) {
+            self.inner.sources.insert(key, Arc::clone(&produced.source), bytes);
+        }
 
         let _ = store.set_progress(lease, "storing", 0.97, now_ms()).await;
         let result_key = BlobKey::result(&row.id, row.attempts, "result.glb");
@@ -447,4 +477,8 @@ async fn heartbeat(
             Err(e) => tracing::warn!(error = %format!("{e:#}"), "heartbeat failed"),
         }
     }
+}
+
+fn incomplete() -> Failure {
+    Failure::Permanent { code: "internal", detail: "the job's input records are incomplete".into() }
 }

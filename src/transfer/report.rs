@@ -268,6 +268,9 @@ pub struct Report {
     pub shapes: Vec<ShapeReport>,
     pub attributes: Vec<AttributeReport>,
     pub n_clips: usize,
+    /// Whether the service reused the source rig a previous job read from the same file
+    /// (its read time is then only the target's); always false from the CLI.
+    pub source_from_cache: bool,
     pub timings: Vec<StageTime>,
     pub warnings: Vec<String>,
 }

@@ -355,3 +355,40 @@ async fn an_upload_cut_off_half_way_leaves_nothing_behind_and_no_job() {
     assert_eq!(walk(&app.dir.join("blobs/sha256")), 0, "no blob is kept");
     assert_eq!(app.run_pending_jobs().await, 0);
 }
+
+#[tokio::test]
+async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_give_the_same_result() {
+    let app = spawn_app().await;
+    let mut runs = Vec::new();
+    // The third job reads the source with another option that changes reading
+    // (`skin_mesh`, naming the mesh the default picks anyway): a different cache key.
+    for options in [None, None, Some(r#"{"skin_mesh": "Face"}"#)] {
+        let mut parts = Parts::example();
+        parts.options = options.map(str::to_owned);
+        let resp = app.submit(TOKEN_A, parts.form()).await;
+        assert_eq!(resp.status(), 202);
+        let job: serde_json::Value = resp.json().await.unwrap();
+        let id = job["id"].as_str().unwrap().to_owned();
+        // One at a time, so the first has been kept when the second starts.
+        assert_eq!(app.run_pending_jobs().await, 1);
+        assert_eq!(app.job(&id).await["state"], "succeeded");
+        let report: serde_json::Value =
+            app.get(&format!("/v1/jobs/{id}/report"), TOKEN_A).await.json().await.unwrap();
+        let glb = app.get(&format!("/v1/jobs/{id}/result"), TOKEN_A).await.bytes().await.unwrap();
+        runs.push((report, glb));
+    }
+    let cached: Vec<bool> =
+        runs.iter().map(|(r, _)| r["source_from_cache"].as_bool().unwrap()).collect();
+    assert_eq!(cached, [false, true, false]);
+    assert_eq!(runs[0].1, runs[1].1, "the reused rig gives the same GLB, byte for byte");
+    assert_eq!(runs[0].0["warnings"], runs[1].0["warnings"], "and the same source warnings");
+    let metrics = app.http.get(app.url("/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(
+        metrics.contains("rigtransfer_source_cache_lookups_total{result=\"hit\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("rigtransfer_source_cache_lookups_total{result=\"miss\"} 2"),
+        "{metrics}"
+    );
+}
