@@ -7,16 +7,16 @@
 //! `similarity`), so a target in centimetres gets displacements a hundred times larger
 //! than a source in metres and a turned target gets them turned. The default drops A's
 //! axis stretch, which measures how the identity differs from the source's, not how far
-//! its expressions move. The mapped
-//! field is carried to each target vertex by the barycentric blend at its correspondence
-//! point, then smoothed on the target mesh (§6.1 step 6) with the umbrella operator
-//! Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i), `shape_smoothing_iterations` times.
+//! its expressions move. The mapped field is carried to each target vertex by the
+//! barycentric blend at its correspondence point, then smoothed on the target mesh (§6.1
+//! step 6) with the umbrella operator Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i),
+//! `shape_smoothing_iterations` times.
 //!
 //! The filter is defined at the source's resolution: one umbrella step diffuses over about
 //! one edge length h, so on a target whose edges are longer than the source's (scaled to
 //! target units) the same λ would blur a larger patch of face. The step applied is
-//! therefore λ · min(1, (s h_source / h_target)²), s = ∛|det A| the TPS scale, which keeps the
-//! smoothing radius the same in face terms whatever the target's density.
+//! therefore λ · min(1, (s h_source / h_target)²), s = ∛|det A| the TPS scale, which
+//! keeps the smoothing radius the same in face terms whatever the target's density.
 //! Normal deltas, when the source has them, are blended and turned by R only.
 //!
 //! The scale s of the similarity (and of the local maps, which are rescaled by s over
@@ -74,7 +74,9 @@ pub fn transfer_shapes(
         _ => warp.linear.cast::<f32>(),
     };
     let rotation = warp.rotation.cast::<f32>();
-    let local = local_maps(options.shape_mapping, warp, dense, source_mesh, scale / warp.scale);
+    // A flat landmark map (scale 0) leaves the local maps as they are rather than NaN.
+    let rescale = if warp.scale > 0.0 { scale / warp.scale } else { 1.0 };
+    let local = local_maps(options.shape_mapping, warp, dense, source_mesh, rescale);
     // One task per shape: 53 shapes of an 11k skin are each too small to split well, and
     // the loops inside still split a film-resolution shape.
     let (shapes, reports): (Vec<Shape>, Vec<ShapeReport>) = shapes
@@ -144,7 +146,10 @@ fn local_maps(
     source_mesh: &TriMesh,
     rescale: f64,
 ) -> Option<Vec<nalgebra::Matrix3<f32>>> {
-    let stretch = warp.rotation.transpose() * warp.linear;
+    // A = R_A S_A (polar): the local rotation replaces A's own turn R_A, not the target's
+    // turn R from the rigid fit.
+    let own_turn = polar_rotation(&warp.linear).unwrap_or_else(nalgebra::Matrix3::identity);
+    let stretch = own_turn.transpose() * warp.linear;
     match mapping {
         ShapeMapping::Linear | ShapeMapping::Similarity => None,
         ShapeMapping::Jacobian | ShapeMapping::LocalRotation => Some(
