@@ -85,10 +85,12 @@ pub struct RawConfig {
     pub worker_concurrency: Option<String>,
     pub cpu_threads: Option<String>,
     pub log_format: Option<String>,
+    pub source_cache_entries: Option<String>,
+    pub source_cache_bytes: Option<String>,
 }
 
 /// The environment variables [`RawConfig::from_env`] reads, for documentation and tests.
-pub const ENV_VARS: [&str; 17] = [
+pub const ENV_VARS: [&str; 19] = [
     "RIGTRANSFER_LISTEN",
     "RIGTRANSFER_DATA_DIR",
     "RIGTRANSFER_DATABASE_URL",
@@ -106,6 +108,8 @@ pub const ENV_VARS: [&str; 17] = [
     "RIGTRANSFER_WORKER_CONCURRENCY",
     "RIGTRANSFER_CPU_THREADS",
     "RIGTRANSFER_LOG_FORMAT",
+    "RIGTRANSFER_SOURCE_CACHE_ENTRIES",
+    "RIGTRANSFER_SOURCE_CACHE_BYTES",
 ];
 
 impl RawConfig {
@@ -133,6 +137,8 @@ impl RawConfig {
             worker_concurrency: take("RIGTRANSFER_WORKER_CONCURRENCY"),
             cpu_threads: take("RIGTRANSFER_CPU_THREADS"),
             log_format: take("RIGTRANSFER_LOG_FORMAT"),
+            source_cache_entries: take("RIGTRANSFER_SOURCE_CACHE_ENTRIES"),
+            source_cache_bytes: take("RIGTRANSFER_SOURCE_CACHE_BYTES"),
         }
     }
 
@@ -247,6 +253,11 @@ pub struct QueueConfig {
     pub worker_concurrency: usize,
     /// Threads of the CPU pool.
     pub cpu_threads: usize,
+    /// Parsed source rigs the worker keeps between jobs (0: none; see
+    /// [`crate::jobs::source_cache`]).
+    pub source_cache_entries: usize,
+    /// Total blob bytes of the kept sources at most.
+    pub source_cache_bytes: u64,
 }
 
 /// Upload limits.
@@ -370,6 +381,18 @@ impl Config {
                 1..=64,
             )?,
             cpu_threads: num(raw.cpu_threads, "RIGTRANSFER_CPU_THREADS", cores, 1..=512)?,
+            source_cache_entries: num(
+                raw.source_cache_entries,
+                "RIGTRANSFER_SOURCE_CACHE_ENTRIES",
+                crate::jobs::source_cache::MAX_ENTRIES,
+                0..=1000,
+            )?,
+            source_cache_bytes: num(
+                raw.source_cache_bytes,
+                "RIGTRANSFER_SOURCE_CACHE_BYTES",
+                crate::jobs::source_cache::MAX_BYTES,
+                0..,
+            )?,
         };
         let log_format = match raw.log_format.as_deref() {
             None | Some("text") => LogFormat::Text,
@@ -418,6 +441,8 @@ impl Config {
                 poll_interval: Duration::from_millis(50),
                 worker_concurrency: 1,
                 cpu_threads: 2,
+                source_cache_entries: crate::jobs::source_cache::MAX_ENTRIES,
+                source_cache_bytes: crate::jobs::source_cache::MAX_BYTES,
             },
             log_format: LogFormat::Text,
         }
@@ -472,6 +497,10 @@ impl Config {
                 q.worker_concurrency,
                 q.cpu_threads,
                 q.poll_interval.as_millis()
+            ),
+            format!(
+                "source_cache_entries = {}, source_cache_bytes = {}",
+                q.source_cache_entries, q.source_cache_bytes
             ),
             format!("log_format = {:?}", self.log_format),
         ]
@@ -581,6 +610,11 @@ mod tests {
         assert_eq!(cfg.database_url.expose_secret(), "sqlite:///srv/rt/rigtransfer.db?mode=rwc");
         assert!(matches!(cfg.tokens, Tokens::Generated));
         assert_eq!(cfg.worker_mode, WorkerMode::Background);
+        assert_eq!(cfg.queue.source_cache_entries, 4);
+        assert_eq!(cfg.queue.source_cache_bytes, 512 << 20);
+        let off = raw(&[("RIGTRANSFER_SOURCE_CACHE_ENTRIES", "0")]);
+        let cfg = Config::from_raw(off, Role::All).expect("0 turns the cache off");
+        assert_eq!(cfg.queue.source_cache_entries, 0);
     }
 
     #[test]
@@ -607,6 +641,8 @@ mod tests {
             ("RIGTRANSFER_DATABASE_URL", "mysql://x"),
             ("RIGTRANSFER_STORAGE", "gs://bucket"),
             ("RIGTRANSFER_LOG_FORMAT", "xml"),
+            ("RIGTRANSFER_SOURCE_CACHE_ENTRIES", "5000"),
+            ("RIGTRANSFER_SOURCE_CACHE_BYTES", "-1"),
         ] {
             let err = Config::from_raw(raw(&[(key, value)]), Role::All)
                 .expect_err("invalid value is refused");

@@ -15,11 +15,12 @@ use std::sync::{Arc, Mutex, PoisonError};
 use crate::jobs::pipeline::ParsedSource;
 use crate::transfer::Options;
 
-/// Sources kept at most.
+/// Sources kept at most, by default (`RIGTRANSFER_SOURCE_CACHE_ENTRIES`).
 pub const MAX_ENTRIES: usize = 4;
-/// Total blob bytes of the kept sources at most: a film-resolution rig larger than this
-/// is parsed for each job rather than held.
-pub const MAX_BYTES: usize = 512 << 20;
+/// Total blob bytes of the kept sources at most, by default
+/// (`RIGTRANSFER_SOURCE_CACHE_BYTES`): a film-resolution rig larger than this is parsed
+/// for each job rather than held.
+pub const MAX_BYTES: u64 = 512 << 20;
 
 /// The key of a source read with `options`.
 #[must_use]
@@ -31,7 +32,7 @@ pub fn key(sha256: &str, options: &Options) -> String {
 struct Entry<T> {
     key: String,
     source: Arc<T>,
-    bytes: usize,
+    bytes: u64,
 }
 
 /// A small LRU of parsed sources ([`ParsedSource`] in the worker), shared by a worker's
@@ -39,7 +40,7 @@ struct Entry<T> {
 pub struct SourceCache<T = ParsedSource> {
     entries: Mutex<VecDeque<Entry<T>>>,
     max_entries: usize,
-    max_bytes: usize,
+    max_bytes: u64,
 }
 
 impl<T> std::fmt::Debug for SourceCache<T> {
@@ -58,7 +59,7 @@ impl<T> Default for SourceCache<T> {
 impl<T> SourceCache<T> {
     /// A cache of at most `max_entries` sources and `max_bytes` of their blobs.
     #[must_use]
-    pub fn new(max_entries: usize, max_bytes: usize) -> Self {
+    pub fn new(max_entries: usize, max_bytes: u64) -> Self {
         Self { entries: Mutex::new(VecDeque::new()), max_entries, max_bytes }
     }
 
@@ -75,7 +76,7 @@ impl<T> SourceCache<T> {
     /// Keeps `source` (read from a blob of `bytes` bytes) as the most recently used,
     /// evicting the least recently used beyond the limits. A source too large for the
     /// whole budget is not kept.
-    pub fn insert(&self, key: String, source: Arc<T>, bytes: usize) {
+    pub fn insert(&self, key: String, source: Arc<T>, bytes: u64) {
         if bytes > self.max_bytes || self.max_entries == 0 {
             return;
         }
@@ -83,7 +84,7 @@ impl<T> SourceCache<T> {
         entries.retain(|e| e.key != key);
         entries.push_front(Entry { key, source, bytes });
         while entries.len() > self.max_entries
-            || entries.iter().map(|e| e.bytes).sum::<usize>() > self.max_bytes
+            || entries.iter().map(|e| e.bytes).sum::<u64>() > self.max_bytes
         {
             entries.pop_back();
         }

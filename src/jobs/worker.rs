@@ -124,7 +124,7 @@ impl Worker {
             std::process::id(),
             &uuid::Uuid::new_v4().simple().to_string()[..8]
         );
-        let sources = SourceCache::default();
+        let sources = SourceCache::new(queue.source_cache_entries, queue.source_cache_bytes);
         Self { inner: Arc::new(Inner { store, blobs, pool, queue, owner, bus, metrics, sources }) }
     }
 
@@ -298,7 +298,7 @@ impl Worker {
             return Err(incomplete());
         };
         let source_bytes = match &source {
-            Source::Bytes(b) => Some(b.len()),
+            Source::Bytes(b) => Some(b.len() as u64),
             Source::Parsed(_) => None,
         };
         let inputs = Inputs {
