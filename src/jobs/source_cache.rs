@@ -50,12 +50,6 @@ impl<T> std::fmt::Debug for SourceCache<T> {
     }
 }
 
-impl<T> Default for SourceCache<T> {
-    fn default() -> Self {
-        Self::new(MAX_ENTRIES, MAX_BYTES)
-    }
-}
-
 impl<T> SourceCache<T> {
     /// A cache of at most `max_entries` sources and `max_bytes` of their blobs.
     #[must_use]

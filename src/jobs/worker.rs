@@ -256,7 +256,8 @@ impl Worker {
         // the source cannot be looked up.
         let options = pipeline::parse_options(row.options_json.as_deref()).ok();
         let mut source_key = None;
-        let mut parts: [Option<Source>; 4] = Default::default();
+        let mut cached = None;
+        let mut parts: [Option<Bytes>; 4] = Default::default();
         for input in &inputs {
             let idx = match input.role.as_str() {
                 "source" => 0,
@@ -267,11 +268,10 @@ impl Worker {
             };
             if let (0, Some(options)) = (idx, &options) {
                 let key = source_cache::key(&input.sha256, options);
-                let cached = self.inner.sources.get(&key);
+                cached = self.inner.sources.get(&key);
                 self.inner.metrics.source_lookup(cached.is_some());
                 source_key = Some(key);
-                if let Some(parsed) = cached {
-                    parts[0] = Some(Source::Parsed(parsed));
+                if cached.is_some() {
                     continue;
                 }
             }
@@ -283,23 +283,20 @@ impl Worker {
                 .await
                 .with_context(|| format!("loading input {} of job {}", input.role, row.id))
                 .map_err(Failure::Transient)?;
-            parts[idx] = Some(Source::Bytes(bytes));
+            parts[idx] = Some(bytes);
         }
-        let bytes = |part: Option<Source>| match part {
-            Some(Source::Bytes(b)) => Some(b),
-            _ => None,
-        };
-        let [Some(source), source_landmarks, target, target_landmarks] = parts else {
-            return Err(incomplete());
-        };
-        let (Some(source_landmarks), Some(target), Some(target_landmarks)) =
-            (bytes(source_landmarks), bytes(target), bytes(target_landmarks))
+        let [source_bytes, Some(source_landmarks), Some(target), Some(target_landmarks)] = parts
         else {
             return Err(incomplete());
         };
-        let source_bytes = match &source {
-            Source::Bytes(b) => Some(b.len() as u64),
-            Source::Parsed(_) => None,
+        // The size of a source read here, for the cache's budget; none when it came from it.
+        let (source, source_bytes) = match (cached, source_bytes) {
+            (Some(parsed), _) => (Source::Parsed(parsed), None),
+            (None, Some(bytes)) => {
+                let n = bytes.len() as u64;
+                (Source::Bytes(bytes), Some(n))
+            }
+            (None, None) => return Err(incomplete()),
         };
         let inputs = Inputs {
             source,
