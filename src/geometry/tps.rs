@@ -29,8 +29,10 @@
 //! `K + λI` would be indefinite and amplify noise.
 //!
 //! Conventions:
-//! - inputs are `f64`; the system is solved in `f64` by LU with partial pivoting
-//!   (faer's blocked LU) plus one step of iterative refinement;
+//! - inputs are `f64`; the system is solved in `f64` by the null-space method: the side
+//!   conditions are eliminated with four Householder reflections of `P`, and the
+//!   symmetric positive definite rest is factored by Cholesky (faer's blocked LLᵀ), plus
+//!   one step of iterative refinement (see `solve_normalised`);
 //! - before solving, the source is centred on its centroid and scaled by its RMS radius,
 //!   and so is the target (separately); the coefficients are folded back, so
 //!   [`Tps::apply`], [`Tps::linear`] and [`Tps::translation`] all work in the original
@@ -43,10 +45,13 @@
 //! Invariants of a fitted [`Tps`]: at least four landmark pairs, none coincident on
 //! either side, neither side coplanar, all coefficients finite.
 //!
-//! Cost: forming the system is `O(n²)`, the LU `O(n³)` (`(n + 4)²` doubles of memory:
-//! 32 MB for 2000 centres); evaluation is `O(n)` per point. Measured `Tps::fit` times
-//! (release build, 2 shared cores, LU plus refinement): 12 ms for 500 centres, 113 ms
-//! for 1000, 0.9–1.2 s for 2000; `apply_all` of 100k points with 2000 centres: 0.18 s.
+//! Cost: forming the system is `O(n²)`, the factorisation `O(n³)` (`n²` doubles of
+//! memory for the kernel and about as much for its factor: 64 MB for 2000 centres);
+//! evaluation is `O(n)` per point. Measured `Tps::fit` times (release build, 2 shared
+//! cores, best of 7, 2026-12-16): 2.3 ms for 418 centres, 5.8 ms for 500, 29 ms for 1000,
+//! 0.17 s for 2000, against 3.0, 7.4, 38 and 0.24 s in the same sitting for the LU of the
+//! whole `(n + 4)²` system this module solved before; `apply_all` of 100k points with
+//! 2000 centres: 0.26 s.
 
 use rayon::prelude::*;
 
@@ -354,15 +359,50 @@ impl Tps {
     /// term is taken as 0 (its subgradient's centre).
     #[must_use]
     pub fn jacobian(&self, p: Point3d) -> Matrix3d {
-        let mut j = self.linear;
+        self.apply_with_jacobian(p).1
+    }
+
+    /// [`Tps::apply`] and [`Tps::jacobian`] at `p` in one pass over the centres.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Point3d;
+    /// use rigtransfer::geometry::tps::Tps;
+    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
+    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
+    /// let target = source.map(|p| Point3d::new(p.x + 0.2 * p.y * p.y, p.y, p.z));
+    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+    /// let x = Point3d::new(0.3, 0.4, 0.2);
+    /// let (mapped, j) = tps.apply_with_jacobian(x);
+    /// assert!((mapped - tps.apply(x)).norm() < 1e-12);
+    /// let h = 1e-6;
+    /// let dy = (tps.apply(x + nalgebra::Vector3::y() * h) - tps.apply(x - nalgebra::Vector3::y() * h)) / (2.0 * h);
+    /// assert!((j.column(1) - dy).norm() < 1e-6);
+    /// ```
+    #[must_use]
+    #[expect(
+        clippy::suboptimal_flops,
+        reason = "mul_add is a libm call on the baseline x86-64 target; this is an evaluation loop"
+    )]
+    pub fn apply_with_jacobian(&self, p: Point3d) -> (Point3d, Matrix3d) {
+        let x = [p.x, p.y, p.z];
+        let mut value = [0.0f64; 3];
+        // j[a][b] = ∂f_a/∂x_b of the kernel part.
+        let mut j = [[0.0f64; 3]; 3];
         for (c, w) in self.centres.iter().zip(&self.weights) {
-            let d = p.coords - Vector3d::new(c[0], c[1], c[2]);
-            let r = d.norm();
-            if r > 0.0 {
-                j += Vector3d::new(w[0], w[1], w[2]) * (d / r).transpose();
+            let d = [x[0] - c[0], x[1] - c[1], x[2] - c[2]];
+            let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let inv = if r > 0.0 { 1.0 / r } else { 0.0 };
+            let u = [d[0] * inv, d[1] * inv, d[2] * inv];
+            for a in 0..3 {
+                value[a] += w[a] * r;
+                for b in 0..3 {
+                    j[a][b] += w[a] * u[b];
+                }
             }
         }
-        j
+        let affine = self.linear * (p.coords - self.origin) + self.offset;
+        let kernel = Matrix3d::from_fn(|a, b| j[a][b]);
+        (Point3d::from(affine + Vector3d::from(value)), self.linear + kernel)
     }
 
     /// `|f(p_i) − q_i|` for every landmark pair: ~0 for an exact fit, growing with the
@@ -397,144 +437,249 @@ impl Tps {
     }
 }
 
-/// Entry `(i, j)` of the `(n + 4)²` system matrix in normalised coordinates.
-#[inline]
-fn system_entry(p: &[Vector3d], lambda: f64, i: usize, j: usize) -> f64 {
-    let n = p.len();
-    match (i < n, j < n) {
-        (true, true) if i == j => -lambda,
-        (true, true) => (p[i] - p[j]).norm(),
-        (true, false) => affine_basis(&p[i], j - n),
-        (false, true) => affine_basis(&p[j], i - n),
-        (false, false) => 0.0,
-    }
-}
-
-/// The affine basis `(1, x, y, z)[k]` at `p`.
-#[inline]
-fn affine_basis(p: &Vector3d, k: usize) -> f64 {
-    if k == 0 { 1.0 } else { p[k - 1] }
-}
-
-/// Solves the normalised system for the `(n + 4) × 3` coefficients `[Ŵ; â]`, with one step
-/// of iterative refinement. `None` if LU fails or the result is not finite.
+/// Solves the normalised system for the `(n + 4) × 3` coefficients `[Ŵ; â]` by the
+/// null-space method. `None` if the reduced system is not positive definite (which
+/// distinct, non-coplanar centres rule out) or the result is not finite.
+///
+/// With `P = H [R; 0]` (four Householder reflections, `H = H₀H₁H₂H₃`) and `Z` the last
+/// `n − 4` columns of `H`, the side condition `PᵀW = 0` says `W = Z γ`, and the first
+/// block row becomes
+///
+/// ```text
+/// M γ = −Zᵀ Q,    M = Zᵀ (λI − K) Z = λI − (HᵀKH)₄..,₄..
+/// ```
+///
+/// `M` is symmetric positive definite for every `λ ≥ 0` (the module docs: `−r` is
+/// conditionally positive definite), so it is factored by Cholesky, half the work of the
+/// LU of the whole `(n + 4)²` saddle-point system, and stable without pivoting. The
+/// affine part then solves `R a = (Hᵀ (Q − (K − λI) W))₀..₄`. One step of iterative
+/// refinement on `M γ` follows.
 fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<MatrixXd> {
     let n = p.len();
-    let m = n + 4;
-    // Column-major fill in place, one column per rayon task.
-    let mut columns = vec![0.0f64; m * m];
-    columns.par_chunks_mut(m).enumerate().for_each(|(j, column)| {
-        for (i, entry) in column.iter_mut().enumerate() {
-            *entry = system_entry(p, lambda, i, j);
-        }
+    let r = n - 4;
+    let reflectors = Reflectors::of_affine_basis(p)?;
+    // B = HᵀKH, in place of K.
+    let mut b = kernel_matrix(p);
+    reflectors.congruence_in_place(&mut b);
+    let trailing = b.as_ref().submatrix(4, 4, r, r);
+    let m = faer::Mat::<f64>::from_fn(r, r, |i, j| {
+        if i == j { lambda - trailing[(i, j)] } else { -trailing[(i, j)] }
     });
-    let system = faer::Mat::<f64>::from_fn(m, m, |i, j| columns[j * m + i]);
-    drop(columns);
-    let rhs = faer::Mat::<f64>::from_fn(m, 3, |i, k| if i < n { q[i][k] } else { 0.0 });
-    // faer's blocked LU: about ten times faster than nalgebra's unblocked one at n ≈ 1000,
-    // where the dense warp of the layer structures spends most of its time.
-    let lu = Lu::factor(system);
-    let mut solved = rhs.clone();
-    lu.solve_in_place(&mut solved);
-    let mut x = MatrixXd::from_fn(m, 3, |i, k| solved[(i, k)]);
-    // Iterative refinement: r = b − M x (M re-evaluated on the fly), x += M⁻¹ r.
-    let mx = multiply(p, lambda, &x);
-    let mut residual = faer::Mat::<f64>::from_fn(m, 3, |i, k| rhs[(i, k)] - mx[k * m + i]);
-    lu.solve_in_place(&mut residual);
-    for i in 0..m {
-        for k in 0..3 {
-            x[(i, k)] += residual[(i, k)];
-        }
-    }
+    let cholesky = Cholesky::factor(m)?;
+    let mut rhs = faer::Mat::<f64>::from_fn(n, 3, |i, k| q[i][k]);
+    reflectors.apply_transpose(&mut rhs);
+    // The reduced right-hand side c = −Zᵀ Q.
+    let c = faer::Mat::<f64>::from_fn(r, 3, |i, k| -rhs[(i + 4, k)]);
+    let mut gamma = c.clone();
+    cholesky.solve_in_place(&mut gamma);
+    // Iterative refinement: γ += M⁻¹ (c − M γ), with M γ = λγ − B₄..,₄.. γ.
+    let bg = product(trailing, gamma.as_ref());
+    let mut residual = faer::Mat::<f64>::from_fn(r, 3, |i, k| {
+        lambda.mul_add(-gamma[(i, k)], c[(i, k)]) + bg[(i, k)]
+    });
+    cholesky.solve_in_place(&mut residual);
+    gamma += &residual;
+    // Hᵀ(K − λI)W = B [0; γ] − λ [0; γ]: its first four rows are B₀..₄,₄.. γ, so
+    // R a = (HᵀQ)₀..₄ − B₀..₄,₄.. γ.
+    let top = product(b.as_ref().submatrix(0, 4, 4, r), gamma.as_ref());
+    let misfit = faer::Mat::<f64>::from_fn(4, 3, |i, k| rhs[(i, k)] - top[(i, k)]);
+    let affine = reflectors.solve_r(&misfit)?;
+    // W = H [0; γ].
+    let mut weights =
+        faer::Mat::<f64>::from_fn(n, 3, |i, k| if i < 4 { 0.0 } else { gamma[(i - 4, k)] });
+    reflectors.apply(&mut weights);
+    let x =
+        MatrixXd::from_fn(n + 4, 3, |i, k| if i < n { weights[(i, k)] } else { affine[i - n][k] });
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
-/// Systems with fewer unknowns than this are factored on one thread. Measured in the
-/// pipeline on this project's 2-core machine (2026-12-16, medians of 3–5 runs): the
-/// refine stage's ten 418-unknown fits took twice as long with faer's parallel LU as on
-/// one thread; the 1004-unknown dense warp of the layers stage 356–373 ms parallel
-/// against 266–315 ms on one thread; at 2004 unknowns both took 815 ms. Below a few
-/// thousand unknowns the blocks are too small to pay for the hand-offs between threads.
-const PARALLEL_LU_MIN_UNKNOWNS: usize = 2048;
+/// `a b`, on one thread below [`PARALLEL_MIN_UNKNOWNS`] (faer's operators use its global
+/// parallelism, whose hand-offs cost more than these products).
+fn product(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>) -> faer::Mat<f64> {
+    let mut out = faer::Mat::<f64>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(
+        out.as_mut(),
+        faer::Accum::Replace,
+        a,
+        b,
+        1.0,
+        parallelism(a.nrows()),
+    );
+    out
+}
 
-/// An LU factorisation with partial pivoting (faer's blocked LU, in place), with the
-/// parallelism chosen by size ([`PARALLEL_LU_MIN_UNKNOWNS`]).
-struct Lu {
-    /// L (unit lower, below the diagonal) and U (upper) in one matrix.
-    factors: faer::Mat<f64>,
-    forward: Vec<usize>,
-    inverse: Vec<usize>,
+/// faer's parallelism for a system of `n` unknowns ([`PARALLEL_MIN_UNKNOWNS`]).
+fn parallelism(n: usize) -> faer::Par {
+    if n < PARALLEL_MIN_UNKNOWNS { faer::Par::Seq } else { faer::Par::rayon(0) }
+}
+
+/// The kernel matrix `K_ij = |p_i − p_j|`, filled one column per rayon task.
+fn kernel_matrix(p: &[Vector3d]) -> faer::Mat<f64> {
+    let n = p.len();
+    let mut kernel = faer::Mat::<f64>::zeros(n, n);
+    kernel.par_col_chunks_mut(1).enumerate().for_each(|(j, mut column)| {
+        for i in 0..n {
+            column[(i, 0)] = (p[i] - p[j]).norm();
+        }
+    });
+    kernel
+}
+
+/// The Householder QR of the affine basis `P` (rows `(1, x, y, z)`): `P = H [R; 0]`.
+struct Reflectors {
+    /// Unit vectors `v_k` of `H_k = I − 2 v_k v_kᵀ`, zero above row `k`.
+    v: [Vec<f64>; 4],
+    /// The upper-triangular `R`.
+    r: [[f64; 4]; 4],
+}
+
+impl Reflectors {
+    /// `None` when `P` is rank deficient (which [`Tps::fit`]'s coplanarity test rules
+    /// out before).
+    fn of_affine_basis(p: &[Vector3d]) -> Option<Self> {
+        // The columns of P, reduced in place to [R; 0].
+        let mut columns: [Vec<f64>; 4] = std::array::from_fn(|k| {
+            p.iter().map(|x| if k == 0 { 1.0 } else { x[k - 1] }).collect()
+        });
+        let mut v: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; p.len()]);
+        let mut r = [[0.0; 4]; 4];
+        for k in 0..4 {
+            let head = columns[k][k];
+            let norm = columns[k][k..].iter().map(|x| x * x).sum::<f64>().sqrt();
+            // The reflection takes column k below the diagonal onto −sign(head)·norm·e_k,
+            // the sign that avoids cancellation in v.
+            let alpha = if head > 0.0 { -norm } else { norm };
+            let vk = &mut v[k];
+            vk[k..].copy_from_slice(&columns[k][k..]);
+            vk[k] -= alpha;
+            let length = vk[k..].iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm == 0.0 || length == 0.0 || !length.is_finite() {
+                return None;
+            }
+            vk[k..].iter_mut().for_each(|x| *x /= length);
+            for column in &mut columns[k..] {
+                let dot: f64 = vk[k..].iter().zip(&column[k..]).map(|(a, b)| a * b).sum();
+                column[k..].iter_mut().zip(&vk[k..]).for_each(|(c, vi)| *c -= 2.0 * dot * vi);
+            }
+            for (j, column) in columns.iter().enumerate().skip(k) {
+                r[k][j] = column[k];
+            }
+        }
+        Some(Self { v, r })
+    }
+
+    /// `x ← Hᵀ x = H₃H₂H₁H₀ x`.
+    fn apply_transpose(&self, x: &mut faer::Mat<f64>) {
+        for v in &self.v {
+            reflect(v, x);
+        }
+    }
+
+    /// `x ← H x = H₀H₁H₂H₃ x`.
+    fn apply(&self, x: &mut faer::Mat<f64>) {
+        for v in self.v.iter().rev() {
+            reflect(v, x);
+        }
+    }
+
+    /// `b ← HᵀbH` for symmetric `b`: each reflection is the rank-two update
+    /// `HbH = b − 2 v wᵀ − 2 w vᵀ + 4 (vᵀw) v vᵀ = b − v uᵀ − u vᵀ` with `w = b v` and
+    /// `u = 2w − 2(vᵀw) v`.
+    fn congruence_in_place(&self, b: &mut faer::Mat<f64>) {
+        let n = b.nrows();
+        for v in &self.v {
+            let w = product(b.as_ref(), faer::MatRef::from_column_major_slice(v, n, 1));
+            let w = w.col_as_slice(0);
+            let vw: f64 = v.iter().zip(w).map(|(a, b)| a * b).sum();
+            let u: Vec<f64> = v.iter().zip(w).map(|(vi, wi)| 2.0 * (wi - vw * vi)).collect();
+            for j in 0..n {
+                let (vj, uj) = (v[j], u[j]);
+                let column = b.col_as_slice_mut(j);
+                for ((c, vi), ui) in column.iter_mut().zip(v).zip(&u) {
+                    *c -= vi * uj + ui * vj;
+                }
+            }
+        }
+    }
+
+    /// The affine coefficients `a` (four rows of three) from `R a = x₀..₄`, by back
+    /// substitution.
+    fn solve_r(&self, x: &faer::Mat<f64>) -> Option<[[f64; 3]; 4]> {
+        let mut a = [[0.0; 3]; 4];
+        for i in (0..4).rev() {
+            let pivot = self.r[i][i];
+            if pivot == 0.0 {
+                return None;
+            }
+            for k in 0..3 {
+                let known: f64 = (i + 1..4).map(|j| self.r[i][j] * a[j][k]).sum();
+                a[i][k] = (x[(i, k)] - known) / pivot;
+            }
+        }
+        Some(a)
+    }
+}
+
+/// `x ← (I − 2 v vᵀ) x`.
+fn reflect(v: &[f64], x: &mut faer::Mat<f64>) {
+    for k in 0..x.ncols() {
+        let dot: f64 = v.iter().enumerate().map(|(i, vi)| vi * x[(i, k)]).sum();
+        for (i, vi) in v.iter().enumerate() {
+            x[(i, k)] -= 2.0 * dot * vi;
+        }
+    }
+}
+
+/// Systems with fewer unknowns than this are factored on one thread. Measured in the
+/// pipeline on this project's 2-core machine (2026-12-16, medians of 3–5 runs, with the
+/// LU this solver used before): the refine stage's ten 418-unknown fits took twice as
+/// long with faer's parallel LU as on one thread; the 1004-unknown dense warp of the
+/// layers stage 356–373 ms parallel against 266–315 ms on one thread; at 2004 unknowns
+/// both took 815 ms. Below a few thousand unknowns the blocks are too small to pay for
+/// the hand-offs between threads.
+const PARALLEL_MIN_UNKNOWNS: usize = 2048;
+
+/// A Cholesky factorisation `M = L Lᵀ` (faer's blocked LLᵀ, in place), with the
+/// parallelism chosen by size ([`PARALLEL_MIN_UNKNOWNS`]).
+struct Cholesky {
+    factor: faer::Mat<f64>,
     par: faer::Par,
 }
 
-impl Lu {
-    fn factor(mut factors: faer::Mat<f64>) -> Self {
+impl Cholesky {
+    /// `None` when `m` is not (numerically) positive definite.
+    fn factor(mut factor: faer::Mat<f64>) -> Option<Self> {
         use faer::dyn_stack::{MemBuffer, MemStack};
-        use faer::linalg::lu::partial_pivoting::factor;
-        let m = factors.nrows();
-        let par = if m < PARALLEL_LU_MIN_UNKNOWNS { faer::Par::Seq } else { faer::Par::rayon(0) };
-        let mut forward = vec![0usize; m];
-        let mut inverse = vec![0usize; m];
-        let mut scratch = MemBuffer::new(factor::lu_in_place_scratch::<usize, f64>(
-            m,
-            m,
-            par,
+        use faer::linalg::cholesky::llt::factor;
+        let n = factor.nrows();
+        let par = parallelism(n);
+        let mut scratch =
+            MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+        factor::cholesky_in_place(
+            factor.as_mut(),
             Default::default(),
-        ));
-        factor::lu_in_place(
-            factors.as_mut(),
-            &mut forward,
-            &mut inverse,
             par,
             MemStack::new(&mut scratch),
             Default::default(),
-        );
-        Self { factors, forward, inverse, par }
+        )
+        .ok()?;
+        Some(Self { factor, par })
     }
 
     /// Overwrites `rhs` with the solution of `M x = rhs`.
     fn solve_in_place(&self, rhs: &mut faer::Mat<f64>) {
         use faer::dyn_stack::{MemBuffer, MemStack};
-        use faer::linalg::lu::partial_pivoting::solve;
-        let m = self.factors.nrows();
-        // The factors were made by lu_in_place from these two permutations.
-        let perm = faer::perm::PermRef::new_checked(&self.forward, &self.inverse, m);
+        use faer::linalg::cholesky::llt::solve;
+        let n = self.factor.nrows();
         let mut scratch =
-            MemBuffer::new(solve::solve_in_place_scratch::<usize, f64>(m, rhs.ncols(), self.par));
+            MemBuffer::new(solve::solve_in_place_scratch::<f64>(n, rhs.ncols(), self.par));
         solve::solve_in_place(
-            self.factors.as_ref(),
-            self.factors.as_ref(),
-            perm,
+            self.factor.as_ref(),
             rhs.as_mut(),
             self.par,
             MemStack::new(&mut scratch),
         );
     }
-}
-
-/// `M x` for the system matrix `M`, column-major `(n + 4) × 3`, rows in parallel.
-fn multiply(p: &[Vector3d], lambda: f64, x: &MatrixXd) -> Vec<f64> {
-    let m = p.len() + 4;
-    let rows: Vec<[f64; 3]> = (0..m)
-        .into_par_iter()
-        .map(|i| {
-            let mut acc = [0.0f64; 3];
-            for j in 0..m {
-                let e = system_entry(p, lambda, i, j);
-                for (k, a) in acc.iter_mut().enumerate() {
-                    *a += e * x[(j, k)];
-                }
-            }
-            acc
-        })
-        .collect();
-    let mut out = vec![0.0; m * 3];
-    for (i, r) in rows.iter().enumerate() {
-        for k in 0..3 {
-            out[k * m + i] = r[k];
-        }
-    }
-    out
 }
 
 #[cfg(test)]

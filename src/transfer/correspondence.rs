@@ -160,6 +160,7 @@ mod tests {
             positions: source.positions().to_vec(),
             target_bvh: stuck_bvh,
             judged_by: Vec::new(),
+            hits: Vec::new(),
         };
         let skin = StuckSkin { source_mesh: &source, stuck: &stuck, warped: source.positions() };
         let options = Options { facing_max_distance: 0.5, ..options.clone() };

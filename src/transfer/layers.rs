@@ -186,7 +186,7 @@ pub struct SkinPair<'a> {
 /// Where the influence objects sit under the source skin: each object's vertices (all
 /// primitives), their nearest skin points and their mean depth. It depends on the source
 /// rig alone, so [`crate::transfer::run`] computes it while `refine` runs on the other
-/// core (refine's LU factorisations run on one thread).
+/// core (refine's TPS factorisations run on one thread).
 pub struct Placement {
     before: Vec<Vec<Point3>>,
     hits: Vec<Vec<SurfacePoint>>,

@@ -243,7 +243,7 @@ fn run_on_worker(
     clock.enter(Stage::Refine)?;
     let target_bvh = MeshBvh::build(&target_mesh);
     let filter = refine::MatchFilter::new(&target_mesh, options);
-    // Refinement runs its LU factorisations on one thread; the work that needs only the
+    // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the
     // source skin (the layers stage's slow deep queries), and what the paper's single
     // stick of the landmark warp would have folded (for the report's before/after).

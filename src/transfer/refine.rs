@@ -275,9 +275,10 @@ fn warp_vertices(
         .map(|&i| {
             let x = to_f64(&rest[i]);
             let n = rest_normals[i].cast::<f64>();
-            let mapped = tps.jacobian(x).try_inverse().map_or(n, |inv| inv.transpose() * n);
+            let (position, jacobian) = tps.apply_with_jacobian(x);
+            let mapped = jacobian.try_inverse().map_or(n, |inv| inv.transpose() * n);
             let normal = mapped.try_normalize(0.0).unwrap_or(n).cast::<f32>();
-            (to_f32(&tps.apply(x)), normal)
+            (to_f32(&position), normal)
         })
         .collect();
     for (&i, (p, n)) in active.iter().zip(warped) {

@@ -20,8 +20,9 @@
 //! (a cropped scan's missing part) move with their smoothed correction and stay off the
 //! surface, as in `stk`.
 //!
-//! The nearest point is the global one (a BVH search bounded by the last foot point)
-//! every `GLOBAL_ROUND_EVERY` (8) rounds and in the last; the rounds between walk the target
+//! The nearest point is the global one (a BVH search bounded by the last foot point, in
+//! the first round the stick's) in the first round, every `GLOBAL_ROUND_EVERY` (8) rounds
+//! and in the last; the rounds between walk the target
 //! from the last foot point to a local nearest point ([`crate::geometry::walk`]), a few
 //! triangle tests per vertex instead of a tree search, since each round moves the points
 //! by about 10⁻⁵ of the target's size. The walk never jumps to another sheet, which
@@ -81,8 +82,10 @@ pub fn relax(
         stuck.judged_by = skin_normals(source_mesh, warped);
     }
     // The last matches on the target: each round's points move little, so the search
-    // starts from them.
-    let mut feet: Option<Vec<SurfacePoint>> = None;
+    // starts from them; the first round's from the stick's (a search bounded by them is
+    // still the global one).
+    let mut feet: Option<Vec<SurfacePoint>> =
+        (stuck.hits.len() == warped.len()).then(|| std::mem::take(&mut stuck.hits));
     for round in 0..iterations {
         smooth_vector_field(
             &adjacency,
@@ -95,7 +98,7 @@ pub fn relax(
         }
         let search = match &feet {
             None => Search::Fresh,
-            Some(f) if is_global_round(round, iterations) => Search::Near(f),
+            Some(f) if round == 0 || is_global_round(round, iterations) => Search::Near(f),
             Some(f) => Search::Walk(&walk, f),
         };
         // Matches are judged by the warped skin's normals, as in `stk` (the same ones),

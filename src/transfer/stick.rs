@@ -32,6 +32,9 @@ pub struct Stuck {
     /// The warped skin's vertex normals the matches were judged by (empty without a
     /// filter); `relax` judges its matches by the same ones.
     pub judged_by: Vec<Vector3>,
+    /// The closest target point of each warped vertex (trusted or not): `relax` bounds
+    /// its first search by them.
+    pub hits: Vec<SurfacePoint>,
 }
 
 /// Sticks the warped skin onto the target. With `filter` (option `stick_trusted_only`), a
@@ -60,7 +63,7 @@ pub fn stick(
     report.stick.projection_histogram = Histogram::of(&d64, summary.max, 20);
     report.stick.folds = folds;
     report.stick.collapsed = collapsed;
-    Stuck { positions, target_bvh, judged_by: normals }
+    Stuck { positions, target_bvh, judged_by: normals, hits }
 }
 
 /// The warning for source triangles left folded over on the target (§5.3): after `relax`
