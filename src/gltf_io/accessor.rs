@@ -410,6 +410,13 @@ impl<'d> AccessorReader<'d> {
         }
         let start = byte_offset as usize;
         let size = layout.component_size();
+        if stride == element_size {
+            // Tightly packed (morph deltas, positions, normals nearly always are): one pass
+            // over the bytes, without slicing per element.
+            let bytes = &view[start..start + layout.count * element_size];
+            out.extend(bytes.chunks_exact(size).map(read));
+            return Ok(out);
+        }
         for element_idx in 0..layout.count {
             let element = &view[start + element_idx * stride..];
             out.extend((0..layout.components).map(|c| read(&element[c * size..])));
