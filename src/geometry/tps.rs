@@ -810,6 +810,37 @@ mod tests {
         assert!(last_bending < exact_bending);
     }
 
+    /// The null-space solve satisfies the whole saddle-point system of the module docs:
+    /// the side conditions `Σ w_i = 0`, `Σ w_i p_iᵀ = 0`, and the smoothed interpolation
+    /// `f(p_i) − q_i = λ ŵ_i` in normalised units, which is `λ · s_s · w_i` in the
+    /// original ones (`s_s` the source's RMS radius).
+    #[test]
+    fn the_null_space_solve_satisfies_the_saddle_point_system() {
+        let mut rng = Lcg::new(21);
+        for (n, lambda) in [(5, 0.0), (60, 0.0), (60, 0.05), (400, 0.01), (400, 3.0)] {
+            let source: Vec<Point3d> = random_cloud(&mut rng, n, 2.0)
+                .iter()
+                .map(|p| p + Vector3d::new(5.0, -1.0, 0.5))
+                .collect();
+            let target: Vec<Point3d> = source.iter().map(|p| bend(p) * 0.3).collect();
+            let tps = Tps::fit(&source, &target, lambda).expect("well-posed");
+            let (_, source_radius) = centroid_and_radius(&source);
+            let w: Vec<Vector3d> =
+                tps.weights().iter().map(|w| Vector3d::new(w[0], w[1], w[2])).collect();
+            let size = w.iter().map(|w| w.norm()).fold(0.0, f64::max).max(1.0);
+            let sum: Vector3d = w.iter().sum();
+            assert!(sum.norm() < 1e-9 * size, "n {n}: Σ w = {sum}");
+            let moment = source.iter().zip(&w).fold(Matrix3d::zeros(), |acc, (p, w)| {
+                acc + w * (p.coords - Vector3d::new(5.0, -1.0, 0.5)).transpose()
+            });
+            assert!(moment.norm() < 1e-9 * size, "n {n}: Σ w pᵀ = {moment}");
+            for ((p, q), w) in source.iter().zip(&target).zip(&w) {
+                let misfit = tps.apply(*p) - q - w * (lambda * source_radius);
+                assert!(misfit.norm() < 1e-9, "n {n}, λ {lambda}: misfit {misfit}");
+            }
+        }
+    }
+
     #[test]
     fn jacobian_matches_finite_differences() {
         let mut rng = Lcg::new(3);
