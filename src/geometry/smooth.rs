@@ -196,6 +196,9 @@ thread_local! {
 /// Largest scratch buffer (elements) kept between calls; 4 M vertices is 48 MB.
 const SCRATCH_KEEP: usize = 4 << 20;
 
+/// Vertices per task of [`step`].
+const STEP_BLOCK: usize = 1024;
+
 /// One Jacobi step `next_i = x_i + factor (mean_j x_j − x_i)`.
 fn step(
     adjacency: &Adjacency,
@@ -204,16 +207,25 @@ fn step(
     factor: f32,
     pinned: Option<&[bool]>,
 ) {
-    next.par_iter_mut().enumerate().with_min_len(1024).for_each(|(i, out)| {
-        let x = current[i];
-        let neighbours = adjacency.neighbours(i);
-        if neighbours.is_empty() || pinned.is_some_and(|mask| mask[i]) {
-            *out = x;
-            return;
+    // One task per block of vertices, walking the CSR offsets in step (no per-vertex
+    // slicing of the adjacency).
+    let offsets = adjacency.offsets();
+    let all = adjacency.all_neighbours();
+    next.par_chunks_mut(STEP_BLOCK).enumerate().for_each(|(block, out)| {
+        let first = block * STEP_BLOCK;
+        let spans = offsets[first..=first + out.len()].windows(2);
+        for (k, (out, span)) in out.iter_mut().zip(spans).enumerate() {
+            let i = first + k;
+            let x = current[i];
+            let neighbours = &all[span[0] as usize..span[1] as usize];
+            if neighbours.is_empty() || pinned.is_some_and(|mask| mask[i]) {
+                *out = x;
+                continue;
+            }
+            let sum = neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize]);
+            let mean = sum / neighbours.len() as f32;
+            *out = x + (mean - x) * factor;
         }
-        let sum = neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize]);
-        let mean = sum / neighbours.len() as f32;
-        *out = x + (mean - x) * factor;
     });
 }
 
