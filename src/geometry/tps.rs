@@ -620,13 +620,12 @@ impl Reflectors {
     }
 }
 
-/// `x ← (I − 2 v vᵀ) x`.
+/// `x ← (I − 2 v vᵀ) x`, column by column.
 fn reflect(v: &[f64], x: &mut faer::Mat<f64>) {
     for k in 0..x.ncols() {
-        let dot: f64 = v.iter().enumerate().map(|(i, vi)| vi * x[(i, k)]).sum();
-        for (i, vi) in v.iter().enumerate() {
-            x[(i, k)] -= 2.0 * dot * vi;
-        }
+        let column = x.col_as_slice_mut(k);
+        let dot: f64 = v.iter().zip(column.iter()).map(|(vi, xi)| vi * xi).sum();
+        column.iter_mut().zip(v).for_each(|(xi, vi)| *xi -= 2.0 * dot * vi);
     }
 }
 

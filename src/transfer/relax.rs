@@ -20,9 +20,9 @@
 //! (a cropped scan's missing part) move with their smoothed correction and stay off the
 //! surface, as in `stk`.
 //!
-//! The nearest point is the global one (a BVH search bounded by the last foot point, in
-//! the first round the stick's) in the first round, every `GLOBAL_ROUND_EVERY` (8) rounds
-//! and in the last; the rounds between walk the target
+//! The nearest point is the global one (a BVH search bounded by the last foot point; in
+//! the first round, by the stick's) in the first round, every `GLOBAL_ROUND_EVERY` (8)
+//! rounds and in the last; the rounds between walk the target
 //! from the last foot point to a local nearest point ([`crate::geometry::walk`]), a few
 //! triangle tests per vertex instead of a tree search, since each round moves the points
 //! by about 10⁻⁵ of the target's size. The walk never jumps to another sheet, which
@@ -51,9 +51,10 @@ const RELAX_LAMBDA: f32 = 0.5;
 /// (a BVH search); the rounds between walk the target from the last matches.
 const GLOBAL_ROUND_EVERY: usize = 8;
 
-/// Whether round `round` of `iterations` searches globally (see [`GLOBAL_ROUND_EVERY`]).
+/// Whether round `round` of `iterations` searches globally: the first (its points have
+/// moved most from the stick's), every [`GLOBAL_ROUND_EVERY`]th, and the last.
 fn is_global_round(round: usize, iterations: usize) -> bool {
-    round + 1 == iterations || (round + 1).is_multiple_of(GLOBAL_ROUND_EVERY)
+    round == 0 || round + 1 == iterations || (round + 1).is_multiple_of(GLOBAL_ROUND_EVERY)
 }
 
 /// Relaxes `stuck` in place (see the module docs); `filter` as for the stick.
@@ -98,7 +99,7 @@ pub fn relax(
         }
         let search = match &feet {
             None => Search::Fresh,
-            Some(f) if round == 0 || is_global_round(round, iterations) => Search::Near(f),
+            Some(f) if is_global_round(round, iterations) => Search::Near(f),
             Some(f) => Search::Walk(&walk, f),
         };
         // Matches are judged by the warped skin's normals, as in `stk` (the same ones),

@@ -32,8 +32,8 @@ pub struct Stuck {
     /// The warped skin's vertex normals the matches were judged by (empty without a
     /// filter); `relax` judges its matches by the same ones.
     pub judged_by: Vec<Vector3>,
-    /// The closest target point of each warped vertex (trusted or not): `relax` bounds
-    /// its first search by them.
+    /// The closest target point of each warped vertex (trusted or not). `relax` takes
+    /// them (leaving this empty) to bound its first search.
     pub hits: Vec<SurfacePoint>,
 }
 
