@@ -109,6 +109,11 @@ pub struct Options {
     /// A match whose surface normals differ by more than this many degrees is not trusted
     /// (the other lip, the inside of an eyelid).
     pub match_max_angle: f32,
+    /// Umbrella steps (λ = 1/2) over the target's vertex normals before the normal test
+    /// judges against them (each triangle's normal is then the mean of its corners'): a
+    /// scan's noise and a remesher's slivers turn raw face normals by tens of degrees,
+    /// and good matches are refused. 0 judges by the raw face normals (the earlier rule).
+    pub match_normal_smoothing: usize,
     /// A match on the open border of the target (a cropped scan's edge) is not trusted:
     /// the source surface the target lacks is not dragged onto its edge.
     pub reject_border_matches: bool,
@@ -188,6 +193,7 @@ impl Default for Options {
             match_borders: true,
             match_max_distance: 0.05,
             match_max_angle: 45.0,
+            match_normal_smoothing: 2,
             reject_border_matches: true,
             stick_trusted_only: true,
             relax_iterations: 40,
@@ -245,6 +251,7 @@ impl Options {
             real("refine_stiffness_end", self.refine_stiffness_end, NonNegative),
             real("match_max_distance", self.match_max_distance, Positive),
             real("match_max_angle", self.match_max_angle, Angle),
+            count("match_normal_smoothing", self.match_normal_smoothing, 0, 100),
             count("relax_iterations", self.relax_iterations, 0, 1000),
             count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
             real("facing_max_angle", self.facing_max_angle, Angle),

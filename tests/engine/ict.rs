@@ -27,7 +27,7 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping, and
 /// surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.98, shape_rel: 0.057, inner_mm: 1.80, eye_joint_mm: 0.94 },
+    Guard { name: "permuted", corr_mm: 0.97, shape_rel: 0.057, inner_mm: 1.78, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
         corr_mm: 1.71,
@@ -35,8 +35,8 @@ const GUARDS: [Guard; 4] = [
         inner_mm: 2.64,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.24, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 7.08, shape_rel: 0.169, inner_mm: 3.46, eye_joint_mm: 1.20 },
+    Guard { name: "units", corr_mm: 1.23, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 6.75, shape_rel: 0.168, inner_mm: 3.57, eye_joint_mm: 1.18 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's

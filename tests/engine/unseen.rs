@@ -11,16 +11,16 @@ use crate::ict::{Guard, check_guards_on};
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 6] = [
     Guard { name: "cropped", corr_mm: 1.29, shape_rel: 0.069, inner_mm: 2.64, eye_joint_mm: 1.20 },
-    Guard { name: "noisy", corr_mm: 1.15, shape_rel: 0.071, inner_mm: 1.90, eye_joint_mm: 1.00 },
+    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.071, inner_mm: 1.86, eye_joint_mm: 1.04 },
     Guard { name: "oblique", corr_mm: 1.71, shape_rel: 0.066, inner_mm: 2.65, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.98, shape_rel: 0.054, inner_mm: 1.80, eye_joint_mm: 0.94 },
-    Guard { name: "remeshed", corr_mm: 1.32, shape_rel: 0.081, inner_mm: 2.20, eye_joint_mm: 1.89 },
+    Guard { name: "remeshed", corr_mm: 1.30, shape_rel: 0.074, inner_mm: 1.98, eye_joint_mm: 1.31 },
     Guard {
         name: "caricature12",
-        corr_mm: 2.39,
+        corr_mm: 2.45,
         shape_rel: 0.120,
         inner_mm: 3.61,
-        eye_joint_mm: 1.94,
+        eye_joint_mm: 2.07,
     },
 ];
 
