@@ -42,8 +42,11 @@
 //!   means the same for any scale. `λ = 0` interpolates exactly; `λ ≈ 1e-3 … 1e-1` smooths
 //!   landmark noise of roughly that fraction of the face size.
 //!
-//! Invariants of a fitted [`Tps`]: at least four landmark pairs, none coincident on
-//! either side, neither side coplanar, all coefficients finite.
+//! Invariants of a fitted [`Tps`]: at least four landmark pairs, no two coincident on the
+//! source side, neither side coplanar, all coefficients finite. Two *target* points may
+//! coincide: the system depends on the source points alone, and the warp then closes the
+//! gap between their source points (the inner lip landmarks of a closed mouth, snapped
+//! to one vertex of a coarse scan).
 //!
 //! Cost: forming the system is `O(n²)`, the factorisation `O(n³)` (`n²` doubles of
 //! memory for the kernel and about as much for its factor: 64 MB for 2000 centres);
@@ -227,9 +230,6 @@ impl Tps {
         // In normalised units both sets have RMS radius 1.
         if let Some((first, second)) = first_coincident(&p, COINCIDENT_REL) {
             return Err(TpsError::Coincident { side: Side::Source, first, second });
-        }
-        if let Some((first, second)) = first_coincident(&q, COINCIDENT_REL) {
-            return Err(TpsError::Coincident { side: Side::Target, first, second });
         }
         if is_coplanar(&p) {
             return Err(TpsError::Coplanar { side: Side::Source });
@@ -897,10 +897,10 @@ mod tests {
             Tps::fit(&dup, &dup_target, 0.0),
             Err(TpsError::Coincident { side: Side::Source, first: 1, second: 4 })
         );
-        assert_eq!(
-            Tps::fit(&dup_target, &dup, 0.0),
-            Err(TpsError::Coincident { side: Side::Target, first: 1, second: 4 })
-        );
+        // Coincident targets are a warp that closes a gap, not a degenerate system.
+        let closing = Tps::fit(&dup_target, &dup, 0.0).expect("distinct source points");
+        let (a, b) = (closing.apply(dup_target[1]), closing.apply(dup_target[4]));
+        assert!((a - b).norm() < 1e-9 && (a - dup[1]).norm() < 1e-9, "{a} {b}");
         let huge: Vec<Point3d> = tetra.iter().map(|p| Point3d::from(p.coords * 1e200)).collect();
         assert_eq!(Tps::fit(&huge, &tetra, 0.0), Err(TpsError::Singular));
         let same = vec![Point3d::new(1.0, 1.0, 1.0); 5];

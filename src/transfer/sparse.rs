@@ -10,7 +10,7 @@
 //! inner offsets) is the rotation of the landmarks' least-squares similarity, which
 //! few landmarks pin down better than A's polar rotation.
 
-use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
+use crate::geometry::math::{COINCIDENT_REL, Matrix3d, Point3, Point3d, Vector3d, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
@@ -97,6 +97,29 @@ fn pose_rotation(p: &[Point3d], q: &[Point3d], linear: &Matrix3d) -> Matrix3d {
         .unwrap_or_else(|| polar_rotation(linear).unwrap_or_else(Matrix3d::identity))
 }
 
+/// A warning naming the target landmarks that coincide (closer than
+/// [`COINCIDENT_REL`] of the target landmarks' RMS radius) while their source landmarks do
+/// not: the warp closes the gap between those source points, which is right for a
+/// closed mouth and wrong for a misplaced click.
+fn coincident_target_warning(pairs: &LandmarkPairs, q: &[Point3d]) -> Option<String> {
+    let n = q.len() as f64;
+    let centroid = q.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
+    let radius = (q.iter().map(|p| (p.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt();
+    let tolerance = COINCIDENT_REL * radius;
+    let together: Vec<String> = (0..q.len())
+        .flat_map(|i| (i + 1..q.len()).map(move |j| (i, j)))
+        .filter(|&(i, j)| (q[i] - q[j]).norm() <= tolerance)
+        .map(|(i, j)| format!("{} and {}", pairs.names[i], pairs.names[j]))
+        .collect();
+    (!together.is_empty()).then(|| {
+        format!(
+            "target landmarks {} coincide: the warp closes the gap between their source \
+             landmarks (right for a closed mouth; otherwise check the clicks)",
+            together.join(", ")
+        )
+    })
+}
+
 /// Target units per source unit by the units the two landmark files declare; `None`
 /// unless both declare one.
 #[must_use]
@@ -109,7 +132,8 @@ pub fn declared_scale(input: &Input<'_>) -> Option<f64> {
 /// Fits the landmark TPS and warps the skin; `declared_scale` is [`declared_scale`]'s.
 ///
 /// # Errors
-/// Degenerate landmark sets (coincident, coplanar) from the TPS fit.
+/// Degenerate landmark sets (coincident source landmarks, either side coplanar) from the
+/// TPS fit.
 pub fn fit(
     pairs: &LandmarkPairs,
     declared_scale: Option<f64>,
@@ -120,6 +144,7 @@ pub fn fit(
     let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
     let q: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
     let tps = Tps::fit(&p, &q, options.tps_regularisation).map_err(TransferError::LandmarkTps)?;
+    report.warnings.extend(coincident_target_warning(pairs, &q));
     report.landmarks.tps_residual = Summary::of(&tps.residuals());
     let linear = tps.linear();
     let det = linear.determinant();

@@ -192,3 +192,35 @@ fn issue_2_blender_imports_armature_shape_keys_and_action() {
         Err(e) => panic!("blender: {e}"),
     }
 }
+
+/// A coarse scan of a closed mouth, its landmarks snapped to vertices: the upper and lower
+/// inner lip landmarks fall on one point. That is a warp that closes a gap, not a broken
+/// landmark set: the transfer runs, says so, and stays as accurate as with the landmarks
+/// apart.
+#[test]
+fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut landmarks: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ict("target_dev_decimated_landmarks.json")).unwrap())
+            .unwrap();
+    let list = landmarks["landmarks"].as_array_mut().unwrap();
+    let upper = list.iter().find(|l| l["name"] == "lip_inner_2").unwrap()["position"].clone();
+    let lower = list.iter_mut().find(|l| l["name"] == "lip_inner_6").unwrap();
+    lower["position"] = upper;
+    let closed = dir.path().join("closed_landmarks.json");
+    std::fs::write(&closed, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    let guard = Guard { name: "decimated", ..GUARDS[1] };
+    let reports = check_guards_on(&[guard], None, |name| {
+        let [target, _, truth] = dev_target(name);
+        [target, closed.clone(), truth]
+    });
+    for report in &reports {
+        let warnings = report["warnings"].as_array().unwrap();
+        assert!(
+            warnings
+                .iter()
+                .any(|w| { w.as_str().unwrap().contains("lip_inner_2 and lip_inner_6 coincide") }),
+            "{warnings:?}"
+        );
+    }
+}
