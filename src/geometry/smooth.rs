@@ -162,30 +162,36 @@ fn run(
     if iterations == 0 {
         return Ok(());
     }
-    SCRATCH.with_borrow_mut(|scratch| {
-        // Ping-pong between `field` and one scratch buffer kept per thread: a film-
-        // resolution skin smooths 50 shapes of millions of vertices, and a fresh buffer per
-        // call would fault in gigabytes of new pages.
-        scratch.clear();
-        scratch.resize(n, Vector3::zeros());
-        let mut in_field = true;
-        for _ in 0..iterations {
-            for &factor in factors {
-                if in_field {
-                    step(adjacency, field, scratch, factor, pinned);
-                } else {
-                    step(adjacency, scratch, field, factor, pinned);
-                }
-                in_field = !in_field;
+    // Ping-pong between `field` and one scratch buffer kept per thread: a film-resolution
+    // skin smooths 50 shapes of millions of vertices, and a fresh buffer per call would
+    // fault in gigabytes of new pages. The buffer is taken out of its slot for the call,
+    // not borrowed in place: while this thread waits inside a parallel step it may run
+    // another smoothing call (another job's, injected into the same pool), which then
+    // finds the slot empty and uses a buffer of its own.
+    let mut scratch = SCRATCH.with_borrow_mut(std::mem::take);
+    scratch.clear();
+    scratch.resize(n, Vector3::zeros());
+    let mut in_field = true;
+    for _ in 0..iterations {
+        for &factor in factors {
+            if in_field {
+                step(adjacency, field, &mut scratch, factor, pinned);
+            } else {
+                step(adjacency, &scratch, field, factor, pinned);
             }
+            in_field = !in_field;
         }
-        if !in_field {
-            field.copy_from_slice(scratch);
-        }
-        if scratch.capacity() > SCRATCH_KEEP {
-            *scratch = Vec::new();
-        }
-    });
+    }
+    if !in_field {
+        field.copy_from_slice(&scratch);
+    }
+    if scratch.capacity() <= SCRATCH_KEEP {
+        SCRATCH.with_borrow_mut(|slot| {
+            if slot.capacity() < scratch.capacity() {
+                *slot = scratch;
+            }
+        });
+    }
     Ok(())
 }
 
@@ -270,6 +276,44 @@ mod tests {
     use super::*;
     use crate::geometry::math::Vector3d;
     use crate::geometry::test_util::{Lcg, face_grid, icosphere};
+
+    /// Smoothing calls running side by side on rayon's pool: a worker waiting inside one
+    /// call's parallel step steals another call's task, so the per-thread scratch buffer
+    /// must not be held across the step (it was: `already mutably borrowed` panics under
+    /// concurrent jobs). Every call must also give the single-threaded answer.
+    #[test]
+    fn concurrent_calls_share_the_pool_without_sharing_a_buffer() {
+        let mesh = face_grid(150, 150);
+        let adjacency = mesh.vertex_adjacency();
+        let mut rng = Lcg::new(7);
+        let start: Vec<Vector3> = (0..mesh.n_vertices())
+            .map(|_| Vector3::new(rng.unit(), rng.unit(), rng.unit()))
+            .collect();
+        let mut expected = start.clone();
+        smooth_vector_field(&adjacency, &mut expected, 7, 0.5);
+        // Jobs injected from outside the pool, as concurrent transfers are: a worker
+        // waiting inside one call's step picks up another's whole job.
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a pool");
+        let same: usize = std::thread::scope(|threads| {
+            let callers: Vec<_> = (0..4)
+                .map(|_| {
+                    threads.spawn(|| {
+                        (0..16)
+                            .filter(|_| {
+                                pool.install(|| {
+                                    let mut field = start.clone();
+                                    smooth_vector_field(&adjacency, &mut field, 7, 0.5);
+                                    field == expected
+                                })
+                            })
+                            .count()
+                    })
+                })
+                .collect();
+            callers.into_iter().map(|c| c.join().expect("no panic")).sum()
+        });
+        assert_eq!(same, 64);
+    }
 
     #[test]
     fn hand_computed_path() {
