@@ -544,6 +544,16 @@ components:
       required: [version, warnings, timings]
       properties:
         version: { type: integer }
+        orientation:
+          type: object
+          description: |
+            The `orient_target` vote: sampled skin points whose normals agree with the target's
+            (`facing`) and point the opposite way (`facing_away`), and whether the target was
+            therefore matched with its winding reversed (`flipped`).
+          properties:
+            facing: { type: integer }
+            facing_away: { type: integer }
+            flipped: { type: boolean }
         scale:
           type: object
           description: |

@@ -8,7 +8,9 @@
 //! local shape mapping) without touching the others. [`run`] wires them in order:
 //!
 //! 1. [`sparse`]: landmarks resolved and paired by name; TPS fitted (Eq. 1–3); the skin warped.
-//! 2. [`refine`] (beyond the paper; `refine_iterations: 0` skips it): the warp re-fitted
+//! 2. [`orientation`] (beyond the paper; `orient_target`): a target wound inside out is
+//!    matched against its reversed winding. [`refine`] (beyond the paper;
+//!    `refine_iterations: 0` skips it): the warp re-fitted
 //!    on trusted closest-point, border-to-border and landmark pairs with falling stiffness.
 //! 3. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
 //! 4. [`relax`] (beyond the paper; `relax_iterations: 0` skips it): the stick's correction
@@ -31,6 +33,7 @@ pub mod attributes;
 pub mod correspondence;
 pub mod layers;
 pub mod options;
+pub mod orientation;
 pub mod refine;
 pub mod relax;
 pub mod report;
@@ -200,6 +203,34 @@ impl<'a> Clock<'a> {
     }
 }
 
+/// The target as the pipeline matches against it, and its BVH: reversed when
+/// `orient_target` finds it wound inside out (see [`orientation`]).
+fn oriented_target(
+    source_mesh: &TriMesh,
+    warped: &[crate::geometry::math::Point3],
+    target_mesh: TriMesh,
+    options: &Options,
+    report: &mut Report,
+) -> Result<(TriMesh, MeshBvh), TransferError> {
+    let bvh = MeshBvh::build(&target_mesh);
+    if !options.orient_target {
+        return Ok((target_mesh, bvh));
+    }
+    let max_distance = options.match_max_distance * target_mesh.diagonal();
+    let mut vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
+    if vote.facing_away <= vote.facing {
+        report.orientation = vote;
+        return Ok((target_mesh, bvh));
+    }
+    vote.flipped = true;
+    report.orientation = vote;
+    report.warnings.push(orientation::warning(&vote));
+    let reversed = orientation::reversed(&target_mesh)
+        .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
+    let bvh = MeshBvh::build(&reversed);
+    Ok((reversed, bvh))
+}
+
 /// Transfers the source rig onto the target surface.
 ///
 /// # Errors
@@ -241,7 +272,8 @@ fn run_on_worker(
         sparse::fit(&pairs, sparse::declared_scale(&input), &source_mesh, options, &mut report)?;
 
     clock.enter(Stage::Refine)?;
-    let target_bvh = MeshBvh::build(&target_mesh);
+    let (target_mesh, target_bvh) =
+        oriented_target(&source_mesh, &warp.warped, target_mesh, options, &mut report)?;
     let filter = refine::MatchFilter::new(&target_mesh, options);
     // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the

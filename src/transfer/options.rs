@@ -120,6 +120,10 @@ pub struct Options {
     /// In the final stick, vertices whose match is not trusted stay at their (refined)
     /// warped position instead of snapping to the closest target point.
     pub stick_trusted_only: bool,
+    /// Vote whether the target is wound inside out (its normals into the head) and, if so,
+    /// match against the reversed winding (`orientation`); the output keeps the input's
+    /// triangles.
+    pub orient_target: bool,
     /// Rounds of the `relax` stage (smooth the stick's correction over the skin, project
     /// again onto the target); 0 keeps the paper's plain stick.
     pub relax_iterations: usize,
@@ -196,6 +200,7 @@ impl Default for Options {
             match_normal_smoothing: 2,
             reject_border_matches: true,
             stick_trusted_only: true,
+            orient_target: true,
             relax_iterations: 40,
             relax_smoothing_steps: 5,
             facing_correspondence: true,

@@ -258,6 +258,8 @@ pub struct Report {
     pub version: u32,
     pub scale: ScaleReport,
     pub landmarks: LandmarkReport,
+    /// The `orient_target` vote (zeros when the option is off).
+    pub orientation: crate::transfer::orientation::OrientationReport,
     pub refine: RefineReport,
     pub stick: StickReport,
     pub relax: RelaxReport,

@@ -224,3 +224,42 @@ fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
         );
     }
 }
+
+/// `dev_decimated` as a Wavefront OBJ whose faces wind inward (the other convention):
+/// the orientation vote finds it, the pipeline matches against the reversed winding and
+/// meets the decimated guards; the output keeps the faces as given.
+#[test]
+fn issue_4_a_target_wound_inside_out_is_matched_the_right_way_round() {
+    use rigtransfer::gltf_io::{Limits, read_target};
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(ict("target_dev_decimated.glb")).unwrap();
+    let (surface, _) = read_target(&bytes, None, &Limits::default()).unwrap();
+    let mut obj = String::from("o Face\n");
+    for p in &surface.positions {
+        obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
+    }
+    for [a, b, c] in &surface.triangles {
+        obj.push_str(&format!("f {} {} {}\n", a + 1, c + 1, b + 1));
+    }
+    let inward = dir.path().join("inward.obj");
+    std::fs::write(&inward, obj).unwrap();
+    let guard = Guard { name: "decimated", ..GUARDS[1] };
+    let reports = check_guards_on(&[guard], None, |name| {
+        let [_, landmarks, truth] = dev_target(name);
+        [inward.clone(), landmarks, truth]
+    });
+    for report in &reports {
+        assert_eq!(report["orientation"]["flipped"], true, "{}", report["orientation"]);
+        let warnings = report["warnings"].as_array().unwrap();
+        assert!(warnings.iter().any(|w| w.as_str().unwrap().contains("wind inward")));
+    }
+    // The plain target is not flipped.
+    let run = transfer_ict("decimated", dir.path(), None);
+    let plain: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+    assert_eq!(plain["orientation"]["flipped"], false, "{}", plain["orientation"]);
+    assert!(
+        plain["orientation"]["facing"].as_u64().unwrap()
+            > 10 * plain["orientation"]["facing_away"].as_u64().unwrap()
+    );
+}
