@@ -134,17 +134,30 @@ fn centroid_and_radius(points: &[Point3d]) -> (Vector3d, f64) {
     (centroid, mean_sq.sqrt())
 }
 
-/// The first pair `(i, j)`, `i < j`, closer than `tolerance` (brute force, `O(n²)`).
-fn first_coincident(points: &[Vector3d], tolerance: f64) -> Option<(usize, usize)> {
+/// Every pair `(i, j)`, `i < j`, closer than `tolerance`, in order (brute force, `O(n²)`).
+fn coincident(points: &[Vector3d], tolerance: f64) -> impl Iterator<Item = (usize, usize)> + '_ {
     let t2 = tolerance * tolerance;
-    for i in 0..points.len() {
-        for j in i + 1..points.len() {
-            if (points[i] - points[j]).norm_squared() <= t2 {
-                return Some((i, j));
-            }
-        }
+    (0..points.len())
+        .flat_map(move |i| (i + 1..points.len()).map(move |j| (i, j)))
+        .filter(move |&(i, j)| (points[i] - points[j]).norm_squared() <= t2)
+}
+
+/// The first pair `(i, j)`, `i < j`, closer than `tolerance`.
+fn first_coincident(points: &[Vector3d], tolerance: f64) -> Option<(usize, usize)> {
+    coincident(points, tolerance).next()
+}
+
+/// Every pair of `points` that [`Tps::fit`] would call coincident (closer than
+/// [`COINCIDENT_REL`] times their RMS radius): refused among source points, a gap the
+/// warp closes among target points.
+#[must_use]
+pub fn coincident_pairs(points: &[Point3d]) -> Vec<(usize, usize)> {
+    if points.is_empty() {
+        return Vec::new();
     }
-    None
+    let (centroid, radius) = centroid_and_radius(points);
+    let centred: Vec<Vector3d> = points.iter().map(|p| p.coords - centroid).collect();
+    coincident(&centred, COINCIDENT_REL * radius).collect()
 }
 
 /// Whether the (normalised, centred) point set is nearly coplanar: the ratio of the
@@ -897,6 +910,8 @@ mod tests {
             Tps::fit(&dup, &dup_target, 0.0),
             Err(TpsError::Coincident { side: Side::Source, first: 1, second: 4 })
         );
+        assert_eq!(coincident_pairs(&dup), vec![(1, 4)]);
+        assert!(coincident_pairs(&tetra).is_empty());
         // Coincident targets are a warp that closes a gap, not a degenerate system.
         let closing = Tps::fit(&dup_target, &dup, 0.0).expect("distinct source points");
         let (a, b) = (closing.apply(dup_target[1]), closing.apply(dup_target[4]));

@@ -218,12 +218,11 @@ fn oriented_target(
     }
     let max_distance = options.match_max_distance * target_mesh.diagonal();
     let mut vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
-    if vote.facing_away <= vote.facing {
-        report.orientation = vote;
+    vote.flipped = vote.facing_away > vote.facing;
+    report.orientation = vote;
+    if !vote.flipped {
         return Ok((target_mesh, bvh));
     }
-    vote.flipped = true;
-    report.orientation = vote;
     report.warnings.push(orientation::warning(&vote));
     let reversed = orientation::reversed(&target_mesh)
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;

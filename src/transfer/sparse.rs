@@ -10,11 +10,11 @@
 //! inner offsets) is the rotation of the landmarks' least-squares similarity, which
 //! few landmarks pin down better than A's polar rotation.
 
-use crate::geometry::math::{COINCIDENT_REL, Matrix3d, Point3, Point3d, Vector3d, to_f64};
+use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
-use crate::geometry::tps::Tps;
+use crate::geometry::tps::{Tps, coincident_pairs};
 use crate::rig::NamedPoint;
 use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
 use crate::transfer::report::Summary;
@@ -97,18 +97,12 @@ fn pose_rotation(p: &[Point3d], q: &[Point3d], linear: &Matrix3d) -> Matrix3d {
         .unwrap_or_else(|| polar_rotation(linear).unwrap_or_else(Matrix3d::identity))
 }
 
-/// A warning naming the target landmarks that coincide (closer than
-/// [`COINCIDENT_REL`] of the target landmarks' RMS radius) while their source landmarks do
-/// not: the warp closes the gap between those source points, which is right for a
-/// closed mouth and wrong for a misplaced click.
+/// A warning naming the target landmarks that coincide ([`coincident_pairs`]) while their
+/// source landmarks do not (the fit refuses those): the warp closes the gap between
+/// those source points, which is right for a closed mouth and wrong for a misplaced click.
 fn coincident_target_warning(pairs: &LandmarkPairs, q: &[Point3d]) -> Option<String> {
-    let n = q.len() as f64;
-    let centroid = q.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
-    let radius = (q.iter().map(|p| (p.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt();
-    let tolerance = COINCIDENT_REL * radius;
-    let together: Vec<String> = (0..q.len())
-        .flat_map(|i| (i + 1..q.len()).map(move |j| (i, j)))
-        .filter(|&(i, j)| (q[i] - q[j]).norm() <= tolerance)
+    let together: Vec<String> = coincident_pairs(q)
+        .into_iter()
         .map(|(i, j)| format!("{} and {}", pairs.names[i], pairs.names[j]))
         .collect();
     (!together.is_empty()).then(|| {
