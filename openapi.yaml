@@ -565,6 +565,21 @@ components:
             declared_target_per_source: { type: [number, 'null'] }
             shapes: { type: number }
             shapes_from: { type: string, enum: [units, landmarks, linear] }
+        relax:
+          type: object
+          description: |
+            The `relax` stage: rounds run (`iterations`, 0 when off), umbrella steps per round,
+            how far the stuck skin slid along the target (`shift`, target units), folds before
+            and after, the flow's heavy-ball `momentum`, and the skin vertices held at their
+            landmark's target point (`pinned`, option `relax_pin_landmarks`).
+          properties:
+            iterations: { type: integer }
+            smoothing_steps: { type: integer }
+            shift: { type: object, additionalProperties: true }
+            folds_before: { type: integer }
+            folds_after: { type: integer }
+            momentum: { type: number }
+            pinned: { type: integer }
         warnings: { type: array, items: { type: string } }
         source_from_cache:
           type: boolean

@@ -317,15 +317,23 @@ fn run_on_worker(
     );
 
     clock.enter(Stage::Relax)?;
-    relax::relax(
-        &source_mesh,
-        warped,
-        &mut stuck,
-        &target_mesh,
-        options.stick_trusted_only.then_some(&filter),
-        options,
-        &mut report,
-    );
+    let pins = if options.relax_pin_landmarks && options.relax_iterations > 0 {
+        relax::landmark_pins(
+            &source_mesh,
+            &pairs.source,
+            &warp.warped,
+            &target_mesh,
+            &stuck.target_bvh,
+        )
+    } else {
+        Vec::new()
+    };
+    let constraints = relax::Constraints {
+        target_mesh: &target_mesh,
+        filter: options.stick_trusted_only.then_some(&filter),
+        pins: &pins,
+    };
+    relax::relax(&source_mesh, warped, &mut stuck, constraints, options, &mut report);
     report.warnings.extend(stick::fold_warning(&report));
 
     clock.enter(Stage::Correspondence)?;

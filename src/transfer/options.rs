@@ -129,6 +129,14 @@ pub struct Options {
     pub relax_iterations: usize,
     /// Umbrella steps (λ = 1/2) applied to the correction in each `relax` round.
     pub relax_smoothing_steps: usize,
+    /// Heavy-ball momentum β of the `relax` flow in [0, 0.95]: each round starts from the
+    /// last correction plus β times its last change, so the flow gets about 1/(1 − β)
+    /// times as far in the same rounds; 0 = the plain flow.
+    pub relax_momentum: f32,
+    /// Hold the skin vertex nearest each source landmark at the target point the
+    /// landmark warp gives it while `relax` slides the rest, so the flow cannot carry the
+    /// given correspondence away.
+    pub relax_pin_landmarks: bool,
     /// Locate each target vertex on the nearest stuck source triangle that faces its way
     /// (see `facing_max_angle`), not merely the nearest one, so a vertex of one lip or
     /// eyelid is not given the other's weights and shapes.
@@ -203,6 +211,8 @@ impl Default for Options {
             orient_target: true,
             relax_iterations: 40,
             relax_smoothing_steps: 5,
+            relax_momentum: 0.5,
+            relax_pin_landmarks: true,
             facing_correspondence: true,
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,
@@ -243,7 +253,7 @@ impl Options {
     /// # Errors
     /// The first field out of range.
     pub fn validate(&self) -> Result<(), OptionsError> {
-        use Real::{Angle, Fraction, NonNegative, Positive, Step};
+        use Real::{Angle, Fraction, Momentum, NonNegative, Positive, Step};
         // In field order of the checks; the first failing one is reported.
         let checks = [
             real("tps_regularisation", self.tps_regularisation, NonNegative),
@@ -259,6 +269,7 @@ impl Options {
             count("match_normal_smoothing", self.match_normal_smoothing, 0, 100),
             count("relax_iterations", self.relax_iterations, 0, 1000),
             count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
+            real("relax_momentum", self.relax_momentum, Momentum),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
             count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
@@ -280,6 +291,8 @@ enum Real {
     Angle,
     /// A step factor in (0, 1].
     Step,
+    /// A momentum factor in [0, 0.95] (at 1 the flow would never settle).
+    Momentum,
 }
 
 impl Real {
@@ -290,6 +303,7 @@ impl Real {
             Real::Fraction => (0.0..=1.0).contains(&v),
             Real::Angle => v > 0.0 && v <= 180.0,
             Real::Step => v > 0.0 && v <= 1.0,
+            Real::Momentum => (0.0..=0.95).contains(&v),
         }
     }
 
@@ -300,6 +314,7 @@ impl Real {
             Real::Fraction => "must be between 0 and 1",
             Real::Angle => "must be in (0, 180]",
             Real::Step => "must be in (0, 1]",
+            Real::Momentum => "must be between 0 and 0.95",
         }
     }
 }
@@ -368,6 +383,7 @@ mod tests {
                 "0",
                 "must be in (0, 1]",
             ),
+            (r#"{"relax_momentum": 0.96}"#, "relax_momentum", "0.96", "must be between 0 and 0.95"),
             (r#"{"refine_iterations": 51}"#, "refine_iterations", "51", "must be <= 50"),
             (r#"{"max_influences": 0}"#, "max_influences", "0", "must be between 1 and 8"),
         ];

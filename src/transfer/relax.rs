@@ -31,9 +31,28 @@
 //! Measured on the ICT targets: the same accuracy as a global search every round (corr
 //! within 1 %), relax about half the time.
 //!
-//! The report gives how far the skin moved along the target (`shift`) and the folds of
-//! the stuck skin before and after.
+//! Two additions make the flow go further in the same rounds without losing what is
+//! known (both measured on the ten ICT targets, see the README):
+//!
+//! - Landmark pins (`relax_pin_landmarks`): the skin vertex nearest each source landmark
+//!   is held at the target point nearest where the landmark warp puts it (the target
+//!   landmark itself when the landmark lies on a vertex and the landmark TPS
+//!   interpolates), so c_pin is fixed and the flow is a Dirichlet problem with the
+//!   landmarks as boundary values. Without pins a longer flow slides the well-landmarked
+//!   face away from its landmarks (face-region error on dev_decimated 0.77 → 0.84 mm
+//!   from 40 to 160 rounds); with them it stays at 0.73–0.75.
+//! - Heavy-ball momentum β (`relax_momentum`): each round smooths
+//!   c + β (c − c_previous) instead of c, the projected-gradient form of Polyak's
+//!   heavy ball; the flow has the same fixed points and gets about 1/(1 − β) times as
+//!   far per round (β = 0.5 over 40 rounds matches 80 plain rounds to within 1 % on
+//!   the ICT targets, for half the searches).
+//!
+//! The report gives how far the skin moved along the target (`shift`), the folds of
+//! the stuck skin before and after, and how many vertices were pinned.
 
+use rayon::prelude::*;
+
+use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
@@ -57,13 +76,65 @@ fn is_global_round(round: usize, iterations: usize) -> bool {
     round == 0 || round + 1 == iterations || (round + 1).is_multiple_of(GLOBAL_ROUND_EVERY)
 }
 
-/// Relaxes `stuck` in place (see the module docs); `filter` as for the stick.
+/// A skin vertex that `relax` holds at one target point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pin {
+    pub vertex: usize,
+    pub at: Point3,
+}
+
+/// What `relax` holds the skin to.
+#[derive(Clone, Copy)]
+pub struct Constraints<'a> {
+    pub target_mesh: &'a TriMesh,
+    /// The stick's match filter: untrusted matches leave a vertex off the surface.
+    pub filter: Option<&'a MatchFilter<'a>>,
+    pub pins: &'a [Pin],
+}
+
+/// The pins of `relax_pin_landmarks`: the source skin vertex nearest each source landmark
+/// (`landmarks`), held at the target point nearest to where the landmark warp put that
+/// vertex (`landmark_warped`, per skin vertex). A vertex nearest two landmarks is pinned
+/// once, by the first.
+#[must_use]
+pub fn landmark_pins(
+    source_mesh: &TriMesh,
+    landmarks: &[Point3],
+    landmark_warped: &[Point3],
+    target_mesh: &TriMesh,
+    target_bvh: &MeshBvh,
+) -> Vec<Pin> {
+    // A scan of the skin per landmark (68 × 11k distances for ICT, 1 % of a transfer),
+    // split over the pool.
+    let nearest: Vec<Option<usize>> =
+        landmarks.par_iter().map(|l| nearest_vertex(source_mesh.positions(), l)).collect();
+    let mut pins: Vec<Pin> = Vec::with_capacity(landmarks.len());
+    for vertex in nearest.into_iter().flatten() {
+        if pins.iter().any(|p| p.vertex == vertex) {
+            continue;
+        }
+        let at = target_bvh.closest(target_mesh, landmark_warped[vertex]).point;
+        pins.push(Pin { vertex, at });
+    }
+    pins
+}
+
+/// Index of the position nearest `to` (`None` for no positions).
+fn nearest_vertex(positions: &[Point3], to: &Point3) -> Option<usize> {
+    positions
+        .iter()
+        .map(|p| (p - to).norm_squared())
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+}
+
+/// Relaxes `stuck` in place (see the module docs).
 pub fn relax(
     source_mesh: &TriMesh,
     warped: &[Point3],
     stuck: &mut Stuck,
-    target_mesh: &TriMesh,
-    filter: Option<&MatchFilter<'_>>,
+    constraints: Constraints<'_>,
     options: &Options,
     report: &mut Report,
 ) {
@@ -71,11 +142,15 @@ pub fn relax(
     if iterations == 0 {
         return;
     }
+    let Constraints { target_mesh, filter, pins } = constraints;
     let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
     let adjacency = source_mesh.vertex_adjacency();
     let start = stuck.positions.clone();
     let mut correction: Vec<Vector3> =
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
+    // The last round's projected correction, for the momentum term.
+    let mut previous = correction.clone();
+    let momentum = options.relax_momentum;
     let mut moved = vec![Point3::origin(); warped.len()];
     let walk = SurfaceWalk::new(target_mesh);
     if filter.is_some() && stuck.judged_by.len() != warped.len() {
@@ -94,6 +169,9 @@ pub fn relax(
             options.relax_smoothing_steps,
             RELAX_LAMBDA,
         );
+        for pin in pins {
+            correction[pin.vertex] = pin.at - warped[pin.vertex];
+        }
         for ((m, w), c) in moved.iter_mut().zip(warped).zip(&correction) {
             *m = w + c;
         }
@@ -110,8 +188,15 @@ pub fn relax(
             project(&stuck.judged_by, &moved, target_mesh, &stuck.target_bvh, filter, search);
         stuck.positions = positions;
         feet = Some(hits);
-        for ((c, s), w) in correction.iter_mut().zip(&stuck.positions).zip(warped) {
-            *c = s - w;
+        for pin in pins {
+            stuck.positions[pin.vertex] = pin.at;
+        }
+        for ((c, previous), (s, w)) in
+            correction.iter_mut().zip(&mut previous).zip(stuck.positions.iter().zip(warped))
+        {
+            let projected = s - w;
+            *c = projected + (projected - *previous) * momentum;
+            *previous = projected;
         }
     }
     let shift: Vec<f64> =
@@ -122,13 +207,14 @@ pub fn relax(
         shift: Summary::of(&shift),
         folds_before,
         folds_after: count_folds(source_mesh.triangles(), warped, &stuck.positions).0,
+        momentum,
+        pinned: pins.len(),
     };
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::bvh::MeshBvh;
     use crate::geometry::test_util::face_grid;
     use crate::transfer::stick::stick;
 
@@ -158,12 +244,49 @@ mod tests {
         (source, warped, target, stuck, report)
     }
 
+    fn free(target: &TriMesh) -> Constraints<'_> {
+        Constraints { target_mesh: target, filter: None, pins: &[] }
+    }
+
+    /// A flat sheet held 0.2 above the top of a dome (z = −(x − ½)² − (y − ½)², cut from
+    /// the same grid) and stuck onto it: each foot lies out from under its vertex, by more
+    /// the further out it is, a correction that varies over the whole sheet.
+    fn stuck_over_a_dome() -> (TriMesh, Vec<Point3>, TriMesh, Stuck) {
+        let source = face_grid(24, 24);
+        let warped: Vec<Point3> =
+            source.positions().iter().map(|p| Point3::new(p.x, p.y, 0.2)).collect();
+        let flat = face_grid(24, 24);
+        let dome = |p: &Point3| {
+            Point3::new(p.x, p.y, -Vector3::new(p.x - 0.5, p.y - 0.5, 0.0).norm_squared())
+        };
+        let target =
+            flat.with_positions(flat.positions().iter().map(dome).collect()).expect("finite");
+        let stuck =
+            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut Report::default());
+        (source, warped, target, stuck)
+    }
+
+    /// The correction's Dirichlet energy ∑_edges |c_i − c_j|² (what the flow lowers) on
+    /// [`stuck_over_a_dome`] after `rounds` rounds with `momentum`.
+    fn unevenness_after(rounds: usize, momentum: f32) -> f32 {
+        let (source, warped, target, mut stuck) = stuck_over_a_dome();
+        let options =
+            Options { relax_iterations: rounds, relax_momentum: momentum, ..Options::default() };
+        relax(&source, &warped, &mut stuck, free(&target), &options, &mut Report::default());
+        let c: Vec<Vector3> = stuck.positions.iter().zip(&warped).map(|(s, w)| s - w).collect();
+        let adjacency = source.vertex_adjacency();
+        (0..c.len())
+            .flat_map(|i| adjacency.neighbours(i).iter().map(move |&j| (i, j as usize)))
+            .map(|(i, j)| (c[i] - c[j]).norm_squared())
+            .sum()
+    }
+
     #[test]
     fn relaxing_spreads_the_vertices_a_stick_piles_onto_a_ridge() {
         let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
         let piled = on_the_ridge(&stuck.positions);
         let options = Options::default();
-        relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);
+        relax(&source, &warped, &mut stuck, free(&target), &options, &mut report);
         let left = on_the_ridge(&stuck.positions);
         // The 9 vertices on x = 1/2 belong there; the stick adds its neighbours' columns.
         assert!(piled >= 27, "the stick piles columns onto the ridge: {piled}");
@@ -182,8 +305,72 @@ mod tests {
         let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
         let before = stuck.positions.clone();
         let options = Options { relax_iterations: 0, ..Options::default() };
-        relax(&source, &warped, &mut stuck, &target, None, &options, &mut report);
+        relax(&source, &warped, &mut stuck, free(&target), &options, &mut report);
         assert_eq!(stuck.positions, before);
         assert_eq!(report.relax, RelaxReport::default());
+    }
+
+    #[test]
+    fn momentum_reaches_the_same_evenness_in_fewer_rounds() {
+        let settled = unevenness_after(400, 0.0);
+        assert!(
+            (unevenness_after(400, 0.5) - settled).abs() < 1e-3 * settled,
+            "both flows settle at the same fixed point"
+        );
+        let plain = unevenness_after(40, 0.0) - settled;
+        let heavy = unevenness_after(40, 0.5) - settled;
+        assert!(plain > 0.02 * settled, "40 plain rounds have not settled: {plain} to go");
+        assert!(
+            heavy < 0.5 * plain,
+            "after 40 rounds {heavy} to go with momentum, {plain} without"
+        );
+    }
+
+    #[test]
+    fn a_pinned_vertex_stays_at_its_pin_and_draws_its_neighbours_along() {
+        let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
+        let free_run = {
+            let (_, _, _, mut s, mut r) = stuck_over_a_ridge();
+            relax(&source, &warped, &mut s, free(&target), &Options::default(), &mut r);
+            s.positions
+        };
+        // Row 4, column 6 (x = 1/4), held 1/8 further out along the slope (x = 1/8).
+        let vertex = 4 * 25 + 6;
+        let at = Point3::new(0.125, 0.5, -0.375);
+        let pins = [Pin { vertex, at }];
+        let constraints = Constraints { pins: &pins, ..free(&target) };
+        relax(&source, &warped, &mut stuck, constraints, &Options::default(), &mut report);
+        assert_eq!(stuck.positions[vertex], at);
+        assert_eq!(report.relax.pinned, 1);
+        // The neighbour on the ridge side follows the pin outwards.
+        let next = vertex + 1;
+        let (pinned_x, free_x) = (stuck.positions[next].x, free_run[next].x);
+        assert!(pinned_x < free_x - 0.02, "neighbour at x = {pinned_x}, {free_x} without the pin");
+    }
+
+    #[test]
+    fn landmark_pins_take_the_nearest_vertex_once_and_its_target_point() {
+        let (source, warped, target) = sheet_over_a_ridge();
+        let bvh = MeshBvh::build(&target);
+        // Two landmarks nearest vertex 0 (the corner), one nearest vertex 26 (row 1, column 1).
+        let landmarks = [
+            Point3::new(0.01, 0.0, 0.0),
+            Point3::new(0.0, 0.01, 0.0),
+            Point3::new(0.05, 0.13, 0.0),
+        ];
+        let pins = landmark_pins(&source, &landmarks, &warped, &target, &bvh);
+        let vertices: Vec<usize> = pins.iter().map(|p| p.vertex).collect();
+        assert_eq!(vertices, [0, 26]);
+        // Each is held at the target point nearest its warped position (z = 0.05 above the
+        // tent z = −|x − 1/2|, so on the slope below and outwards).
+        for pin in &pins {
+            let expected = bvh.closest(&target, warped[pin.vertex]).point;
+            assert!((pin.at - expected).norm() < 1e-6);
+            assert!(
+                (pin.at.z + (pin.at.x - 0.5).abs()).abs() < 1e-5,
+                "on the target: {:?}",
+                pin.at
+            );
+        }
     }
 }

@@ -114,6 +114,10 @@ pub struct RelaxReport {
     /// Source triangles folded (orientation flipped against the warp) before and after.
     pub folds_before: usize,
     pub folds_after: usize,
+    /// The flow's heavy-ball momentum β.
+    pub momentum: f32,
+    /// Skin vertices held at their landmark's target point (`relax_pin_landmarks`).
+    pub pinned: usize,
 }
 
 /// One refit of the `refine` stage.

@@ -27,16 +27,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping, and
 /// surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.97, shape_rel: 0.057, inner_mm: 1.78, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.056, inner_mm: 1.77, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
-        corr_mm: 1.71,
+        corr_mm: 1.65,
         shape_rel: 0.066,
-        inner_mm: 2.64,
+        inner_mm: 2.63,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.23, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.75, shape_rel: 0.168, inner_mm: 3.57, eye_joint_mm: 1.18 },
+    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.161, inner_mm: 3.53, eye_joint_mm: 1.18 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -129,6 +129,9 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         // The relax stage ran and evened the stuck skin out: fewer folds than the stick left.
         let relax = &report["relax"];
         assert_eq!(relax["iterations"], 40, "{relax}");
+        // Every landmark's skin vertex was held (the ICT landmarks lie on distinct vertices).
+        let landmarks = report["landmarks"]["used"].as_array().unwrap().len();
+        assert_eq!(relax["pinned"].as_u64().unwrap() as usize, landmarks, "{relax}");
         assert!(relax["shift"]["mean"].as_f64().unwrap() > 0.0, "{relax}");
         assert!(
             relax["folds_after"].as_u64().unwrap() < relax["folds_before"].as_u64().unwrap(),

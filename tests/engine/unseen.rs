@@ -10,16 +10,16 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 6] = [
-    Guard { name: "cropped", corr_mm: 1.29, shape_rel: 0.069, inner_mm: 2.64, eye_joint_mm: 1.20 },
+    Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.068, inner_mm: 2.63, eye_joint_mm: 1.20 },
     Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.071, inner_mm: 1.86, eye_joint_mm: 1.04 },
-    Guard { name: "oblique", corr_mm: 1.71, shape_rel: 0.066, inner_mm: 2.65, eye_joint_mm: 1.09 },
-    Guard { name: "dense", corr_mm: 0.98, shape_rel: 0.054, inner_mm: 1.80, eye_joint_mm: 0.94 },
-    Guard { name: "remeshed", corr_mm: 1.30, shape_rel: 0.074, inner_mm: 1.98, eye_joint_mm: 1.31 },
+    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.066, inner_mm: 2.63, eye_joint_mm: 1.09 },
+    Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.053, inner_mm: 1.77, eye_joint_mm: 0.94 },
+    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.074, inner_mm: 1.97, eye_joint_mm: 1.31 },
     Guard {
         name: "caricature12",
-        corr_mm: 2.45,
-        shape_rel: 0.120,
-        inner_mm: 3.61,
+        corr_mm: 2.26,
+        shape_rel: 0.113,
+        inner_mm: 3.54,
         eye_joint_mm: 2.07,
     },
 ];
