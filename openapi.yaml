@@ -559,12 +559,16 @@ components:
           description: |
             `target_per_source` (the landmark TPS's cube root of det A), `declared_target_per_source`
             (the ratio of the landmark files' units, null unless both declare one), `shapes` (the
-            scale shape deltas were given) and `shapes_from` (`units`, `landmarks` or `linear`).
+            scale shape deltas were given) and `shapes_from` (`units`, `landmarks` or `linear`),
+            `layer_depths`/`layer_depths_from` (the same for surface-layer depths, `units` or
+            `landmarks`).
           properties:
             target_per_source: { type: number }
             declared_target_per_source: { type: [number, 'null'] }
             shapes: { type: number }
             shapes_from: { type: string, enum: [units, landmarks, linear] }
+            layer_depths: { type: number }
+            layer_depths_from: { type: string, enum: [units, landmarks] }
         relax:
           type: object
           description: |

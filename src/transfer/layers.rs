@@ -12,7 +12,10 @@
 //!   p with nearest skin point q (triangle, barycentrics) goes to the same barycentrics on
 //!   the stuck skin q', plus its offset turned from the source skin normal to the stuck
 //!   skin normal and scaled: p' = q' + s L R (p − q), R the landmark warp's rotation and L
-//!   the least rotation taking R n_q onto n_q'. The layer keeps its depth
+//!   the least rotation taking R n_q onto n_q', and s the declared unit ratio
+//!   (`layer_depth_scale: units`; the landmarks' ∛|det A| with `landmarks` or without
+//!   declared units): tissue is about as thick under a large face as under a small one.
+//!   The layer keeps its depth
 //!   and follows the dense correspondence vertex by vertex, not the TPS's smooth average
 //!   of it.
 //! - **rigid** (deeper, `rigid_layers`: teeth, eyeballs, tongue): the similarity
@@ -44,6 +47,7 @@ use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{InfluenceObject, NodeId, Primitive, Rig};
 use crate::transfer::refine::{LastRefit, fit_dropping_coincident};
 use crate::transfer::report::{InfluenceReport, Summary};
+use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report, TransferError};
 
 /// The dense warp: source scene space to target scene space.
@@ -172,12 +176,21 @@ pub struct Layers {
     pub rigid: Vec<(NodeId, Similarity)>,
 }
 
+/// The scale of surface-layer depths (option `layer_depth_scale`, see
+/// [`SparseWarp::tissue_scale`]), recorded in the report's `scale`.
+pub fn depth_scale(warp: &SparseWarp, options: &Options, report: &mut Report) -> f64 {
+    let (scale, from) = warp.tissue_scale(options.layer_depth_scale);
+    report.scale.layer_depths = scale;
+    report.scale.layer_depths_from = from.to_owned();
+    scale
+}
+
 /// What the surface mapping needs of the skin on both sides.
 pub struct SkinPair<'a> {
     pub source_mesh: &'a TriMesh,
     /// STK(TPS(r)) per skin vertex (the dense correspondence).
     pub stuck: &'a [Point3],
-    /// Target units per source unit.
+    /// Target units per source unit of depths under the skin ([`depth_scale`]).
     pub scale: f64,
     /// The landmark warp's rotation (polar part of its linear map): how the target is turned.
     pub rotation: Matrix3d,

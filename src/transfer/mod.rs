@@ -356,7 +356,7 @@ fn run_on_worker(
         &layers::SkinPair {
             source_mesh: &source_mesh,
             stuck: &stuck.positions,
-            scale: warp.scale,
+            scale: layers::depth_scale(&warp, options, &mut report),
             rotation: warp.rotation,
         },
         (&stuck.target_bvh, &target_mesh),

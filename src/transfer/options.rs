@@ -162,6 +162,13 @@ pub struct Options {
     /// the identity's size: 2 % to 13 % off on the ICT targets, and 9 % on a target in
     /// centimetres, whose unit ratio the landmark files state exactly.
     pub shape_scale: ShapeScale,
+    /// How the depth of a surface layer (a muscle sheet under the skin) is scaled onto the
+    /// target: `units` (default: the declared unit ratio, falling back as `shape_scale`
+    /// does) or `landmarks` (∛|det A|, depths grow with the face). Soft tissue is about
+    /// as thick on a large face as on a small one (the ICT truth's muscle sheets lie 4 mm
+    /// under every identity's skin); measured: inner-structure error on dev_units
+    /// 1.276 → 1.228 mm, within ±0.5 % elsewhere.
+    pub layer_depth_scale: ShapeScale,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
     /// target mesh (§6.1 step 6). 0 disables the filter. Default 1: with the relaxed,
     /// facing correspondence there is little noise left to filter, and more steps blur
@@ -218,6 +225,7 @@ impl Default for Options {
             facing_max_distance: 0.01,
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
+            layer_depth_scale: ShapeScale::Units,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
             max_influences: 4,

@@ -254,6 +254,10 @@ pub struct ScaleReport {
     /// Where `shapes` came from: `units` (the declared ratio), `landmarks` (∛|det A|) or
     /// `linear` (the `linear` mapping's A, as Eq. 5 prints it).
     pub shapes_from: String,
+    /// The scale surface-layer depths were given (option `layer_depth_scale`) and where
+    /// it came from (`units` or `landmarks`).
+    pub layer_depths: f64,
+    pub layer_depths_from: String,
 }
 
 /// Everything a transfer reports.

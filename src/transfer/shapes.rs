@@ -111,30 +111,24 @@ pub fn transfer_shapes(
 
 /// The uniform scale of mapped deltas (module docs), recorded in the report's `scale`.
 fn delta_scale(warp: &SparseWarp, options: &Options, report: &mut Report) -> f64 {
-    let (scale, from) = match (options.shape_mapping, options.shape_scale, warp.declared_scale) {
-        (ShapeMapping::Linear, ..) => (warp.scale, "linear"),
-        (_, ShapeScale::Units, Some(declared)) if agrees(declared, warp.scale) => {
-            (declared, "units")
-        }
-        (_, ShapeScale::Units, Some(declared)) => {
-            report.warnings.push(format!(
-                "the landmark files' units say {declared} target units per source unit but the \
-                 landmarks say {:.4}: shapes were scaled by the landmarks (are the units right?)",
-                warp.scale
-            ));
-            (warp.scale, "landmarks")
-        }
-        _ => (warp.scale, "landmarks"),
+    let (scale, from) = match options.shape_mapping {
+        ShapeMapping::Linear => (warp.scale, "linear"),
+        _ => warp.tissue_scale(options.shape_scale),
     };
+    if options.shape_mapping != ShapeMapping::Linear
+        && options.shape_scale == ShapeScale::Units
+        && let Some(declared) = warp.declared_scale
+        && warp.trusted_units().is_none()
+    {
+        report.warnings.push(format!(
+            "the landmark files' units say {declared} target units per source unit but the \
+             landmarks say {:.4}: shapes were scaled by the landmarks (are the units right?)",
+            warp.scale
+        ));
+    }
     report.scale.shapes = scale;
     report.scale.shapes_from = from.to_owned();
     scale
-}
-
-/// Whether a declared unit ratio is within 2× of the landmarks' scale.
-fn agrees(declared: f64, landmarks: f64) -> bool {
-    let ratio = declared / landmarks;
-    ratio.is_finite() && (0.5..=2.0).contains(&ratio)
 }
 
 /// Per source vertex, the map a shape delta there goes through (times `rescale`), or

@@ -17,6 +17,7 @@ use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::{Tps, coincident_pairs};
 use crate::rig::NamedPoint;
 use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
+use crate::transfer::options::ShapeScale;
 use crate::transfer::report::Summary;
 use crate::transfer::{Input, Options, Report, Side, TransferError};
 
@@ -112,6 +113,28 @@ fn coincident_target_warning(pairs: &LandmarkPairs, q: &[Point3d]) -> Option<Str
             together.join(", ")
         )
     })
+}
+
+impl SparseWarp {
+    /// The declared unit ratio when both landmark files declare units and it is within 2×
+    /// of the landmarks' scale ∛|det A|; a ratio further off is taken for a wrong
+    /// declaration (a file in mm labelled m would scale everything 1000×).
+    #[must_use]
+    pub fn trusted_units(&self) -> Option<f64> {
+        let declared = self.declared_scale?;
+        let ratio = declared / self.scale;
+        (ratio.is_finite() && (0.5..=2.0).contains(&ratio)).then_some(declared)
+    }
+
+    /// The scale of lengths that do not grow with the face (shape deltas, tissue depths)
+    /// by `rule`, and where it came from (`units` or `landmarks`).
+    #[must_use]
+    pub fn tissue_scale(&self, rule: ShapeScale) -> (f64, &'static str) {
+        match (rule, self.trusted_units()) {
+            (ShapeScale::Units, Some(units)) => (units, "units"),
+            _ => (self.scale, "landmarks"),
+        }
+    }
 }
 
 /// Target units per source unit by the units the two landmark files declare; `None`

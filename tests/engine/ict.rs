@@ -35,7 +35,7 @@ const GUARDS: [Guard; 4] = [
         inner_mm: 2.63,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.056, inner_mm: 1.32, eye_joint_mm: 0.53 },
+    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.056, inner_mm: 1.27, eye_joint_mm: 0.53 },
     Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.161, inner_mm: 3.53, eye_joint_mm: 1.18 },
 ];
 

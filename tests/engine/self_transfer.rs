@@ -6,6 +6,7 @@ use rigtransfer::geometry::math::Point3;
 use rigtransfer::gltf_io::{self, Limits};
 use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
 use rigtransfer::rig::{Rig, SurfaceMesh};
+use rigtransfer::transfer::options::ShapeScale;
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
 use crate::helpers::ict;
@@ -170,4 +171,45 @@ fn units_that_contradict_the_landmarks_are_not_trusted_and_are_reported() {
     );
     let err = worst_shape_error(&rig, &out, 110.0);
     assert!(err < 1e-3, "shapes off the landmarks' 110x by {err} of their size");
+}
+
+/// Median over the surface layers (muscle sheets) of each vertex's depth under the target
+/// skin over its depth under the source skin.
+fn surface_layer_depth_ratio(out: &transfer::Output) -> f32 {
+    let mut ratios: Vec<f32> = out
+        .report
+        .influence_objects
+        .iter()
+        .filter(|o| o.mapping == rigtransfer::transfer::layers::LayerMapping::Surface)
+        .flat_map(|o| o.source_distance_to_skin.iter().zip(&o.target_distance_to_skin))
+        .filter(|(s, _)| **s > 1e-4)
+        .map(|(s, t)| t / s)
+        .collect();
+    assert!(ratios.len() > 100, "the ICT muscle sheets are surface layers: {}", ratios.len());
+    ratios.sort_by(f32::total_cmp);
+    ratios[ratios.len() / 2]
+}
+
+#[test]
+fn declared_units_set_the_depth_of_muscle_sheets_not_the_size_of_the_face() {
+    let (rig, lm) = source();
+    // The face 1.1× larger, in centimetres: tissue as thick as on the source, so 100×.
+    let target = grown_in_centimetres(&rig, 1.1);
+    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    let out = run(&rig, &lm, &target, &target_lm);
+    assert_eq!(out.report.scale.layer_depths_from, "units");
+    let ratio = surface_layer_depth_ratio(&out);
+    assert!((ratio - 100.0).abs() < 1.0, "muscle depth scaled by {ratio}, not 100");
+    // By the landmarks' scale instead, the sheets sink with the face: 110×.
+    let grown = Options { layer_depth_scale: ShapeScale::Landmarks, ..options() };
+    let input = Input {
+        source: &rig,
+        source_landmarks: &lm,
+        target: &target,
+        target_landmarks: &target_lm,
+    };
+    let out = transfer::run(input, &grown, Hooks::default()).unwrap();
+    assert_eq!(out.report.scale.layer_depths_from, "landmarks");
+    let ratio = surface_layer_depth_ratio(&out);
+    assert!((ratio - 110.0).abs() < 1.1, "muscle depth scaled by {ratio}, not 110");
 }
