@@ -569,6 +569,17 @@ components:
             shapes_from: { type: string, enum: [units, landmarks, linear] }
             layer_depths: { type: number }
             layer_depths_from: { type: string, enum: [units, landmarks] }
+        refine:
+          type: object
+          description: |
+            The `refine` stage: one entry per refit (`iterations`: stiffness, pairs, trusted and
+            rejected samples, border pairs), the folds a single stick of the landmark warp would
+            have made (`folds_straight`), and what the target offered the border pairs
+            (`target_border`: `open`, `creases` for a closed target, or `none`).
+          properties:
+            iterations: { type: array, items: { type: object, additionalProperties: true } }
+            folds_straight: { type: integer }
+            target_border: { type: string, enum: [none, open, creases] }
         relax:
           type: object
           description: |

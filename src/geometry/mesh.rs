@@ -453,6 +453,47 @@ impl TriMesh {
     /// ```
     #[must_use]
     pub fn boundary_edges(&self) -> Vec<u8> {
+        let mut mask = vec![0u8; self.triangles.len()];
+        for slots in self.edge_groups().iter() {
+            if let [slot] = slots {
+                mask[*slot as usize / 3] |= 1 << (slot % 3);
+            }
+        }
+        mask
+    }
+
+    /// The sharp edges between two triangles: `(t, k, u)` for the edge from corner `k` to
+    /// `k + 1` of triangle `t` when exactly one other triangle `u` shares it and their unit
+    /// normals meet at more than the angle whose cosine is `max_cos` (a crease: the rim of
+    /// a thin closed shell, the seam where a cap closes a cut). Degenerate triangles
+    /// (no normal) make no creases.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::icosphere;
+    /// let sphere = icosphere(2); // neighbouring faces meet at about 14°
+    /// assert!(sphere.crease_edges(0.5).is_empty());
+    /// assert_eq!(sphere.crease_edges(0.999).len(), 480);
+    /// ```
+    #[must_use]
+    pub fn crease_edges(&self, max_cos: f32) -> Vec<(u32, u8, u32)> {
+        let unit = |t: usize| self.face_normal(t).try_normalize(0.0);
+        self.edge_groups()
+            .iter()
+            .filter_map(|slots| match slots {
+                [a, b] => Some((*a, *b)),
+                _ => None,
+            })
+            .filter_map(|(a, b)| {
+                let (t, u) = ((a / 3) as usize, (b / 3) as usize);
+                let cos = unit(t)?.dot(&unit(u)?);
+                (cos < max_cos).then_some((t as u32, (a % 3) as u8, u as u32))
+            })
+            .collect()
+    }
+
+    /// The triangle corners `3 t + k` (edge from corner `k` to `k + 1` of triangle `t`) of
+    /// each undirected edge, one group per edge.
+    fn edge_groups(&self) -> EdgeGroups {
         let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
         let mut edges: Vec<((u32, u32), u32)> = Vec::with_capacity(self.triangles.len() * 3);
         for (t, tri) in self.triangles.iter().enumerate() {
@@ -463,20 +504,11 @@ impl TriMesh {
             }
         }
         edges.par_sort_unstable();
-        let mut mask = vec![0u8; self.triangles.len()];
-        let mut i = 0;
-        while i < edges.len() {
-            let mut j = i + 1;
-            while j < edges.len() && edges[j].0 == edges[i].0 {
-                j += 1;
-            }
-            if j - i == 1 {
-                let slot = edges[i].1 as usize;
-                mask[slot / 3] |= 1 << (slot % 3);
-            }
-            i = j;
-        }
-        mask
+        let (keys, slots): (Vec<(u32, u32)>, Vec<u32>) = edges.into_iter().unzip();
+        let mut starts: Vec<usize> =
+            (0..keys.len()).filter(|&i| i == 0 || keys[i] != keys[i - 1]).collect();
+        starts.push(keys.len());
+        EdgeGroups { slots, starts }
     }
 
     /// Per vertex, whether it touches a border edge (see [`TriMesh::boundary_edges`]).
@@ -497,6 +529,19 @@ impl TriMesh {
             }
         }
         on_border
+    }
+}
+
+/// Triangle corners grouped by the undirected edge they start (see `TriMesh::edge_groups`).
+struct EdgeGroups {
+    slots: Vec<u32>,
+    /// Where each group starts in `slots`, and `slots.len()` last.
+    starts: Vec<usize>,
+}
+
+impl EdgeGroups {
+    fn iter(&self) -> impl Iterator<Item = &[u32]> {
+        self.starts.windows(2).map(|w| &self.slots[w[0]..w[1]])
     }
 }
 
@@ -535,6 +580,51 @@ impl Border {
             }
         }
         out
+    }
+
+    /// The vertices (ascending) of the border component of greatest length: the outer cut
+    /// of a face (the neck, or a mask's outline) rather than its eye and mouth openings.
+    /// Empty for a closed surface; `mesh` must be the mesh the border was taken of.
+    #[must_use]
+    pub fn longest_loop(&self, mesh: &TriMesh) -> Vec<u32> {
+        let edges: Vec<(u32, u32)> = self
+            .edges()
+            .into_iter()
+            .map(|(t, k)| {
+                let tri = mesh.triangles()[t as usize];
+                (tri[k as usize], tri[(k as usize + 1) % 3])
+            })
+            .collect();
+        // Union-find over the border vertices, by edge.
+        let mut parent: Vec<u32> = (0..mesh.n_vertices() as u32).collect();
+        fn root(parent: &mut [u32], mut v: u32) -> u32 {
+            while parent[v as usize] != v {
+                parent[v as usize] = parent[parent[v as usize] as usize];
+                v = parent[v as usize];
+            }
+            v
+        }
+        for &(a, b) in &edges {
+            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+            parent[ra.max(rb) as usize] = ra.min(rb);
+        }
+        let mut length: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
+        for &(a, b) in &edges {
+            let d = (mesh.positions()[a as usize] - mesh.positions()[b as usize]).norm();
+            *length.entry(root(&mut parent, a)).or_default() += f64::from(d);
+        }
+        // Ties (equal lengths) go to the component of the lowest vertex, so the answer does
+        // not depend on the hash order.
+        let Some(longest) = length
+            .into_iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+            .map(|(r, _)| r)
+        else {
+            return Vec::new();
+        };
+        (0..mesh.n_vertices() as u32)
+            .filter(|&v| self.vertices[v as usize] && root(&mut parent, v) == longest)
+            .collect()
     }
 
     /// Whether vertex `v` touches the border.
@@ -665,6 +755,51 @@ mod tests {
         assert_eq!(mesh.n_degenerate_triangles(), 1);
         assert_eq!(mesh.vertex_adjacency().neighbours(3), &[] as &[u32]);
         assert_eq!(mesh.vertex_normals()[3], Vector3::zeros());
+    }
+
+    /// A 4×4 grid and, beside it, a 2×2 grid a fifth its size, as one mesh.
+    fn big_and_small_sheet() -> TriMesh {
+        let (big, small) = (face_grid(4, 4), face_grid(2, 2));
+        let offset = big.n_vertices() as u32;
+        let mut positions = big.positions().to_vec();
+        positions.extend(
+            small.positions().iter().map(|p| Point3::new(0.2f32.mul_add(p.x, 2.0), 0.2 * p.y, 0.0)),
+        );
+        let mut triangles = big.triangles().to_vec();
+        triangles.extend(small.triangles().iter().map(|t| t.map(|v| v + offset)));
+        TriMesh::new(positions, triangles).expect("valid")
+    }
+
+    #[test]
+    fn the_longest_border_loop_is_the_outline_of_the_larger_sheet() {
+        let mesh = big_and_small_sheet();
+        let border = Border::of(&mesh);
+        let longest = border.longest_loop(&mesh);
+        // The 4×4 grid's outline: 16 of its 25 vertices, none of the small sheet's.
+        assert_eq!(longest.len(), 16);
+        assert!(longest.iter().all(|&v| v < 25));
+        assert!(longest.iter().all(|&v| border.has_vertex(v as usize)));
+        assert!(Border::of(&icosphere(1)).longest_loop(&icosphere(1)).is_empty());
+    }
+
+    #[test]
+    fn creases_are_the_fold_of_a_tent_not_its_flat_sides() {
+        let flat = face_grid(4, 2);
+        let tent: Vec<Point3> =
+            flat.positions().iter().map(|p| Point3::new(p.x, p.y, -(p.x - 0.5).abs())).collect();
+        let tent = flat.with_positions(tent).expect("finite");
+        // The two slopes meet at 90°: a crease at 60°, none at 100°.
+        let creases = tent.crease_edges(60f32.to_radians().cos());
+        assert_eq!(creases.len(), 2, "the two edges along x = 1/2: {creases:?}");
+        for &(t, k, u) in &creases {
+            let tri = tent.triangles()[t as usize];
+            let (a, b) = (tri[k as usize] as usize, tri[(k as usize + 1) % 3] as usize);
+            assert!((tent.positions()[a].x - 0.5).abs() < 1e-6);
+            assert!((tent.positions()[b].x - 0.5).abs() < 1e-6);
+            assert_ne!(t, u);
+        }
+        assert!(tent.crease_edges(100f32.to_radians().cos()).is_empty());
+        assert!(flat.crease_edges(0.999).is_empty());
     }
 
     #[test]

@@ -103,6 +103,10 @@ pub struct Options {
     /// Pair the source's border (neck cut, eye and mouth openings) with the target's
     /// border when they are near and face the same way.
     pub match_borders: bool,
+    /// On a closed target (no open border: a voxel remesh's thin shell, a capped bust),
+    /// pair the source's outer cut (its longest border loop, the neck) with the target's
+    /// creases (faces meeting at more than 60°: the shell's rim, the cap's seam) instead.
+    pub match_creases: bool,
     /// A closest-point match farther than this fraction of the target's bounding-box
     /// diagonal is not trusted (Robust Skin Weights Transfer uses 0.05).
     pub match_max_distance: f32,
@@ -210,6 +214,7 @@ impl Default for Options {
             refine_point_to_plane: true,
             refine_symmetric: false,
             match_borders: true,
+            match_creases: true,
             match_max_distance: 0.05,
             match_max_angle: 45.0,
             match_normal_smoothing: 2,

@@ -32,6 +32,7 @@
 //! onto its edge.
 
 use rayon::prelude::*;
+use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::{SurfacePoint, closest_on_segment};
@@ -216,8 +217,10 @@ pub fn refine(
     let rest_normals = source_mesh.vertex_normals();
     let samples = farthest_point_sample(rest, options.refine_centres);
     let source_border = Border::of(source_mesh);
-    let borders =
-        options.match_borders.then(|| BorderMatch::new(source_mesh, &source_border, filter));
+    let borders = options
+        .match_borders
+        .then(|| BorderMatch::new(source_mesh, &source_border, filter, options.match_creases));
+    report.refine.target_border = borders.as_ref().map_or(TargetBorder::None, |b| b.kind);
     let mut active: Vec<usize> = samples.clone();
     if let Some(b) = &borders {
         active.extend(b.vertices.iter().map(|&v| v as usize));
@@ -396,38 +399,98 @@ impl<'a> ReverseMatch<'a> {
 /// near and faces the same way. Nothing else tells where along a smooth, landmark-free
 /// neck the cut lies; a closest point on the surface leaves the cut wherever the landmark
 /// warp happened to put it.
+///
+/// A closed target (a voxel remesh of a face is a thin closed shell; a bust has its neck
+/// capped) has no border, but its creases stand where the border would be: the shell's
+/// rim where the outer sheet turns into the inner one, the seam of the cap. Such a target
+/// offers its crease edges (faces meeting at more than [`CREASE_ANGLE`]) instead
+/// (`match_creases`), each with the normals of both its faces, so a source border vertex
+/// pairs with the side of the rim that faces its way; and only the source's outer cut is
+/// paired with them ([`outer_cut`]). Measured on dev_permuted closed by fans over its four
+/// openings: corr 1.24 → 0.93 mm (open: 0.91); as a 2 mm closed shell: 1.56 → 1.14.
 pub struct BorderMatch {
     /// Source border vertices.
     vertices: Vec<u32>,
-    /// Target border segments `(a, b, unit face normal of their triangle)`.
-    segments: Vec<(Point3, Point3, Vector3)>,
+    /// Target border segments `(a, b, unit face normals of their triangles)` (an open
+    /// border edge has one triangle: both normals are its own).
+    segments: Vec<(Point3, Point3, [Vector3; 2])>,
+    /// What the segments are.
+    pub kind: TargetBorder,
+}
+
+/// Degrees between face normals beyond which an edge of a closed target is a crease.
+pub const CREASE_ANGLE: f32 = 60.0;
+
+/// What a target offers for border matching.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetBorder {
+    /// Nothing: the source has no border, or matching is off.
+    #[default]
+    None,
+    /// Its open border.
+    Open,
+    /// A closed target: its crease edges.
+    Creases,
 }
 
 impl BorderMatch {
     /// The source's border vertices and the target's border segments (none when either
     /// surface is closed). The target's border and unit face normals come from `filter`.
     #[must_use]
-    pub fn new(source_mesh: &TriMesh, source_border: &Border, filter: &MatchFilter<'_>) -> Self {
+    pub fn new(
+        source_mesh: &TriMesh,
+        source_border: &Border,
+        filter: &MatchFilter<'_>,
+        creases: bool,
+    ) -> Self {
         let target = filter.target;
-        let target_border = match &filter.border {
-            Some(b) if !source_border.is_empty() => b,
-            _ => return Self { vertices: Vec::new(), segments: Vec::new() },
+        if source_border.is_empty() || (filter.border.is_none() && !creases) {
+            return Self { vertices: Vec::new(), segments: Vec::new(), kind: TargetBorder::None };
+        }
+        let ends = |t: u32, k: u8| {
+            let tri = target.triangles()[t as usize];
+            let a = target.positions()[tri[k as usize] as usize];
+            (a, target.positions()[tri[(k as usize + 1) % 3] as usize])
         };
-        let vertices = (0..source_mesh.n_vertices())
-            .filter(|&v| source_border.has_vertex(v))
-            .map(|v| v as u32)
-            .collect();
-        let segments = target_border
-            .edges()
-            .into_iter()
-            .map(|(t, k)| {
-                let tri = target.triangles()[t as usize];
-                let a = target.positions()[tri[k as usize] as usize];
-                let b = target.positions()[tri[(k as usize + 1) % 3] as usize];
-                (a, b, filter.target_normals[t as usize])
-            })
-            .collect();
-        Self { vertices, segments }
+        // A crease is judged by its two faces' own normals: the smoothed normals of the
+        // trust test blur a rim's two sides into one.
+        let face = |t: u32| {
+            target.face_normal(t as usize).try_normalize(0.0).unwrap_or_else(Vector3::zeros)
+        };
+        let (segments, kind) = match &filter.border {
+            Some(border) => (
+                border
+                    .edges()
+                    .into_iter()
+                    .map(|(t, k)| {
+                        let (a, b) = ends(t, k);
+                        let n = filter.target_normals[t as usize];
+                        (a, b, [n, n])
+                    })
+                    .collect(),
+                TargetBorder::Open,
+            ),
+            None => (
+                target
+                    .crease_edges(CREASE_ANGLE.to_radians().cos())
+                    .into_par_iter()
+                    .map(|(t, k, u)| {
+                        let (a, b) = ends(t, k);
+                        (a, b, [face(t), face(u)])
+                    })
+                    .collect(),
+                TargetBorder::Creases,
+            ),
+        };
+        let vertices = match kind {
+            TargetBorder::Creases => outer_cut(source_mesh, source_border),
+            _ => (0..source_mesh.n_vertices())
+                .filter(|&v| source_border.has_vertex(v))
+                .map(|v| v as u32)
+                .collect(),
+        };
+        Self { vertices, segments, kind }
     }
 
     /// For each source border vertex, its trusted target border point: `(vertex, point)`.
@@ -445,22 +508,34 @@ impl BorderMatch {
             .par_iter()
             .filter_map(|&v| {
                 let p = warped[v as usize];
-                let mut best = (f32::INFINITY, p, Vector3::zeros());
-                for (a, b, n) in &self.segments {
+                let normal = normals[v as usize];
+                let faces = |n: &Vector3| {
+                    normal.norm_squared() == 0.0
+                        || n.norm_squared() == 0.0
+                        || normal.dot(n) >= filter.min_cos
+                };
+                let mut best = (f32::INFINITY, p, false);
+                for (a, b, [n, m]) in &self.segments {
                     let (t, d2) = closest_on_segment(&p, a, b);
                     if d2 < best.0 {
-                        best = (d2, Point3::from(a.coords * (1.0 - t) + b.coords * t), *n);
+                        let on = Point3::from(a.coords * (1.0 - t) + b.coords * t);
+                        best = (d2, on, faces(n) || faces(m));
                     }
                 }
-                let (d2, point, n) = best;
-                let normal = normals[v as usize];
-                let facing = normal.norm_squared() == 0.0
-                    || n.norm_squared() == 0.0
-                    || normal.dot(&n) >= filter.min_cos;
+                let (d2, point, facing) = best;
                 (d2.sqrt() <= filter.max_distance && facing).then_some((v, point))
             })
             .collect()
     }
+}
+
+/// The source border vertices a closed target's creases are matched with: the longest
+/// border loop only (the neck cut, a mask's outline). The eye and mouth openings are left
+/// out, since a closed target folds or fills them and the eyelid and lip margins are
+/// creases too (measured on a 2 mm closed shell of dev_permuted: eye joints 1.23 → 1.89 mm
+/// when they were paired as well, 1.23 with the neck alone).
+fn outer_cut(source_mesh: &TriMesh, source_border: &Border) -> Vec<u32> {
+    source_border.longest_loop(source_mesh)
 }
 
 /// λ_k of iteration `k`: geometric from the start to the end stiffness.

@@ -150,6 +150,9 @@ pub struct RefineReport {
     /// Folds the paper's single stick of the landmark warp would have made; compare
     /// `stick.folds`, the folds after refinement.
     pub folds_straight: usize,
+    /// What the target offered the border pairs: `open` (its open border), `creases` (a
+    /// closed target: its sharp edges stand in for the border) or `none`.
+    pub target_border: crate::transfer::refine::TargetBorder,
 }
 
 /// The correspondence used for attributes, weights and shapes (§5.5).

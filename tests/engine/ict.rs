@@ -15,6 +15,7 @@ pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_onl
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
 /// issue 2 are in the README beside them.
+#[derive(Clone, Copy)]
 pub(crate) struct Guard {
     pub name: &'static str,
     pub corr_mm: f64,
@@ -265,4 +266,101 @@ fn issue_4_a_target_wound_inside_out_is_matched_the_right_way_round() {
         plain["orientation"]["facing"].as_u64().unwrap()
             > 10 * plain["orientation"]["facing_away"].as_u64().unwrap()
     );
+}
+
+/// `dev_permuted` closed: each border loop (neck, mouth, eyes) capped by a fan from one of
+/// its vertices, no vertex added, as a watertight scan or a capped bust would come. With no
+/// open border the source's neck cut is paired with the target's creases (the seam of the
+/// cap), which keeps the back of the head where the open target puts it.
+#[test]
+fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
+    use rigtransfer::gltf_io::{Limits, read_target};
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
+    let (surface, _) = read_target(&bytes, None, &Limits::default()).unwrap();
+    let mut triangles = surface.triangles.clone();
+    triangles.extend(caps(&surface.triangles));
+    let mut obj = String::from("o Face\n");
+    for p in &surface.positions {
+        obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
+    }
+    for [a, b, c] in &triangles {
+        obj.push_str(&format!("f {} {} {}\n", a + 1, b + 1, c + 1));
+    }
+    let closed = dir.path().join("closed.obj");
+    std::fs::write(&closed, obj).unwrap();
+    let files = |name: &str| {
+        let [_, landmarks, truth] = dev_target(name);
+        [closed.clone(), landmarks, truth]
+    };
+    // Measured 0.927 / 0.060 / 1.83 / 1.25 (the open target: 0.906 / 0.054 / 1.71 / 0.90;
+    // the caps join the lips, so shape smoothing on the target blends across the mouth).
+    let guard = Guard {
+        name: "permuted",
+        corr_mm: 0.96,
+        shape_rel: 0.062,
+        inner_mm: 1.89,
+        eye_joint_mm: 1.29,
+    };
+    for report in check_guards_on(&[guard], None, files) {
+        assert_eq!(report["refine"]["target_border"], "creases", "{}", report["refine"]);
+        // Only the neck cut's 54 vertices are paired, each refit.
+        let iterations = report["refine"]["iterations"].as_array().unwrap();
+        assert!(
+            iterations.iter().all(|it| (40..=54).contains(&it["border_pairs"].as_u64().unwrap()))
+        );
+    }
+    // Without the creases the cut is left where the landmark warp puts it (measured 1.235).
+    let options = dir.path().join("no-creases.json");
+    std::fs::write(&options, r#"{"match_creases": false}"#).unwrap();
+    let [target, landmarks, truth] = files("permuted");
+    let run = transfer_onto(&target, &landmarks, "permuted", dir.path(), Some(&options));
+    assert!(run.status.success(), "{}", run.stderr);
+    let eval = external::ict_eval(&run.output, &truth);
+    if external::eval_skipped(&eval).is_none() {
+        let corr = figure(&eval, "corr_mean_mm");
+        assert!(corr > 1.1, "without the creases corr = {corr}, expected above 1.1 mm");
+    }
+}
+
+/// Fans (from each loop's first vertex) closing every border loop of `triangles`, wound
+/// as the surface is.
+fn caps(triangles: &[[u32; 3]]) -> Vec<[u32; 3]> {
+    use std::collections::HashMap;
+    let mut count: HashMap<(u32, u32), usize> = HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    // A border edge a → b of the surface is walked b → a by the cap.
+    let mut next: HashMap<u32, u32> = HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if count[&(a.min(b), a.max(b))] == 1 {
+                next.insert(b, a);
+            }
+        }
+    }
+    let mut starts: Vec<u32> = next.keys().copied().collect();
+    starts.sort_unstable();
+    let mut seen = std::collections::HashSet::new();
+    let mut fans = Vec::new();
+    for start in starts {
+        if seen.contains(&start) {
+            continue;
+        }
+        let mut ring = vec![start];
+        seen.insert(start);
+        let mut v = next[&start];
+        while v != start {
+            ring.push(v);
+            seen.insert(v);
+            v = next[&v];
+        }
+        fans.extend((1..ring.len() - 1).map(|k| [ring[0], ring[k], ring[k + 1]]));
+    }
+    fans
 }
