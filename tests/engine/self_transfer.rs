@@ -23,8 +23,18 @@ fn options() -> Options {
 }
 
 fn run(rig: &Rig, lm: &Landmarks, target: &SurfaceMesh, target_lm: &Landmarks) -> transfer::Output {
+    run_with(rig, lm, target, target_lm, &options())
+}
+
+fn run_with(
+    rig: &Rig,
+    lm: &Landmarks,
+    target: &SurfaceMesh,
+    target_lm: &Landmarks,
+    options: &Options,
+) -> transfer::Output {
     let input = Input { source: rig, source_landmarks: lm, target, target_landmarks: target_lm };
-    transfer::run(input, &options(), Hooks::default()).unwrap()
+    transfer::run(input, options, Hooks::default()).unwrap()
 }
 
 #[test]
@@ -124,6 +134,12 @@ fn grown_in_centimetres(rig: &Rig, grow: f32) -> SurfaceMesh {
     target
 }
 
+/// [`grown_in_centimetres`] by 1.1, with landmarks that declare centimetres.
+fn larger_in_declared_centimetres(rig: &Rig, lm: &Landmarks) -> (SurfaceMesh, Landmarks) {
+    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    (grown_in_centimetres(rig, 1.1), target_lm)
+}
+
 /// Largest |s R Δ − Δ'| over all shapes and vertices, relative to the largest s |Δ|.
 fn worst_shape_error(rig: &Rig, out: &transfer::Output, s: f32) -> f32 {
     let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians());
@@ -141,8 +157,7 @@ fn worst_shape_error(rig: &Rig, out: &transfer::Output, s: f32) -> f32 {
 #[test]
 fn declared_units_size_the_shapes_not_the_size_of_the_face() {
     let (rig, lm) = source();
-    let target = grown_in_centimetres(&rig, 1.1);
-    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
     let out = run(&rig, &lm, &target, &target_lm);
     let scale = &out.report.scale;
     assert_eq!(scale.shapes_from, "units");
@@ -194,21 +209,14 @@ fn surface_layer_depth_ratio(out: &transfer::Output) -> f32 {
 fn declared_units_set_the_depth_of_muscle_sheets_not_the_size_of_the_face() {
     let (rig, lm) = source();
     // The face 1.1× larger, in centimetres: tissue as thick as on the source, so 100×.
-    let target = grown_in_centimetres(&rig, 1.1);
-    let target_lm = Landmarks { units: LengthUnit::parse("cm"), ..lm.clone() };
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
     let out = run(&rig, &lm, &target, &target_lm);
     assert_eq!(out.report.scale.layer_depths_from, "units");
     let ratio = surface_layer_depth_ratio(&out);
     assert!((ratio - 100.0).abs() < 1.0, "muscle depth scaled by {ratio}, not 100");
     // By the landmarks' scale instead, the sheets sink with the face: 110×.
     let grown = Options { layer_depth_scale: ShapeScale::Landmarks, ..options() };
-    let input = Input {
-        source: &rig,
-        source_landmarks: &lm,
-        target: &target,
-        target_landmarks: &target_lm,
-    };
-    let out = transfer::run(input, &grown, Hooks::default()).unwrap();
+    let out = run_with(&rig, &lm, &target, &target_lm, &grown);
     assert_eq!(out.report.scale.layer_depths_from, "landmarks");
     let ratio = surface_layer_depth_ratio(&out);
     assert!((ratio - 110.0).abs() < 1.1, "muscle depth scaled by {ratio}, not 110");
