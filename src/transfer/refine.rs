@@ -411,12 +411,14 @@ impl<'a> ReverseMatch<'a> {
 pub struct BorderMatch {
     /// Source border vertices.
     vertices: Vec<u32>,
-    /// Target border segments `(a, b, unit face normals of their triangles)` (an open
-    /// border edge has one triangle: both normals are its own).
-    segments: Vec<(Point3, Point3, [Vector3; 2])>,
+    segments: Vec<Segment>,
     /// What the segments are.
     pub kind: TargetBorder,
 }
+
+/// A target border segment `(a, b, unit face normals of its triangles)` (an open border
+/// edge has one triangle: both normals are its own).
+type Segment = (Point3, Point3, [Vector3; 2]);
 
 /// Degrees between face normals beyond which an edge of a closed target is a crease.
 pub const CREASE_ANGLE: f32 = 60.0;
@@ -435,8 +437,10 @@ pub enum TargetBorder {
 }
 
 impl BorderMatch {
-    /// The source's border vertices and the target's border segments (none when either
-    /// surface is closed). The target's border and unit face normals come from `filter`.
+    /// The source's border vertices and the target's border segments: its open border, or
+    /// for a closed target its creases (with `creases`; paired with the source's outer cut
+    /// only). None when the source is closed, or the target offers neither. The target's
+    /// border and trust-test normals come from `filter`.
     #[must_use]
     pub fn new(
         source_mesh: &TriMesh,
@@ -458,7 +462,7 @@ impl BorderMatch {
         let face = |t: u32| {
             target.face_normal(t as usize).try_normalize(0.0).unwrap_or_else(Vector3::zeros)
         };
-        let (segments, kind) = match &filter.border {
+        let (segments, kind): (Vec<Segment>, _) = match &filter.border {
             Some(border) => (
                 border
                     .edges()
@@ -483,6 +487,9 @@ impl BorderMatch {
                 TargetBorder::Creases,
             ),
         };
+        if segments.is_empty() {
+            return Self { vertices: Vec::new(), segments, kind: TargetBorder::None };
+        }
         let vertices = match kind {
             TargetBorder::Creases => outer_cut(source_mesh, source_border),
             _ => (0..source_mesh.n_vertices())
