@@ -608,17 +608,17 @@ impl Border {
             let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
             parent[ra.max(rb) as usize] = ra.min(rb);
         }
-        let mut length: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
+        // Each component's length, at its root (its lowest vertex).
+        let mut length = vec![0.0f64; mesh.n_vertices()];
         for &(a, b) in &edges {
             let d = (mesh.positions()[a as usize] - mesh.positions()[b as usize]).norm();
-            *length.entry(root(&mut parent, a)).or_default() += f64::from(d);
+            length[root(&mut parent, a) as usize] += f64::from(d);
         }
-        // Ties (equal lengths) go to the component of the lowest vertex, so the answer does
-        // not depend on the hash order.
-        let Some(longest) = length
-            .into_iter()
-            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
-            .map(|(r, _)| r)
+        // Ties go to the component of the lowest vertex.
+        let Some(longest) = edges
+            .iter()
+            .map(|&(a, _)| root(&mut parent, a))
+            .max_by(|&a, &b| length[a as usize].total_cmp(&length[b as usize]).then(b.cmp(&a)))
         else {
             return Vec::new();
         };

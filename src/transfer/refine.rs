@@ -406,7 +406,7 @@ impl<'a> ReverseMatch<'a> {
 /// offers its crease edges (faces meeting at more than [`CREASE_ANGLE`]) instead
 /// (`match_creases`), each with the normals of both its faces, so a source border vertex
 /// pairs with the side of the rim that faces its way; and only the source's outer cut is
-/// paired with them ([`outer_cut`]). Measured on dev_permuted closed by fans over its four
+/// paired with them (its longest border loop). Measured on dev_permuted closed by fans over its four
 /// openings: corr 1.24 → 0.93 mm (open: 0.91); as a 2 mm closed shell: 1.56 → 1.14.
 pub struct BorderMatch {
     /// Source border vertices.
@@ -491,7 +491,11 @@ impl BorderMatch {
             return Self { vertices: Vec::new(), segments, kind: TargetBorder::None };
         }
         let vertices = match kind {
-            TargetBorder::Creases => outer_cut(source_mesh, source_border),
+            // Only the outer cut (the neck, a mask's outline) is paired with creases: a
+            // closed target folds or fills the eye and mouth openings, and the eyelid and
+            // lip margins are creases too (a 2 mm closed shell of dev_permuted: eye joints
+            // 1.23 → 1.89 mm when the openings were paired as well, 1.23 without).
+            TargetBorder::Creases => source_border.longest_loop(source_mesh),
             _ => (0..source_mesh.n_vertices())
                 .filter(|&v| source_border.has_vertex(v))
                 .map(|v| v as u32)
@@ -534,15 +538,6 @@ impl BorderMatch {
             })
             .collect()
     }
-}
-
-/// The source border vertices a closed target's creases are matched with: the longest
-/// border loop only (the neck cut, a mask's outline). The eye and mouth openings are left
-/// out, since a closed target folds or fills them and the eyelid and lip margins are
-/// creases too (measured on a 2 mm closed shell of dev_permuted: eye joints 1.23 → 1.89 mm
-/// when they were paired as well, 1.23 with the neck alone).
-fn outer_cut(source_mesh: &TriMesh, source_border: &Border) -> Vec<u32> {
-    source_border.longest_loop(source_mesh)
 }
 
 /// λ_k of iteration `k`: geometric from the start to the end stiffness.

@@ -115,10 +115,10 @@ fn delta_scale(warp: &SparseWarp, options: &Options, report: &mut Report) -> f64
         ShapeMapping::Linear => (warp.scale, "linear"),
         _ => warp.tissue_scale(options.shape_scale),
     };
-    if options.shape_mapping != ShapeMapping::Linear
+    // Units asked for and declared, landmarks used: the declaration was not trusted.
+    if from == "landmarks"
         && options.shape_scale == ShapeScale::Units
         && let Some(declared) = warp.declared_scale
-        && warp.trusted_units().is_none()
     {
         report.warnings.push(format!(
             "the landmark files' units say {declared} target units per source unit but the \
