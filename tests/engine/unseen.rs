@@ -1,7 +1,9 @@
 //! Targets of kinds the method was not tuned on, derived from the development truth files
 //! by `tests/tools/make_unseen_targets.py` (see its table): a cropped front scan, a noisy
 //! scan, millimetres in an oblique pose, a dense (45k) subdivision, a doubled caricature
-//! with 12 landmarks and a voxel remesh (vertex clustering, non-manifold in places). Each has an exact truth file, so the same evaluator scores it.
+//! with 12 landmarks, a voxel remesh (vertex clustering, non-manifold in places) and a
+//! face-only mask in turned centimetres. Each has an exact truth file, so the same
+//! evaluator scores it.
 
 use std::path::PathBuf;
 
@@ -9,12 +11,14 @@ use crate::external;
 use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
-const GUARDS: [Guard; 6] = [
+const GUARDS: [Guard; 7] = [
     Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.068, inner_mm: 2.63, eye_joint_mm: 1.20 },
     Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.071, inner_mm: 1.86, eye_joint_mm: 1.04 },
     Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.066, inner_mm: 2.63, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.053, inner_mm: 1.77, eye_joint_mm: 0.94 },
     Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.074, inner_mm: 1.97, eye_joint_mm: 1.31 },
+    // Measured 0.651 / 0.0538 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.056, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
         corr_mm: 2.26,
@@ -47,8 +51,8 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
                 .map(|it| it[key].as_u64().unwrap())
                 .sum()
         };
-        // The cropped scan's cut is a target border: matches onto it are refused.
-        if guard.name == "cropped" {
+        // A scan's cut is a target border: matches onto it are refused.
+        if guard.name == "cropped" || guard.name == "facemask" {
             assert!(n_matches("rejected_border") > 0, "{}", report["refine"]);
         }
         assert!(n_matches("trusted") > 0, "{}", guard.name);

@@ -14,6 +14,7 @@ from the development truth files, by operations whose effect on the truth is kno
 | `oblique` | dev_decimated | millimetres, rotated 35 deg about X, -25 deg about Y, 10 deg about Z, translated | the whole truth scene under the same similarity |
 | `dense` | dev_permuted | one midpoint subdivision (about 45k vertices) | edge midpoints: the average of the two ends (exact: the correspondence is linear on triangles) |
 | `caricature12` | dev_permuted | the identity's offset from the mean face (the source) doubled; 12 landmarks | ICT is linear in identity, so skin, teeth, eyes and joints are extrapolated the same way |
+| `facemask` | dev_units | a face-only scan: the narrow face area kept (the source's `_REGION` 0), no forehead above the brows' band, ears, head or neck; centimetres, turned 15 deg | the kept vertices' truth |
 | `remeshed` | dev_permuted | voxel remesh by vertex clustering (4 mm cells): one vertex per occupied cell, at the cell mean's closest point on the surface; triangles between three different cells | each vertex's closest point (triangle, barycentrics) on the original surface, as for the decimated targets |
 
 Usage: make_unseen_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
@@ -274,6 +275,30 @@ def cropped(ict, out):
                                         "z > ears - 2.5 cm, y > chin - 3 cm"})
 
 
+def facemask(ict, out):
+    """A face-only scan (a structured-light mask): the narrow face area and nothing else."""
+    doc = Doc(os.path.join(ict, "target_dev_units_truth.glb"))
+    lms = load_landmarks(os.path.join(ict, "target_dev_units_landmarks.json"))
+    p = face_world(doc)
+    region = doc.arrays[doc.attrs(doc.prim("Face"))["_REGION"]].reshape(-1)
+    inside = np.rint(region) == 0
+    tris = face_triangles(doc)
+    tris = tris[inside[tris].all(1)]
+    keep = np.unique(tris)
+    new_index = -np.ones(len(p), np.int64)
+    new_index[keep] = np.arange(len(keep))
+    resample_face(doc, *one_hot(keep), new_index[tris])
+    # dev_units names each landmark's vertex: kept landmarks are re-indexed, the rest dropped.
+    kept = []
+    for lm in lms["landmarks"]:
+        v = new_index[lm["vertex"]]
+        if v >= 0:
+            kept.append(dict(lm, vertex=int(v)))
+    lms["landmarks"] = kept
+    save_set(out, "facemask", doc, lms, {"derived": "dev_units cropped to the narrow face "
+                                         "area (_REGION 0): a face-only scan"})
+
+
 def noisy(ict, out):
     """A scan with 0.3 mm of Gaussian noise on every vertex."""
     doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
@@ -502,7 +527,7 @@ def remeshed(ict, out):
 
 
 BUILDERS = {"cropped": cropped, "noisy": noisy, "oblique": oblique, "dense": dense,
-            "caricature12": caricature12, "remeshed": remeshed}
+            "caricature12": caricature12, "remeshed": remeshed, "facemask": facemask}
 
 
 def main(argv):
