@@ -252,6 +252,18 @@ def save_set(out_dir, name, doc, landmarks, meta_update):
 
 # ------------------------------------------------------------------------ the targets
 
+def keep_inside(doc, inside):
+    """Cuts the truth's Face down to the triangles whose corners are all `inside` (and the
+    vertices they use); answers each old vertex's new index, -1 where it was cut away."""
+    tris = face_triangles(doc)
+    tris = tris[inside[tris].all(1)]
+    keep = np.unique(tris)
+    new_index = -np.ones(len(inside), np.int64)
+    new_index[keep] = np.arange(len(keep))
+    resample_face(doc, *one_hot(keep), new_index[tris])
+    return new_index
+
+
 def cropped(ict, out):
     """A front scan: everything behind the ears and below the chin is missing."""
     doc = Doc(os.path.join(ict, "target_dev_decimated_truth.glb"))
@@ -261,12 +273,7 @@ def cropped(ict, out):
     chin_y = by["jaw_08"][1]
     ear_z = 0.5 * (by["jaw_00"][2] + by["jaw_16"][2])
     inside = (p[:, 2] > ear_z - 0.025) & (p[:, 1] > chin_y - 0.03)
-    tris = face_triangles(doc)
-    tris = tris[inside[tris].all(1)]
-    keep = np.unique(tris)
-    new_index = -np.ones(len(p), np.int64)
-    new_index[keep] = np.arange(len(keep))
-    resample_face(doc, *one_hot(keep), new_index[tris])
+    new_index = keep_inside(doc, inside)
     # A landmark survives when the vertex nearest to it does (the rest were cut away).
     from scipy.spatial import cKDTree
     _, nearest = cKDTree(p).query([lm["position"] for lm in lms["landmarks"]])
@@ -279,15 +286,9 @@ def facemask(ict, out):
     """A face-only scan (a structured-light mask): the narrow face area and nothing else."""
     doc = Doc(os.path.join(ict, "target_dev_units_truth.glb"))
     lms = load_landmarks(os.path.join(ict, "target_dev_units_landmarks.json"))
-    p = face_world(doc)
     region = doc.arrays[doc.attrs(doc.prim("Face"))["_REGION"]].reshape(-1)
     inside = np.rint(region) == 0
-    tris = face_triangles(doc)
-    tris = tris[inside[tris].all(1)]
-    keep = np.unique(tris)
-    new_index = -np.ones(len(p), np.int64)
-    new_index[keep] = np.arange(len(keep))
-    resample_face(doc, *one_hot(keep), new_index[tris])
+    new_index = keep_inside(doc, inside)
     # dev_units names each landmark's vertex: kept landmarks are re-indexed, the rest dropped.
     kept = []
     for lm in lms["landmarks"]:
