@@ -115,48 +115,62 @@ impl BinWriter {
         self.accessor(accessor)
     }
 
-    /// VEC3 float data, `map(value)` for each of `values`, written straight into the
-    /// buffer in parallel chunks (no intermediate copy), with `min`/`max` when `bounds`;
-    /// answers the accessor and whether every value is finite.
-    pub fn vec3s<T: Sync>(
+    /// Several VEC3 float arrays `(values, bounds)`, laid out and described exactly as
+    /// consecutive arrays written one by one would (views and accessors in order), but
+    /// filled in parallel across the arrays as well as within each: an 11k skin's 53
+    /// morph targets are one chunk each, so array by array one core would do the work.
+    /// `map(k, value)` gives the floats of a value of array `k`. Answers each array's
+    /// accessor and whether all its values are finite.
+    pub fn vec3_batch<T: Sync>(
         &mut self,
-        values: &[T],
-        map: impl Fn(&T) -> [f32; 3] + Sync,
+        arrays: &[(&[T], bool)],
+        map: impl Fn(usize, &T) -> [f32; 3] + Sync,
         target: Option<u32>,
-        bounds: bool,
-    ) -> (usize, bool) {
-        let count = values.len();
-        let mut extent = Extent::EMPTY;
-        let view = self.view_with(
-            count * 12,
-            |out| {
-                extent = out
-                    .par_chunks_mut(12 * VEC3_CHUNK)
-                    .zip(values.par_chunks(VEC3_CHUNK))
-                    .map(|(bytes, chunk)| {
-                        let mut extent = Extent::EMPTY;
-                        for (out, value) in bytes.chunks_exact_mut(12).zip(chunk) {
-                            let v = map(value);
-                            extent.add(&v);
-                            put_le(out, &v, f32::to_le_bytes);
-                        }
-                        extent
-                    })
-                    .reduce(|| Extent::EMPTY, Extent::merge);
-            },
-            target,
-        );
-        let mut accessor = json!({
-            "bufferView": view,
-            "componentType": FLOAT,
-            "count": count,
-            "type": "VEC3",
-        });
-        if bounds {
-            accessor["min"] = json!(extent.min.map(f64::from));
-            accessor["max"] = json!(extent.max.map(f64::from));
+    ) -> Vec<(usize, bool)> {
+        let start = self.len;
+        let end = start + arrays.iter().map(|(values, _)| values.len() * 12).sum::<usize>();
+        if self.bin.len() < end {
+            // Past the estimate: grow by half (the new bytes are zeroed, on this thread).
+            self.bin.resize(end.max(self.bin.len() + self.bin.len() / 2), 0);
         }
-        (self.accessor(accessor), extent.finite)
+        // 12 bytes per value keeps every view on a 4-byte boundary without padding.
+        let mut rest = &mut self.bin[start..end];
+        let mut regions = Vec::with_capacity(arrays.len());
+        for (values, _) in arrays {
+            let (region, tail) = std::mem::take(&mut rest).split_at_mut(values.len() * 12);
+            regions.push(region);
+            rest = tail;
+        }
+        let extents: Vec<Extent> = regions
+            .into_par_iter()
+            .zip(arrays)
+            .enumerate()
+            .map(|(k, (region, (values, _)))| fill_vec3s(region, values, |v| map(k, v)))
+            .collect();
+        let mut offset = start;
+        let mut answers = Vec::with_capacity(arrays.len());
+        for ((values, bounds), extent) in arrays.iter().zip(extents) {
+            let length = values.len() * 12;
+            let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": length});
+            if let Some(target) = target {
+                view["target"] = json!(target);
+            }
+            self.views.push(view);
+            offset += length;
+            let mut accessor = json!({
+                "bufferView": self.views.len() - 1,
+                "componentType": FLOAT,
+                "count": values.len(),
+                "type": "VEC3",
+            });
+            if *bounds {
+                accessor["min"] = json!(extent.min.map(f64::from));
+                accessor["max"] = json!(extent.max.map(f64::from));
+            }
+            answers.push((self.accessor(accessor), extent.finite));
+        }
+        self.len = end;
+        answers
     }
 
     /// Triangle or primitive indices as UNSIGNED_INT.
@@ -196,8 +210,30 @@ impl BinWriter {
     }
 }
 
-/// Elements per parallel chunk of [`BinWriter::vec3s`].
+/// Elements per parallel chunk of [`BinWriter::vec3_batch`].
 const VEC3_CHUNK: usize = 16 * 1024;
+
+/// Writes `map(value)` of each of `values` into `bytes` (12 per value), in parallel
+/// chunks, and answers their bounds and finiteness.
+fn fill_vec3s<T: Sync>(
+    bytes: &mut [u8],
+    values: &[T],
+    map: impl Fn(&T) -> [f32; 3] + Sync,
+) -> Extent {
+    bytes
+        .par_chunks_mut(12 * VEC3_CHUNK)
+        .zip(values.par_chunks(VEC3_CHUNK))
+        .map(|(bytes, chunk)| {
+            let mut extent = Extent::EMPTY;
+            for (out, value) in bytes.chunks_exact_mut(12).zip(chunk) {
+                let v = map(value);
+                extent.add(&v);
+                put_le(out, &v, f32::to_le_bytes);
+            }
+            extent
+        })
+        .reduce(|| Extent::EMPTY, Extent::merge)
+}
 
 /// Bounds and finiteness of VEC3 data.
 #[derive(Clone, Copy)]
@@ -265,5 +301,32 @@ mod tests {
         assert_eq!(w.accessors[0]["componentType"], UNSIGNED_BYTE);
         assert_eq!(w.len() % 4, 0);
         assert_eq!(w.into_bin().len(), 8 + 24);
+    }
+
+    #[test]
+    fn a_batch_is_laid_out_as_its_arrays_one_by_one() {
+        let a = [[1.0, -2.0, 3.0], [0.5, 4.0, -1.0]];
+        let b = [[7.0, 8.0, 9.0], [f32::NAN, 0.0, 0.0], [1.0, 1.0, 1.0]];
+        let negated = |k: usize, v: &[f32; 3]| if k == 1 { v.map(|x| -x) } else { *v };
+        // With a byte of joints first, so the batch starts past the buffer's start.
+        let mut together = BinWriter::with_capacity(4);
+        together.joints(&[1, 2, 3, 4], 3);
+        let answers = together.vec3_batch(&[(&a, true), (&b, false)], negated, Some(1));
+        let mut apart = BinWriter::default();
+        apart.joints(&[1, 2, 3, 4], 3);
+        let first = apart.vec3_batch(&[(&a, true)], |_, v| *v, Some(1));
+        let second = apart.vec3_batch(&[(&b, false)], |_, v| v.map(|x| -x), Some(1));
+        assert_eq!(answers, vec![first[0], second[0]]);
+        assert_eq!(answers, vec![(1, true), (2, false)]);
+        assert_eq!(together.views, apart.views);
+        assert_eq!(together.accessors, apart.accessors);
+        assert_eq!(together.accessors[1]["min"], json!([0.5, -2.0, -1.0]));
+        assert!(together.accessors[2].get("min").is_none());
+        assert_eq!(together.views[2]["byteOffset"], 4 + 24);
+        let (x, y) = (together.into_bin(), apart.into_bin());
+        assert_eq!(x.len(), 4 + 24 + 36);
+        // NaN ≠ NaN: compare the bytes, not the floats.
+        assert_eq!(x, y);
+        assert_eq!(x[4 + 24..4 + 28], (-7.0f32).to_le_bytes());
     }
 }

@@ -33,23 +33,6 @@ fn check_finite(what: &str, values: impl IntoIterator<Item = f32>) -> Result<(),
     }
 }
 
-/// `map` of every value written straight into the buffer (a film-resolution skin has
-/// gigabytes of deltas: no per-shape copy); an error naming the first non-finite value.
-fn finite_vec3s(
-    bin: &mut BinWriter,
-    what: &str,
-    values: &[Vector3],
-    map: impl Fn(&Vector3) -> [f32; 3] + Sync,
-    bounds: bool,
-) -> Result<usize, GltfError> {
-    let (accessor, finite) = bin.vec3s(values, &map, Some(ARRAY_BUFFER), bounds);
-    if !finite {
-        // Rare: look again for the index to name.
-        check_finite(what, values.iter().flat_map(&map))?;
-    }
-    Ok(accessor)
-}
-
 fn check_len(what: &str, actual: usize, expected: usize) -> Result<(), GltfError> {
     if actual == expected {
         Ok(())
@@ -316,23 +299,52 @@ fn morph_targets(
     to_local: &Frame,
     bin: &mut BinWriter,
 ) -> Result<Vec<Value>, GltfError> {
-    skin.shapes
-        .iter()
-        .map(|shape| {
-            let what = format!("shape {:?}", shape.name);
-            check_len(&what, shape.position_deltas.len(), n)?;
-            let delta = |d: &Vector3| -> [f32; 3] { to_local.vector((*d).into()).into() };
-            let position = finite_vec3s(bin, &what, &shape.position_deltas, delta, true)?;
-            let mut target = json!({ "POSITION": position });
-            if let Some(normal_deltas) = &shape.normal_deltas {
-                check_len(&what, normal_deltas.len(), n)?;
-                let normal =
-                    |d: &Vector3| -> [f32; 3] { to_local.normal_delta((*d).into()).into() };
-                target["NORMAL"] = json!(finite_vec3s(bin, &what, normal_deltas, normal, false)?);
-            }
-            Ok(target)
-        })
-        .collect()
+    // Every shape's arrays in one batch (POSITION, then NORMAL when present), mapped
+    // straight into the buffer (a film-resolution skin has gigabytes of deltas: no
+    // per-shape copy). Lengths are checked first and finiteness after, in shape order,
+    // so the first bad shape is named as if they were written one by one.
+    let mut arrays: Vec<(&[Vector3], bool)> = Vec::new();
+    let mut is_normal = Vec::new();
+    for shape in &skin.shapes {
+        let what = format!("shape {:?}", shape.name);
+        check_len(&what, shape.position_deltas.len(), n)?;
+        arrays.push((&shape.position_deltas, true));
+        is_normal.push(false);
+        if let Some(normal_deltas) = &shape.normal_deltas {
+            check_len(&what, normal_deltas.len(), n)?;
+            arrays.push((normal_deltas, false));
+            is_normal.push(true);
+        }
+    }
+    let map = |k: usize, d: &Vector3| -> [f32; 3] {
+        if is_normal[k] {
+            to_local.normal_delta((*d).into()).into()
+        } else {
+            to_local.vector((*d).into()).into()
+        }
+    };
+    let written = bin.vec3_batch(&arrays, map, Some(ARRAY_BUFFER));
+    let accessor = |k: usize, what: &str| -> Result<usize, GltfError> {
+        let (accessor, finite) = written[k];
+        if !finite {
+            // Rare: look again for the index to name.
+            check_finite(what, arrays[k].0.iter().flat_map(|d| map(k, d)))?;
+        }
+        Ok(accessor)
+    };
+    let mut k = 0;
+    let mut targets = Vec::with_capacity(skin.shapes.len());
+    for shape in &skin.shapes {
+        let what = format!("shape {:?}", shape.name);
+        let mut target = json!({ "POSITION": accessor(k, &what)? });
+        k += 1;
+        if shape.normal_deltas.is_some() {
+            target["NORMAL"] = json!(accessor(k, &what)?);
+            k += 1;
+        }
+        targets.push(target);
+    }
+    Ok(targets)
 }
 
 /// The mesh JSON of an influence object; `to_local` maps into its node's frame.

@@ -58,9 +58,9 @@ use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::walk::SurfaceWalk;
-use crate::transfer::refine::{MatchFilter, skin_normals};
+use crate::transfer::refine::{MatchFilter, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
-use crate::transfer::stick::{Search, Stuck, count_folds, project};
+use crate::transfer::stick::{Search, Stuck, count_folds, find_matches};
 use crate::transfer::{Options, Report};
 
 /// Umbrella step of the correction smoothing.
@@ -162,6 +162,12 @@ pub fn relax(
     // still the global one).
     let mut feet: Option<Vec<SurfacePoint>> =
         (stuck.hits.len() == warped.len()).then(|| std::mem::take(&mut stuck.hits));
+    // Where each pinned vertex is held, by vertex, for the per-vertex pass.
+    let mut pinned_at: Vec<Option<Point3>> =
+        vec![None; if pins.is_empty() { 0 } else { warped.len() }];
+    for pin in pins {
+        pinned_at[pin.vertex] = Some(pin.at);
+    }
     for round in 0..iterations {
         smooth_vector_field(
             &adjacency,
@@ -172,32 +178,38 @@ pub fn relax(
         for pin in pins {
             correction[pin.vertex] = pin.at - warped[pin.vertex];
         }
-        for ((m, w), c) in moved.iter_mut().zip(warped).zip(&correction) {
-            *m = w + c;
-        }
+        moved.par_iter_mut().zip(warped).zip(&correction).for_each(|((m, w), c)| *m = w + c);
         let search = match &feet {
             None => Search::Fresh,
             Some(f) if is_global_round(round, iterations) => Search::Near(f),
             Some(f) => Search::Walk(&walk, f),
         };
-        // Matches are judged by the warped skin's normals, as in `stk` (the same ones),
-        // not by the moving skin's: the warp says which way each part of the face looks,
-        // and it does not drift with the smoothed correction (measured neutral on the ten
-        // ICT targets, corr within ±0.3 %).
-        let (positions, hits, _) =
-            project(&stuck.judged_by, &moved, target_mesh, &stuck.target_bvh, filter, search);
-        stuck.positions = positions;
+        let hits = find_matches(&moved, target_mesh, &stuck.target_bvh, search);
+        // One pass per vertex: the trust test, the new position (a pinned vertex at its
+        // pin) and the momentum step. Matches are judged by the warped skin's normals, as
+        // in `stk` (the same ones), not by the moving skin's: the warp says which way each
+        // part of the face looks, and it does not drift with the smoothed correction
+        // (measured neutral on the ten ICT targets, corr within ±0.3 %).
+        let judged_by = &stuck.judged_by;
+        stuck
+            .positions
+            .par_iter_mut()
+            .zip(correction.par_iter_mut().zip(previous.par_iter_mut()))
+            .enumerate()
+            .for_each(|(i, (s, (c, previous)))| {
+                let hit = &hits[i];
+                let trusted =
+                    filter.is_none_or(|f| f.judge(&judged_by[i], hit) == Verdict::Trusted);
+                *s = match pinned_at.get(i).copied().flatten() {
+                    Some(at) => at,
+                    None if trusted => hit.point,
+                    None => moved[i],
+                };
+                let projected = *s - warped[i];
+                *c = projected + (projected - *previous) * momentum;
+                *previous = projected;
+            });
         feet = Some(hits);
-        for pin in pins {
-            stuck.positions[pin.vertex] = pin.at;
-        }
-        for ((c, previous), (s, w)) in
-            correction.iter_mut().zip(&mut previous).zip(stuck.positions.iter().zip(warped))
-        {
-            let projected = s - w;
-            *c = projected + (projected - *previous) * momentum;
-            *previous = projected;
-        }
     }
     let shift: Vec<f64> =
         stuck.positions.iter().zip(&start).map(|(a, b)| f64::from((a - b).norm())).collect();

@@ -110,7 +110,27 @@ pub fn project(
     filter: Option<&MatchFilter<'_>>,
     search: Search<'_>,
 ) -> (Vec<Point3>, Vec<SurfacePoint>, Vec<Verdict>) {
-    let hits = match search {
+    let hits = find_matches(points, target_mesh, target_bvh, search);
+    let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(normals, &hits, f));
+    let positions = hits
+        .iter()
+        .enumerate()
+        .map(|(i, h)| match verdicts.get(i) {
+            Some(Verdict::Trusted) | None => h.point,
+            Some(_) => points[i],
+        })
+        .collect();
+    (positions, hits, verdicts)
+}
+
+/// Each point's match on the target, found as `search` says (no trust test).
+pub fn find_matches(
+    points: &[Point3],
+    target_mesh: &TriMesh,
+    target_bvh: &MeshBvh,
+    search: Search<'_>,
+) -> Vec<SurfacePoint> {
+    match search {
         Search::Fresh => target_bvh.closest_points(target_mesh, points),
         Search::Near(previous) => {
             let feet: Vec<Point3> = previous.iter().map(|h| h.point).collect();
@@ -124,17 +144,7 @@ pub fn project(
                 (hit, false) => target_bvh.closest_near(target_mesh, q, hit.point),
             })
             .collect(),
-    };
-    let verdicts = filter.map_or_else(Vec::new, |f| judge_matches(normals, &hits, f));
-    let positions = hits
-        .iter()
-        .enumerate()
-        .map(|(i, h)| match verdicts.get(i) {
-            Some(Verdict::Trusted) | None => h.point,
-            Some(_) => points[i],
-        })
-        .collect();
-    (positions, hits, verdicts)
+    }
 }
 
 /// Counts triangles whose orientation flips, and those that collapse, between two
