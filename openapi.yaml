@@ -561,7 +561,11 @@ components:
             (the ratio of the landmark files' units, null unless both declare one), `shapes` (the
             scale shape deltas were given) and `shapes_from` (`units`, `landmarks` or `linear`),
             `layer_depths`/`layer_depths_from` (the same for surface-layer depths, `units` or
-            `landmarks`).
+            `landmarks`), `shapes_turn` (option `shape_turn`: the rotation shape deltas were
+            turned by, `from` `rigid_skin` (fitted to the dense correspondence on the skin the
+            rig's dominant joint carries alone, that joint's name in `joint`, over `pairs`
+            target vertices) or `landmarks` (their rigid fit; also the fallback), and
+            `degrees_from_landmarks`, the angle between the two).
           properties:
             target_per_source: { type: number }
             declared_target_per_source: { type: [number, 'null'] }
@@ -569,6 +573,13 @@ components:
             shapes_from: { type: string, enum: [units, landmarks, linear] }
             layer_depths: { type: number }
             layer_depths_from: { type: string, enum: [units, landmarks] }
+            shapes_turn:
+              type: object
+              properties:
+                from: { type: string, enum: [rigid_skin, landmarks] }
+                joint: { type: [string, 'null'] }
+                pairs: { type: integer }
+                degrees_from_landmarks: { type: [number, 'null'] }
         refine:
           type: object
           description: |

@@ -41,6 +41,7 @@ pub mod shapes;
 pub mod skeleton;
 pub mod sparse;
 pub mod stick;
+pub mod turn;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -370,10 +371,19 @@ fn run_on_worker(
     let weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
 
     clock.enter(Stage::Shapes)?;
+    let turn = turn::shape_turn(
+        input.source,
+        &source_mesh,
+        &target_mesh,
+        &corr,
+        &warp,
+        options,
+        &mut report,
+    );
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        shapes::Warps { sparse: &warp, dense: &dense },
+        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn },
         &source_mesh,
         &target_mesh,
         options,

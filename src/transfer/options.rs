@@ -40,6 +40,22 @@ pub enum ShapeScale {
     Landmarks,
 }
 
+/// Which turn (rotation from source to target scene) shape deltas get (§6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeTurn {
+    /// The rotation of the skin its dominant joint moves rigidly (the head bone of a face
+    /// rig, in whose frame the expressions are sculpted), fitted to the dense
+    /// correspondence there; `landmarks` when fewer than [`MIN_RIGID_SKIN_PAIRS`] target
+    /// vertices lie on that skin or the source has no skin weights.
+    RigidSkin,
+    /// The landmarks' least-squares rigid rotation.
+    Landmarks,
+}
+
+/// Fewest target vertices on the rigidly moved skin for `shape_turn: rigid_skin`.
+pub const MIN_RIGID_SKIN_PAIRS: usize = 20;
+
 /// Options of one transfer. `Options::default()` is what an empty `{}` means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -173,6 +189,13 @@ pub struct Options {
     /// under every identity's skin); measured: inner-structure error on dev_units
     /// 1.276 → 1.228 mm, within ±0.5 % elsewhere.
     pub layer_depth_scale: ShapeScale,
+    /// How shape deltas are turned into the target (`similarity` mapping, and every
+    /// mapping's normal deltas): `rigid_skin` (default) or `landmarks` (see
+    /// [`ShapeTurn`]). The landmarks of another identity pin the pose down to 1–2.5°
+    /// (the jaw line and lips differ with the face); the skin the head bone carries
+    /// rigidly, matched densely, to 0.2–0.6° on most ICT targets, and every expression
+    /// delta turns with the error.
+    pub shape_turn: ShapeTurn,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
     /// target mesh (§6.1 step 6). 0 disables the filter. Default 1: with the relaxed,
     /// facing correspondence there is little noise left to filter, and more steps blur
@@ -231,6 +254,7 @@ impl Default for Options {
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
             layer_depth_scale: ShapeScale::Units,
+            shape_turn: ShapeTurn::RigidSkin,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
             max_influences: 4,

@@ -244,6 +244,19 @@ pub struct StageTime {
     pub ms: f64,
 }
 
+/// Which rotation turned the shape deltas (see [`crate::transfer::turn`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ShapeTurnReport {
+    /// `rigid_skin` (fitted to the skin the dominant joint carries) or `landmarks`.
+    pub from: String,
+    /// The dominant joint's name, with `rigid_skin`.
+    pub joint: Option<String>,
+    /// Target vertices on that skin the rotation was fitted to (0 with `landmarks`).
+    pub pairs: usize,
+    /// Angle between the fitted rotation and the landmarks' rigid rotation, degrees.
+    pub degrees_from_landmarks: Option<f64>,
+}
+
 /// Units of the two sides.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct ScaleReport {
@@ -261,6 +274,8 @@ pub struct ScaleReport {
     /// it came from (`units` or `landmarks`).
     pub layer_depths: f64,
     pub layer_depths_from: String,
+    /// The turn shape deltas were given (option `shape_turn`).
+    pub shapes_turn: ShapeTurnReport,
 }
 
 /// Everything a transfer reports.

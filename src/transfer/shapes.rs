@@ -2,9 +2,9 @@
 //!
 //! For each shape, the source displacement Δx of every skin vertex is mapped by the
 //! linear part A of the landmark TPS, Δx' = A Δx (Eq. 5, `shape_mapping: linear`), or by
-//! a similarity, Δx' = s R Δx with R the landmarks' rigid rotation (the turn of the
-//! target, see [`crate::transfer::sparse`]) and s the unit scale below (the default,
-//! `similarity`), so a target in centimetres gets displacements a hundred times larger
+//! a similarity, Δx' = s R Δx with R the turn of the target (by default that of the skin
+//! the head bone carries, see [`crate::transfer::turn`]) and s the unit scale below (the
+//! default, `similarity`), so a target in centimetres gets displacements a hundred times larger
 //! than a source in metres and a turned target gets them turned. The default drops A's
 //! axis stretch, which measures how the identity differs from the source's, not how far
 //! its expressions move. The mapped field is carried to each target vertex by the
@@ -17,7 +17,8 @@
 //! target units) the same λ would blur a larger patch of face. The step applied is
 //! therefore λ · min(1, (s h_source / h_target)²), s = ∛|det A| the TPS scale, which
 //! keeps the smoothing radius the same in face terms whatever the target's density.
-//! Normal deltas, when the source has them, are blended and turned by R only.
+//! Normal deltas, when the source has them, are blended and turned by R only (with every
+//! mapping).
 //!
 //! The scale s of the similarity (and of the local maps, which are rescaled by s over
 //! ∛|det A|) is by default the ratio of the units the two landmark files declare, not the
@@ -47,6 +48,8 @@ use crate::transfer::{Options, Report};
 pub struct Warps<'a> {
     pub sparse: &'a SparseWarp,
     pub dense: &'a DenseWarp,
+    /// The turn of the deltas (see [`crate::transfer::turn`]).
+    pub turn: &'a nalgebra::Matrix3<f64>,
 }
 
 /// Transfers every shape of the skin onto the target.
@@ -54,7 +57,7 @@ pub struct Warps<'a> {
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    Warps { sparse: warp, dense }: Warps<'_>,
+    Warps { sparse: warp, dense, turn }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
@@ -70,10 +73,10 @@ pub fn transfer_shapes(
     );
     let scale = delta_scale(warp, options, report);
     let linear = match options.shape_mapping {
-        ShapeMapping::Similarity => (warp.rotation * scale).cast::<f32>(),
+        ShapeMapping::Similarity => (turn * scale).cast::<f32>(),
         _ => warp.linear.cast::<f32>(),
     };
-    let rotation = warp.rotation.cast::<f32>();
+    let rotation = turn.cast::<f32>();
     // A flat landmark map (scale 0) leaves the local maps as they are rather than NaN.
     let rescale = if warp.scale > 0.0 { scale / warp.scale } else { 1.0 };
     let local = local_maps(options.shape_mapping, warp, dense, source_mesh, rescale);

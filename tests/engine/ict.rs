@@ -25,19 +25,19 @@ pub(crate) struct Guard {
 }
 
 /// Defaults: the `refine` stage (iterated warp and projection with border matching), the
-/// `relax` stage, the facing test of the correspondence, similarity shape mapping, and
-/// surface and rigid layers, on.
+/// `relax` stage, the facing test of the correspondence, similarity shape mapping turned
+/// by the skin the head carries, and surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.056, inner_mm: 1.77, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.045, inner_mm: 1.77, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
         corr_mm: 1.65,
-        shape_rel: 0.066,
+        shape_rel: 0.064,
         inner_mm: 2.63,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.056, inner_mm: 1.27, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.161, inner_mm: 3.53, eye_joint_mm: 1.18 },
+    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 1.27, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.167, inner_mm: 3.53, eye_joint_mm: 1.18 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -293,12 +293,12 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
         let [_, landmarks, truth] = dev_target(name);
         [closed.clone(), landmarks, truth]
     };
-    // Measured 0.927 / 0.060 / 1.83 / 1.25 (the open target: 0.906 / 0.054 / 1.71 / 0.90;
+    // Measured 0.927 / 0.050 / 1.83 / 1.25 (the open target: 0.906 / 0.043 / 1.71 / 0.90;
     // the caps join the lips, so shape smoothing on the target blends across the mouth).
     let guard = Guard {
         name: "permuted",
         corr_mm: 0.96,
-        shape_rel: 0.062,
+        shape_rel: 0.052,
         inner_mm: 1.89,
         eye_joint_mm: 1.29,
     };

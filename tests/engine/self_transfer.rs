@@ -6,7 +6,7 @@ use rigtransfer::geometry::math::Point3;
 use rigtransfer::gltf_io::{self, Limits};
 use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
 use rigtransfer::rig::{Rig, SurfaceMesh};
-use rigtransfer::transfer::options::ShapeScale;
+use rigtransfer::transfer::options::{ShapeScale, ShapeTurn};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
 use crate::helpers::ict;
@@ -220,4 +220,72 @@ fn declared_units_set_the_depth_of_muscle_sheets_not_the_size_of_the_face() {
     assert_eq!(out.report.scale.layer_depths_from, "landmarks");
     let ratio = surface_layer_depth_ratio(&out);
     assert!((ratio - 110.0).abs() < 1.1, "muscle depth scaled by {ratio}, not 110");
+}
+
+/// The source turned 15° about Y, with the skin the head bone does not carry alone (jaw,
+/// lips, neck) pushed up to 6 mm towards the subject's left in proportion: an asymmetric
+/// jaw, as another identity has. The landmarks' rigid fit turns with the jaw and lip
+/// landmarks; the skin the head carries is exactly turned.
+fn turned_with_a_shifted_jaw(rig: &Rig, lm: &Landmarks, head: u16) -> (SurfaceMesh, Landmarks) {
+    let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians());
+    let mut target = rig.skin.surface.clone();
+    for (v, p) in target.positions.iter_mut().enumerate() {
+        let carried: f32 =
+            rig.skin.weights.vertex(v).filter(|(j, _)| *j == head).map(|(_, w)| w).sum();
+        let shift = Vector3::new(0.006 * (1.0 - carried), 0.0, 0.0);
+        *p = Point3::from(r * (p.coords + shift));
+    }
+    target.normals = None;
+    let mut target_lm = lm.clone();
+    for e in &mut target_lm.entries {
+        e.position = e.vertex.map(|v| target.positions[v as usize]);
+    }
+    (target, target_lm)
+}
+
+#[test]
+fn expressions_turn_with_the_skin_the_head_carries_not_with_the_jaw_landmarks() {
+    let (rig, lm) = source();
+    let head = rig.skin.joints.iter().position(|&j| j == rig.node_named("Head").unwrap());
+    let head = u16::try_from(head.unwrap()).unwrap();
+    let (target, target_lm) = turned_with_a_shifted_jaw(&rig, &lm, head);
+    let r: Matrix3<f32> =
+        Rotation3::from_axis_angle(&Vector3::y_axis(), 15f32.to_radians()).into_inner();
+    // On the skin the head carries alone the true delta is R Δ.
+    let rigid: Vec<usize> = (0..rig.skin.n_vertices())
+        .filter(|&v| rig.skin.weights.vertex(v).any(|(j, w)| j == head && w > 0.999))
+        .collect();
+    // The rotation that best takes the source deltas there to the transferred ones (the
+    // correspondence's small slides average out), and its angle from R in degrees.
+    let turn_error = |out: &transfer::Output| {
+        let mut m = Matrix3::<f64>::zeros();
+        for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
+            for &v in &rigid {
+                m += b.position_deltas[v].cast::<f64>()
+                    * a.position_deltas[v].cast::<f64>().transpose();
+            }
+        }
+        let svd = m.svd(true, true);
+        let fitted = svd.u.unwrap() * svd.v_t.unwrap();
+        let cos = (((fitted * r.cast::<f64>().transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+        cos.acos().to_degrees()
+    };
+    let out = run(&rig, &lm, &target, &target_lm);
+    let turn = &out.report.scale.shapes_turn;
+    assert_eq!((turn.from.as_str(), turn.joint.as_deref()), ("rigid_skin", Some("Head")));
+    assert!(turn.pairs > 5000, "{turn:?}");
+    let off = turn.degrees_from_landmarks.unwrap();
+    assert!(off > 0.8, "the jaw should turn the landmarks' fit: {off}°");
+    let by_landmarks = run_with(
+        &rig,
+        &lm,
+        &target,
+        &target_lm,
+        &Options { shape_turn: ShapeTurn::Landmarks, ..options() },
+    );
+    assert_eq!(by_landmarks.report.scale.shapes_turn.from, "landmarks");
+    let (rigid_skin, landmarks) = (turn_error(&out), turn_error(&by_landmarks));
+    // Measured 0.12° and 1.19° (the skin weighted 0.9–1 to the head moves a little).
+    assert!(rigid_skin < 0.2, "deltas turned {rigid_skin}° off R");
+    assert!(landmarks > 5.0 * rigid_skin, "deltas turned {landmarks}° off R by the landmarks");
 }

@@ -12,17 +12,17 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 7] = [
-    Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.068, inner_mm: 2.63, eye_joint_mm: 1.20 },
-    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.071, inner_mm: 1.86, eye_joint_mm: 1.04 },
-    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.066, inner_mm: 2.63, eye_joint_mm: 1.09 },
-    Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.053, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.074, inner_mm: 1.97, eye_joint_mm: 1.31 },
-    // Measured 0.651 / 0.0538 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
-    Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.056, inner_mm: 1.12, eye_joint_mm: 0.67 },
+    Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.065, inner_mm: 2.63, eye_joint_mm: 1.20 },
+    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.062, inner_mm: 1.86, eye_joint_mm: 1.04 },
+    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.064, inner_mm: 2.63, eye_joint_mm: 1.09 },
+    Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
+    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.066, inner_mm: 1.97, eye_joint_mm: 1.31 },
+    // Measured 0.651 / 0.0472 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.049, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
         corr_mm: 2.26,
-        shape_rel: 0.113,
+        shape_rel: 0.104,
         inner_mm: 3.54,
         eye_joint_mm: 2.07,
     },
