@@ -391,7 +391,7 @@ fn run_on_worker(
     );
 
     clock.enter(Stage::Skeleton)?;
-    let frames = skeleton::move_nodes(input.source, &dense, &warp, &layers.rigid);
+    let frames = skeleton::move_nodes(input.source, &dense, &turn, &layers.rigid);
 
     clock.enter(Stage::Animation)?;
     let clips = animation::adapt_clips(input.source, &frames, &warp, &mut report);

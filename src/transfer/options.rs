@@ -190,7 +190,8 @@ pub struct Options {
     /// 1.276 → 1.228 mm, within ±0.5 % elsewhere.
     pub layer_depth_scale: ShapeScale,
     /// How shape deltas are turned into the target (`similarity` mapping, and every
-    /// mapping's normal deltas): `rigid_skin` (default) or `landmarks` (see
+    /// mapping's normal deltas), and the skeleton's frames with them: `rigid_skin`
+    /// (default) or `landmarks` (see
     /// [`ShapeTurn`]). The landmarks of another identity pin the pose down to 1–2.5°
     /// (the jaw line and lips differ with the face); the skin the head bone carries
     /// rigidly, matched densely, to 0.2–0.6° on most ICT targets, and every expression

@@ -2,8 +2,10 @@
 //!
 //! Every node keeps its name and parent. Its world frame moves with the warp: the origin
 //! goes where the dense warp puts it (so joints land inside the target where the source
-//! had them, Fig. 7b), and its axes turn by the rotation R of the landmark TPS's linear
-//! part. Because all frames turn by the same R, a child's local rotation and scale are
+//! had them, Fig. 7b), and its axes turn by the target's turn R, the one the shape deltas
+//! get ([`crate::transfer::turn`]: by default the rotation of the skin the head bone
+//! carries), so an eye or jaw rotation turns about the same axes as the expressions
+//! around it. Because all frames turn by the same R, a child's local rotation and scale are
 //! unchanged; only local translations change. This is what lets rotation curves carry
 //! over untouched (§6.2). The skinned mesh node becomes a root with the identity
 //! transform, and the inverse bind matrices are IBM_j = (world_j)⁻¹, so the bind pose
@@ -18,7 +20,6 @@ use crate::geometry::math::{Matrix3d, Matrix4d, Point3d, Quaternion, Vector3d};
 use crate::geometry::procrustes::Similarity;
 use crate::rig::{Node, NodeId, Rig, Trs};
 use crate::transfer::layers::DenseWarp;
-use crate::transfer::sparse::SparseWarp;
 
 /// The moved node frames.
 #[derive(Debug, Clone)]
@@ -30,13 +31,13 @@ pub struct Frames {
     pub source_world: Vec<Matrix4d>,
 }
 
-/// Moves every node frame with the warps; `rigid` holds the similarity of each rigid
-/// layer by its node.
+/// Moves every node frame with the dense warp, its axes by `turn`; `rigid` holds the
+/// similarity of each rigid layer by its node.
 #[must_use]
 pub fn move_nodes(
     source: &Rig,
     dense: &DenseWarp,
-    warp: &SparseWarp,
+    turn: &Matrix3d,
     rigid: &[(NodeId, Similarity)],
 ) -> Frames {
     let source_world = source.world_matrices();
@@ -51,7 +52,7 @@ pub fn move_nodes(
             } else {
                 let origin = Point3d::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
                 let moved = followed[i].map_or_else(|| dense.apply(origin), |s| s.apply(&origin));
-                moved_frame(m, moved, &warp.rotation)
+                moved_frame(m, moved, turn)
             }
         })
         .collect();
