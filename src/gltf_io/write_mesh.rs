@@ -303,24 +303,24 @@ fn morph_targets(
     // straight into the buffer (a film-resolution skin has gigabytes of deltas: no
     // per-shape copy). Lengths are checked first and finiteness after, in shape order,
     // so the first bad shape is named as if they were written one by one.
+    // POSITION arrays carry bounds (glTF requires them), NORMAL arrays do not: the flag
+    // also tells the map which of the two an array is.
     let mut arrays: Vec<(&[Vector3], bool)> = Vec::new();
-    let mut is_normal = Vec::new();
     for shape in &skin.shapes {
         let what = format!("shape {:?}", shape.name);
         check_len(&what, shape.position_deltas.len(), n)?;
         arrays.push((&shape.position_deltas, true));
-        is_normal.push(false);
         if let Some(normal_deltas) = &shape.normal_deltas {
             check_len(&what, normal_deltas.len(), n)?;
             arrays.push((normal_deltas, false));
-            is_normal.push(true);
         }
     }
     let map = |k: usize, d: &Vector3| -> [f32; 3] {
-        if is_normal[k] {
-            to_local.normal_delta((*d).into()).into()
-        } else {
+        let (_, is_position) = arrays[k];
+        if is_position {
             to_local.vector((*d).into()).into()
+        } else {
+            to_local.normal_delta((*d).into()).into()
         }
     };
     let written = bin.vec3_batch(&arrays, map, Some(ARRAY_BUFFER));

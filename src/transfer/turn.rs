@@ -20,6 +20,7 @@
 //! skin) the landmark rotation stands. The report gives which was used, the joint, the
 //! pairs and the angle between the two.
 
+use crate::geometry::interp::interpolate;
 use crate::geometry::math::{Matrix3d, Point3, Point3d, Vector3, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::procrustes::fit_similarity;
@@ -81,8 +82,9 @@ fn rigid_skin_turn(
     let mut to: Vec<Point3d> = Vec::new();
     for (v, x) in target_mesh.positions().iter().enumerate() {
         let (tri, bary) = corr.corners(v);
-        let weight: f32 = tri.iter().zip(bary).map(|(&c, b)| rigid[c as usize] * b).sum();
-        if weight >= RIGID_WEIGHT {
+        let mut weight = [0.0];
+        interpolate(&rigid, 1, tri, bary, &mut weight);
+        if weight[0] >= RIGID_WEIGHT {
             let p: Vector3 = tri.iter().zip(bary).map(|(&c, b)| rest[c as usize].coords * b).sum();
             from.push(to_f64(&Point3::from(p)));
             to.push(to_f64(x));
@@ -119,13 +121,8 @@ fn dominant_joint_weights(source: &Rig) -> Option<(usize, Vec<f32>)> {
     if total[joint] <= 0.0 {
         return None;
     }
-    let per_vertex = weights
-        .joints
-        .chunks_exact(k)
-        .zip(weights.weights.chunks_exact(k))
-        .map(|(js, ws)| {
-            js.iter().zip(ws).filter(|(j, _)| usize::from(**j) == joint).map(|(_, w)| w).sum()
-        })
+    let per_vertex = (0..weights.n_vertices())
+        .map(|v| weights.vertex(v).filter(|&(j, _)| usize::from(j) == joint).map(|(_, w)| w).sum())
         .collect();
     Some((joint, per_vertex))
 }
