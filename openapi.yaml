@@ -544,6 +544,33 @@ components:
       required: [version, warnings, timings]
       properties:
         version: { type: integer }
+        landmarks:
+          type: object
+          description: |
+            The landmark pairs: names `used` (after the `landmark_outliers` stage), names on one
+            side only (`ignored_source_only`, `ignored_target_only`), the landmark TPS's
+            `tps_residual`, each used landmark's `leave_one_out` error (how far the interpolating
+            TPS through all the others misses it; a summary in target units, all zeros below 8
+            landmarks) and the `outliers` left out (option `drop_landmark_outliers`: `name`, its
+            leave-one-out `error` and the `median_error` of the rest when it was dropped), and
+            `warp_folds`, the skin triangles the landmark warp alone turns inside out (0 for a
+            consistent set; a warning names the landmarks nearest them above 0.1 % of the skin).
+          properties:
+            used: { type: array, items: { type: string } }
+            ignored_source_only: { type: array, items: { type: string } }
+            ignored_target_only: { type: array, items: { type: string } }
+            tps_residual: { type: object, additionalProperties: true }
+            leave_one_out: { type: object, additionalProperties: true }
+            outliers:
+              type: array
+              items:
+                type: object
+                required: [name, error, median_error]
+                properties:
+                  name: { type: string }
+                  error: { type: number }
+                  median_error: { type: number }
+            warp_folds: { type: integer, minimum: 0 }
         orientation:
           type: object
           description: |

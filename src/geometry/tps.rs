@@ -177,39 +177,20 @@ fn normalise(points: &[Point3d], centroid: &Vector3d, radius: f64) -> Vec<Vector
     points.iter().map(|p| (p.coords - centroid) / radius).collect()
 }
 
-impl Tps {
-    /// Fits the spline mapping `source[i]` to `target[i]`.
-    ///
-    /// `regularisation` is `λ ≥ 0` in normalised units (see the module docs): 0
-    /// interpolates, larger values trade landmark fidelity for smoothness.
-    ///
-    /// # Errors
-    /// - [`TpsError::CountMismatch`], [`TpsError::TooFew`] (fewer than 4 pairs);
-    /// - [`TpsError::NonFinite`] naming the first bad pair,
-    ///   [`TpsError::InvalidRegularisation`];
-    /// - [`TpsError::Coincident`] (with the [`Side`]) for two landmarks closer than
-    ///   [`COINCIDENT_REL`] × their set's RMS radius; `second` is the later index, the
-    ///   one to drop when retrying;
-    /// - [`TpsError::Coplanar`] when either set is (nearly) coplanar or collinear;
-    /// - [`TpsError::Singular`] if the solve fails or gives non-finite coefficients, or the
-    ///   coordinates are so large that their squares overflow.
-    ///
-    /// ```
-    /// use rigtransfer::geometry::math::Point3d;
-    /// use rigtransfer::geometry::tps::Tps;
-    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
-    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
-    /// let target = source.map(|p| Point3d::new(2.0 * p.x + 1.0, p.y + 0.1 * p.z * p.z, p.z));
-    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
-    /// for (p, q) in source.iter().zip(&target) {
-    ///     assert!((tps.apply(*p) - q).norm() < 1e-9);
-    /// }
-    /// ```
-    pub fn fit(
-        source: &[Point3d],
-        target: &[Point3d],
-        regularisation: f64,
-    ) -> Result<Self, TpsError> {
+/// A pair of landmark sets checked for a fit and normalised (see the module docs).
+struct Normalised {
+    p: Vec<Vector3d>,
+    q: Vec<Vector3d>,
+    source_centroid: Vector3d,
+    source_radius: f64,
+    target_centroid: Vector3d,
+    target_radius: f64,
+}
+
+impl Normalised {
+    /// Checks `source → target` as [`Tps::fit`] documents its errors, then centres and
+    /// scales each set to unit RMS radius.
+    fn of(source: &[Point3d], target: &[Point3d], regularisation: f64) -> Result<Self, TpsError> {
         let n = source.len();
         if n != target.len() {
             return Err(TpsError::CountMismatch { n_source: n, n_target: target.len() });
@@ -250,6 +231,47 @@ impl Tps {
         if is_coplanar(&q) {
             return Err(TpsError::Coplanar { side: Side::Target });
         }
+
+        Ok(Self { p, q, source_centroid, source_radius, target_centroid, target_radius })
+    }
+}
+
+impl Tps {
+    /// Fits the spline mapping `source[i]` to `target[i]`.
+    ///
+    /// `regularisation` is `λ ≥ 0` in normalised units (see the module docs): 0
+    /// interpolates, larger values trade landmark fidelity for smoothness.
+    ///
+    /// # Errors
+    /// - [`TpsError::CountMismatch`], [`TpsError::TooFew`] (fewer than 4 pairs);
+    /// - [`TpsError::NonFinite`] naming the first bad pair,
+    ///   [`TpsError::InvalidRegularisation`];
+    /// - [`TpsError::Coincident`] (with the [`Side`]) for two landmarks closer than
+    ///   [`COINCIDENT_REL`] × their set's RMS radius; `second` is the later index, the
+    ///   one to drop when retrying;
+    /// - [`TpsError::Coplanar`] when either set is (nearly) coplanar or collinear;
+    /// - [`TpsError::Singular`] if the solve fails or gives non-finite coefficients, or the
+    ///   coordinates are so large that their squares overflow.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Point3d;
+    /// use rigtransfer::geometry::tps::Tps;
+    /// let source = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
+    ///     .map(|[x, y, z]| Point3d::new(x, y, z));
+    /// let target = source.map(|p| Point3d::new(2.0 * p.x + 1.0, p.y + 0.1 * p.z * p.z, p.z));
+    /// let tps = Tps::fit(&source, &target, 0.0).expect("well-posed");
+    /// for (p, q) in source.iter().zip(&target) {
+    ///     assert!((tps.apply(*p) - q).norm() < 1e-9);
+    /// }
+    /// ```
+    pub fn fit(
+        source: &[Point3d],
+        target: &[Point3d],
+        regularisation: f64,
+    ) -> Result<Self, TpsError> {
+        let Normalised { p, q, source_centroid, source_radius, target_centroid, target_radius } =
+            Normalised::of(source, target, regularisation)?;
+        let n = p.len();
 
         let solution = solve_normalised(&p, &q, regularisation).ok_or(TpsError::Singular)?;
 
@@ -450,6 +472,43 @@ impl Tps {
     }
 }
 
+/// How far each target landmark lies from where the interpolating spline (`λ = 0`) fitted
+/// on all the *other* pairs puts it: `|q_k − f₋ₖ(p_k)|`, in target units, one per pair.
+///
+/// A landmark clicked on the wrong feature, or two landmarks whose labels were swapped,
+/// stand out by many times the median: the rest of the face predicts them elsewhere.
+/// Computed in closed form from one factorisation (Rippa 1999, "An algorithm for
+/// selecting a good value for the parameter c in radial basis function interpolation",
+/// Adv. Comput. Math. 11; the kernel block of the inverse saddle-point matrix), not by `n`
+/// refits: `O(n³)` in all.
+///
+/// # Errors
+/// As [`Tps::fit`]; also [`TpsError::TooFew`] below five pairs (leaving one out must leave
+/// a fit) and [`TpsError::Singular`] when leaving some pair out leaves a degenerate set.
+///
+/// ```
+/// use rigtransfer::geometry::math::Point3d;
+/// use rigtransfer::geometry::tps::leave_one_out_errors;
+/// let source: Vec<Point3d> = (0..27)
+///     .map(|i| Point3d::new(f64::from(i % 3), f64::from(i / 3 % 3), f64::from(i / 9)))
+///     .collect();
+/// let mut target = source.clone();
+/// target[13].x += 0.5; // the centre of the cube, clicked half a cell off
+/// let errors = leave_one_out_errors(&source, &target).expect("well-posed");
+/// let worst = (0..27).max_by(|&a, &b| errors[a].total_cmp(&errors[b])).unwrap();
+/// assert_eq!(worst, 13);
+/// ```
+pub fn leave_one_out_errors(source: &[Point3d], target: &[Point3d]) -> Result<Vec<f64>, TpsError> {
+    let normalised = Normalised::of(source, target, 0.0)?;
+    let n = normalised.p.len();
+    if n <= MIN_LANDMARKS {
+        return Err(TpsError::TooFew { n, needed: MIN_LANDMARKS + 1 });
+    }
+    let errors =
+        leave_one_out_normalised(&normalised.p, &normalised.q).ok_or(TpsError::Singular)?;
+    Ok(errors.into_iter().map(|e| e * normalised.target_radius).collect())
+}
+
 /// Solves the normalised system for the `(n + 4) × 3` coefficients `[Ŵ; â]` by the
 /// null-space method. `None` if the reduced system is not positive definite (which
 /// distinct, non-coplanar centres rule out) or the result is not finite.
@@ -470,15 +529,8 @@ impl Tps {
 fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<MatrixXd> {
     let n = p.len();
     let r = n - 4;
-    let reflectors = Reflectors::of_affine_basis(p)?;
-    // B = HᵀKH, in place of K.
-    let mut b = kernel_matrix(p);
-    reflectors.congruence_in_place(&mut b);
+    let ReducedSystem { reflectors, b, cholesky } = ReducedSystem::of(p, lambda)?;
     let trailing = b.as_ref().submatrix(4, 4, r, r);
-    let m = faer::Mat::<f64>::from_fn(r, r, |i, j| {
-        if i == j { lambda - trailing[(i, j)] } else { -trailing[(i, j)] }
-    });
-    let cholesky = Cholesky::factor(m)?;
     let mut rhs = faer::Mat::<f64>::from_fn(n, 3, |i, k| q[i][k]);
     reflectors.apply_transpose(&mut rhs);
     // The reduced right-hand side c = −Zᵀ Q.
@@ -504,6 +556,63 @@ fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<Matri
     let x =
         MatrixXd::from_fn(n + 4, 3, |i, k| if i < n { weights[(i, k)] } else { affine[i - n][k] });
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// The null-space form of the normalised system (see [`solve_normalised`]): the
+/// reflections `H` of the affine basis, `B = HᵀKH`, and the Cholesky factor of
+/// `M = λI − B₄..,₄..`.
+struct ReducedSystem {
+    reflectors: Reflectors,
+    b: faer::Mat<f64>,
+    cholesky: Cholesky,
+}
+
+impl ReducedSystem {
+    /// `None` when the affine basis is rank deficient or `M` is not positive definite.
+    fn of(p: &[Vector3d], lambda: f64) -> Option<Self> {
+        let r = p.len() - 4;
+        let reflectors = Reflectors::of_affine_basis(p)?;
+        // B = HᵀKH, in place of K.
+        let mut b = kernel_matrix(p);
+        reflectors.congruence_in_place(&mut b);
+        let trailing = b.as_ref().submatrix(4, 4, r, r);
+        let m = faer::Mat::<f64>::from_fn(r, r, |i, j| {
+            if i == j { lambda - trailing[(i, j)] } else { -trailing[(i, j)] }
+        });
+        let cholesky = Cholesky::factor(m)?;
+        Some(Self { reflectors, b, cholesky })
+    }
+}
+
+/// Rippa's leave-one-out errors of the normalised interpolating system, per pair (see
+/// [`leave_one_out_errors`]). With `Z` the last `n − 4` columns of `H` and
+/// `C = Z M⁻¹ Zᵀ` (`M` at `λ = 0`), the kernel weights are `W = −C Q` and `−C` is the
+/// kernel block of the saddle-point matrix's inverse, so `e_k = W_k / C_kk`. `None` for
+/// a non-finite result or a `C_kk` that vanishes (the other pairs are then degenerate:
+/// coplanar, say).
+fn leave_one_out_normalised(p: &[Vector3d], q: &[Vector3d]) -> Option<Vec<f64>> {
+    let n = p.len();
+    let r = n - 4;
+    let system = ReducedSystem::of(p, 0.0)?;
+    // Zᵀ: the last r rows of Hᵀ I.
+    let mut h_t = faer::Mat::<f64>::identity(n, n);
+    system.reflectors.apply_transpose(&mut h_t);
+    let z_t = h_t.as_ref().submatrix(4, 0, r, n).to_owned();
+    let mut m_inv_z_t = z_t.clone();
+    system.cholesky.solve_in_place(&mut m_inv_z_t);
+    let q_mat = faer::Mat::<f64>::from_fn(n, 3, |i, k| q[i][k]);
+    // C Q = Z (M⁻¹ Zᵀ Q).
+    let g = product(m_inv_z_t.as_ref(), q_mat.as_ref());
+    let c_q = product(z_t.transpose(), g.as_ref());
+    let scale = (0..n).map(|k| (0..r).map(|j| z_t[(j, k)] * m_inv_z_t[(j, k)]).sum::<f64>());
+    let errors: Vec<f64> = scale
+        .enumerate()
+        .map(|(k, c_kk)| {
+            let w = (0..3).map(|d| c_q[(k, d)] * c_q[(k, d)]).sum::<f64>().sqrt();
+            if c_kk > f64::EPSILON * n as f64 { w / c_kk } else { f64::NAN }
+        })
+        .collect();
+    errors.iter().all(|e| e.is_finite()).then_some(errors)
 }
 
 /// `a b`, on one thread below [`PARALLEL_MIN_UNKNOWNS`] (faer's operators use its global
@@ -868,6 +977,44 @@ mod tests {
             let fd = (tps.apply(p + e) - tps.apply(p - e)) / (2.0 * h);
             assert!((j.column(axis) - fd).norm() < 1e-6);
         }
+    }
+
+    #[test]
+    fn leave_one_out_errors_equal_refits_without_each_pair() {
+        let mut rng = Lcg::new(41);
+        let source = random_cloud(&mut rng, 30, 0.1);
+        // Other units and a moved origin on the target side, as a target scene has.
+        let target: Vec<Point3d> =
+            source.iter().map(|p| bend(&(p * 10.0)) + Vector3d::new(3.0, -1.0, 2.0)).collect();
+        let errors = leave_one_out_errors(&source, &target).expect("well-posed");
+        for k in 0..source.len() {
+            let (p, q): (Vec<Point3d>, Vec<Point3d>) =
+                (0..source.len()).filter(|&i| i != k).map(|i| (source[i], target[i])).unzip();
+            let refit = Tps::fit(&p, &q, 0.0).expect("well-posed");
+            let expected = (refit.apply(source[k]) - target[k]).norm();
+            assert!(
+                (errors[k] - expected).abs() <= 1e-7 * (1.0 + expected),
+                "pair {k}: {} against a refit's {expected}",
+                errors[k]
+            );
+        }
+    }
+
+    #[test]
+    fn leave_one_out_needs_a_fit_without_each_pair() {
+        let source: Vec<Point3d> =
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+                .map(|[x, y, z]| Point3d::new(x, y, z))
+                .to_vec();
+        assert_eq!(
+            leave_one_out_errors(&source, &source),
+            Err(TpsError::TooFew { n: 4, needed: 5 })
+        );
+        // Without the apex, the other four lie in one plane.
+        let mut source = source;
+        source[3] = Point3d::new(1.0, 1.0, 0.0);
+        source.push(Point3d::new(0.5, 0.5, 1.0));
+        assert_eq!(leave_one_out_errors(&source, &source), Err(TpsError::Singular));
     }
 
     #[test]

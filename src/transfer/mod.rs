@@ -7,7 +7,9 @@
 //! and returns a plain value, so a stage can be replaced (a better correspondence, a
 //! local shape mapping) without touching the others. [`run`] wires them in order:
 //!
-//! 1. [`sparse`]: landmarks resolved and paired by name; TPS fitted (Eq. 1–3); the skin warped.
+//! 1. [`sparse`]: landmarks resolved and paired by name; landmarks the others contradict
+//!    left out (beyond the paper, `landmark_outliers`; `drop_landmark_outliers: false`
+//!    keeps them); TPS fitted (Eq. 1–3); the skin warped.
 //! 2. [`orientation`] (beyond the paper; `orient_target`): a target wound inside out is
 //!    matched against its reversed winding. [`refine`] (beyond the paper;
 //!    `refine_iterations: 0` skips it): the warp re-fitted
@@ -266,6 +268,7 @@ fn run_on_worker(
     let target_mesh = TriMesh::new(input.target.positions.clone(), input.target.triangles.clone())
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
+    let pairs = sparse::drop_outliers(pairs, options, &mut report);
 
     clock.enter(Stage::Tps)?;
     let warp =

@@ -69,6 +69,10 @@ pub struct Options {
     /// unit RMS radius). 0 interpolates the landmarks exactly; raise it (e.g. 0.01) for
     /// noisy landmarks from an automatic detector.
     pub tps_regularisation: f64,
+    /// Leave out landmarks that the others contradict (a label swapped with another, a
+    /// click on the wrong feature): stage `landmark_outliers`, see
+    /// [`crate::transfer::sparse::drop_outliers`]. The report lists them.
+    pub drop_landmark_outliers: bool,
     /// Number of dense correspondence pairs (farthest-point samples of the skin) that
     /// drive the TPS warping inner structures and joints (§5.4). More follows the surface
     /// more closely; the solve is cubic in this number.
@@ -223,6 +227,7 @@ impl Default for Options {
             skin_mesh: None,
             target_mesh: None,
             tps_regularisation: 0.0,
+            drop_landmark_outliers: true,
             dense_centres: 1000,
             dense_regularisation: 0.01,
             dense_landmarks: false,

@@ -82,6 +82,28 @@ pub struct LandmarkReport {
     pub ignored_target_only: Vec<String>,
     /// |TPS(p_i) − q_i| per used landmark, target units (0 for an interpolating TPS).
     pub tps_residual: Summary,
+    /// Leave-one-out error of each used landmark: how far the interpolating TPS through
+    /// all the other landmarks misses it, target units (stage `landmark_outliers`; all
+    /// zeros below its minimum of landmarks). A consistent set has p95 within a few times
+    /// the median.
+    pub leave_one_out: Summary,
+    /// Landmarks left out as contradicting the rest (option `drop_landmark_outliers`), in
+    /// the order they were dropped.
+    pub outliers: Vec<LandmarkOutlier>,
+    /// Skin triangles the landmark warp alone turns inside out (against its affine part):
+    /// 0 for a consistent landmark set; a swapped label or a misplaced click folds its
+    /// region (warned above 0.1 % of the skin).
+    pub warp_folds: usize,
+}
+
+/// A landmark the `landmark_outliers` stage left out.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LandmarkOutlier {
+    pub name: String,
+    /// Its leave-one-out error when it was dropped, target units.
+    pub error: f64,
+    /// The median leave-one-out error of the landmarks then in use.
+    pub median_error: f64,
 }
 
 /// The STK stage (§5.3).

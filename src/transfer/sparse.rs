@@ -10,15 +10,17 @@
 //! inner offsets) is the rotation of the landmarks' least-squares similarity, which
 //! few landmarks pin down better than A's polar rotation.
 
-use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f64};
+use rayon::prelude::*;
+
+use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f32, to_f64};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
-use crate::geometry::tps::{Tps, coincident_pairs};
+use crate::geometry::tps::{Tps, coincident_pairs, leave_one_out_errors};
 use crate::rig::NamedPoint;
 use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
 use crate::transfer::options::ShapeScale;
-use crate::transfer::report::Summary;
+use crate::transfer::report::{LandmarkOutlier, Summary};
 use crate::transfer::{Input, Options, Report, Side, TransferError};
 
 /// Fewest landmarks that pin down a 3D affine map.
@@ -84,6 +86,141 @@ pub fn pair_landmarks(
     report.landmarks.ignored_source_only = pairs.source_only.clone();
     report.landmarks.ignored_target_only = pairs.target_only.clone();
     Ok((pairs, target))
+}
+
+/// A landmark is an outlier when the others put it more than this many times the median
+/// leave-one-out error away. On the ICT targets with 68 clean landmarks the largest ratio
+/// is 3.5 (2.6 with 0.3 mm of scan noise; 2.4 with 10 landmarks, 1.8 with 12); a pair of
+/// brow landmarks with swapped labels is at 72, a lip corner clicked 15 mm off at 17.
+pub const OUTLIER_RATIO: f64 = 8.0;
+
+/// … and more than this fraction of the target landmarks' bounding-box diagonal away
+/// (about 4 mm on a face), so a set of near-perfect landmarks drops none for a ratio
+/// alone.
+pub const OUTLIER_MIN_FRACTION: f64 = 0.02;
+
+/// … and more than this many times its distance to the nearest other target landmark. A
+/// landmark far from the rest (an ear tip, the crown, the back of the neck) is predicted
+/// by extrapolation, 16–20× the median off on dev_units for correct clicks, but within
+/// 0.15 of its spacing; a swapped label is 5–14 spacings off (the rest of the face puts
+/// it where its namesake is), a lip corner 15 mm off the lip 0.8.
+pub const OUTLIER_MIN_SPACINGS: f64 = 0.5;
+
+/// At most this fraction of the landmarks is left out (at least one): a set with more
+/// outliers than that is not repaired by dropping some, and the report shows its errors.
+pub const MAX_OUTLIER_FRACTION: f64 = 0.1;
+
+/// Fewest landmarks screened for outliers: with fewer, each one's leave-one-out
+/// prediction is an extrapolation and no longer tells a misplaced landmark from a sparse
+/// region.
+pub const MIN_SCREENED_LANDMARKS: usize = 8;
+
+/// Most landmarks screened: each round is `O(n³)` (about 50 ms at 400), and a file with
+/// more is a dense correspondence from a tool rather than clicks.
+pub const MAX_SCREENED_LANDMARKS: usize = 400;
+
+/// Stage `landmark_outliers` (option `drop_landmark_outliers`): leaves out the landmarks
+/// the rest contradict (files of [`MIN_SCREENED_LANDMARKS`] to [`MAX_SCREENED_LANDMARKS`]
+/// landmarks; with the option off the errors are still reported). Each round computes
+/// every landmark's leave-one-out error (how far the interpolating TPS through all the
+/// others misses it, [`leave_one_out_errors`]) and drops the worst of those above
+/// [`OUTLIER_RATIO`] × the median, [`OUTLIER_MIN_FRACTION`] of the landmarks' size and
+/// [`OUTLIER_MIN_SPACINGS`] × its distance to the nearest other landmark, up to
+/// [`MAX_OUTLIER_FRACTION`] of them; one at a time because an outlier also spoils its
+/// neighbours' predictions (with a lip corner 15 mm off, its neighbours are at 9× the
+/// median until it goes).
+///
+/// A landmark that is wrong warps the whole region around it: the pair of swapped brow
+/// labels on dev_permuted folds the forehead over (correspondence error 0.91 → 2.06 mm,
+/// shape error 0.043 → 0.111); with both left out the rest of the landmarks and the
+/// refinement recover it. The report lists what was dropped (`landmarks.outliers`) and
+/// the leave-one-out errors of the landmarks used (`landmarks.leave_one_out`); the
+/// resolved target landmarks the output carries are all of the file's.
+#[must_use]
+pub fn drop_outliers(
+    mut pairs: LandmarkPairs,
+    options: &Options,
+    report: &mut Report,
+) -> LandmarkPairs {
+    let max_dropped = ((pairs.names.len() as f64 * MAX_OUTLIER_FRACTION) as usize).max(1);
+    let size = diagonal(&pairs.target);
+    while let Some(errors) = screening_errors(&pairs) {
+        report.landmarks.leave_one_out = Summary::of(&errors);
+        if !options.drop_landmark_outliers
+            || report.landmarks.outliers.len() >= max_dropped
+            || pairs.names.len() <= MIN_SCREENED_LANDMARKS
+        {
+            break;
+        }
+        let median = report.landmarks.leave_one_out.median;
+        let spacing = nearest_other_distances(&pairs.target);
+        let is_outlier = |k: usize| {
+            errors[k] > OUTLIER_RATIO * median
+                && errors[k] > OUTLIER_MIN_FRACTION * size
+                && errors[k] > OUTLIER_MIN_SPACINGS * spacing[k]
+        };
+        let Some(worst) = (0..errors.len())
+            .filter(|&k| is_outlier(k))
+            .max_by(|&a, &b| errors[a].total_cmp(&errors[b]))
+        else {
+            break;
+        };
+        let error = errors[worst];
+        let name = pairs.names.remove(worst);
+        pairs.source.remove(worst);
+        pairs.target.remove(worst);
+        report.warnings.push(format!(
+            "landmark {name:?} is {error:.4} target units from where the other {} put it \
+             ({:.0}× their median, {:.1}× its distance to the nearest other landmark): left \
+             out (option drop_landmark_outliers); check its position and label",
+            pairs.names.len(),
+            error / median,
+            error / spacing[worst]
+        ));
+        report.landmarks.outliers.push(LandmarkOutlier { name, error, median_error: median });
+    }
+    report.landmarks.used.clone_from(&pairs.names);
+    pairs
+}
+
+/// Per point, the distance to the nearest other point (brute force: landmark sets are
+/// small; infinite for a lone point).
+fn nearest_other_distances(points: &[Point3]) -> Vec<f64> {
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            points
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, q)| f64::from((p - q).norm()))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect()
+}
+
+/// The leave-one-out errors of `pairs`, when there are enough to screen and the fit is
+/// well posed (a degenerate set is left to [`fit`] to report).
+fn screening_errors(pairs: &LandmarkPairs) -> Option<Vec<f64>> {
+    if !(MIN_SCREENED_LANDMARKS..=MAX_SCREENED_LANDMARKS).contains(&pairs.names.len()) {
+        return None;
+    }
+    let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
+    let q: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
+    leave_one_out_errors(&p, &q).ok()
+}
+
+/// The bounding-box diagonal of `points`.
+fn diagonal(points: &[Point3]) -> f64 {
+    let (lo, hi) = points.iter().fold(
+        (Point3d::from([f64::INFINITY; 3]), Point3d::from([f64::NEG_INFINITY; 3])),
+        |(lo, hi), p| {
+            let p = to_f64(p);
+            (lo.inf(&p), hi.sup(&p))
+        },
+    );
+    if points.is_empty() { 0.0 } else { (hi - lo).norm() }
 }
 
 /// How the target is turned: the rotation of the least-squares similarity of the landmark
@@ -176,5 +313,206 @@ pub fn fit(
     report.scale.target_per_source = scale;
     report.scale.declared_target_per_source = declared_scale;
     let warped = tps.apply_all(source_mesh.positions());
+    let folded = warp_folds(source_mesh, &tps, &warped);
+    report.landmarks.warp_folds = folded.len();
+    if folded.len() as f64 > WARP_FOLD_WARNING_FRACTION * source_mesh.n_triangles() as f64 {
+        report.warnings.push(format!(
+            "the landmark warp alone turns {} skin triangles inside out, nearest the \
+             landmarks {}: are labels swapped or landmarks misplaced there?",
+            folded.len(),
+            nearest_landmarks(source_mesh, &folded, pairs).join(", ")
+        ));
+    }
     Ok(SparseWarp { tps, linear, rotation, scale, declared_scale, warped })
+}
+
+/// A landmark warp that turns more than this fraction of the skin's triangles inside out
+/// is reported as suspect. Clean ICT landmark files turn none, with 2 mm of noise on
+/// every landmark 0.03 %; a swapped pair of labels 0.7–3.9 %, also among 10 landmarks,
+/// where the leave-one-out screen cannot tell it.
+pub const WARP_FOLD_WARNING_FRACTION: f64 = 0.001;
+
+/// The skin triangles the landmark warp turns over: oriented against their image under
+/// the warp's affine part, which a smooth warp follows (a mirroring landmark set is
+/// reported on its own, by the sign of det A).
+fn warp_folds(source_mesh: &TriMesh, tps: &Tps, warped: &[Point3]) -> Vec<usize> {
+    let (linear, translation) = (tps.linear(), tps.translation());
+    let affine: Vec<Point3> = source_mesh
+        .positions()
+        .par_iter()
+        .map(|p| to_f32(&Point3d::from(linear * to_f64(p).coords + translation)))
+        .collect();
+    let normal = |p: &[Point3], t: &[u32; 3]| {
+        let [a, b, c] = t.map(|i| p[i as usize]);
+        (b - a).cross(&(c - a))
+    };
+    (0..source_mesh.n_triangles())
+        .into_par_iter()
+        .filter(|&k| {
+            let t = &source_mesh.triangles()[k];
+            normal(&affine, t).dot(&normal(warped, t)) < 0.0
+        })
+        .collect()
+}
+
+/// The (up to three) landmarks nearest most of the `triangles`, most often first.
+fn nearest_landmarks(
+    source_mesh: &TriMesh,
+    triangles: &[usize],
+    pairs: &LandmarkPairs,
+) -> Vec<String> {
+    let mut counts = vec![0usize; pairs.names.len()];
+    for &t in triangles {
+        let [a, b, c] = source_mesh.triangle_points(t);
+        let centre = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+        let nearest = (0..pairs.source.len()).min_by(|&i, &j| {
+            (pairs.source[i] - centre)
+                .norm_squared()
+                .total_cmp(&(pairs.source[j] - centre).norm_squared())
+        });
+        if let Some(i) = nearest {
+            counts[i] += 1;
+        }
+    }
+    let mut order: Vec<usize> = (0..counts.len()).filter(|&i| counts[i] > 0).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(counts[i]));
+    order.into_iter().take(3).map(|i| pairs.names[i].clone()).collect()
+}
+
+#[cfg(test)]
+#[expect(clippy::suboptimal_flops, reason = "test arithmetic, not a hot path")]
+mod tests {
+    use super::*;
+    use crate::geometry::math::Vector3;
+
+    /// Landmarks on a smoothly bent sheet (a face-like dome), 9 × 9 = 81 of them, and the
+    /// same points under a smooth non-affine map as the target.
+    fn dome_pairs() -> LandmarkPairs {
+        let mut pairs = LandmarkPairs::default();
+        for i in 0..9 {
+            for j in 0..9 {
+                let (x, y) = (f64::from(i) / 8.0 - 0.5, f64::from(j) / 8.0 - 0.5);
+                let z = 0.3 * (1.0 - x * x - y * y);
+                let source = Point3::new(x as f32, y as f32, z as f32);
+                let target = Point3::new(
+                    (1.1 * x + 0.05 * y * y) as f32,
+                    (0.9 * y + 0.03 * x) as f32,
+                    (z + 0.05 * x * y) as f32,
+                );
+                pairs.names.push(format!("l{i}{j}"));
+                pairs.source.push(source);
+                pairs.target.push(target);
+            }
+        }
+        pairs
+    }
+
+    fn names(report: &Report) -> Vec<&str> {
+        report.landmarks.outliers.iter().map(|o| o.name.as_str()).collect()
+    }
+
+    #[test]
+    fn a_landmark_warp_that_folds_the_skin_is_warned_about_near_its_landmarks() {
+        let skin = crate::geometry::test_util::icosphere(3);
+        // The icosahedron's twelve corners, on a sphere twice as large elsewhere.
+        let mut pairs = LandmarkPairs::default();
+        for v in 0..12 {
+            let p = skin.positions()[v];
+            pairs.names.push(format!("corner{v}"));
+            pairs.source.push(p);
+            pairs.target.push(Point3::from(p.coords * 2.0) + Vector3::new(1.0, 0.0, 0.0));
+        }
+        let mut report = Report::default();
+        fit(&pairs, None, &skin, &Options::default(), &mut report).expect("well-posed");
+        assert_eq!(report.landmarks.warp_folds, 0);
+        assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+
+        pairs.target.swap(0, 1);
+        let mut report = Report::default();
+        fit(&pairs, None, &skin, &Options::default(), &mut report).expect("well-posed");
+        let folds = report.landmarks.warp_folds;
+        assert!(folds as f64 > WARP_FOLD_WARNING_FRACTION * skin.n_triangles() as f64, "{folds}");
+        let warning = report.warnings.iter().find(|w| w.contains("inside out")).expect("warned");
+        assert!(warning.contains("corner0") || warning.contains("corner1"), "{warning}");
+    }
+
+    #[test]
+    fn a_clean_set_keeps_every_landmark_and_reports_their_errors() {
+        let mut report = Report::default();
+        let pairs = drop_outliers(dome_pairs(), &Options::default(), &mut report);
+        assert_eq!(pairs.names.len(), 81);
+        assert!(report.landmarks.outliers.is_empty());
+        assert_eq!(report.landmarks.leave_one_out.count, 81);
+        assert!(report.landmarks.leave_one_out.max > 0.0);
+        assert_eq!(report.landmarks.used, pairs.names);
+    }
+
+    #[test]
+    fn a_swapped_pair_is_left_out_and_named() {
+        let mut pairs = dome_pairs();
+        pairs.target.swap(20, 60);
+        let (a, b) = (pairs.names[20].clone(), pairs.names[60].clone());
+        let mut report = Report::default();
+        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        let mut dropped = names(&report);
+        dropped.sort_unstable();
+        assert_eq!(dropped, [a.as_str(), b.as_str()]);
+        assert_eq!(kept.names.len(), 79);
+        assert!(!kept.names.contains(&a) && !kept.names.contains(&b));
+        assert_eq!(kept.source.len(), 79);
+        assert_eq!(kept.target.len(), 79);
+        assert!(report.landmarks.outliers.iter().all(|o| o.error > OUTLIER_RATIO * o.median_error));
+        assert_eq!(report.warnings.iter().filter(|w| w.contains("left out")).count(), 2);
+    }
+
+    #[test]
+    fn a_lone_landmark_far_from_the_rest_is_kept_though_its_prediction_misses() {
+        // An ear tip or the crown: three sheet widths away, predicted by extrapolation and
+        // off by a fifth of a width (hundreds of times the sheet's median error), but a
+        // small part of its distance to any other landmark.
+        let mut pairs = dome_pairs();
+        pairs.names.push("crown".into());
+        pairs.source.push(Point3::new(0.0, 3.0, 0.0));
+        pairs.target.push(Point3::new(0.2, 2.9, 0.1));
+        let mut report = Report::default();
+        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        assert!(report.landmarks.outliers.is_empty(), "{:?}", report.landmarks.outliers);
+        assert_eq!(kept.names.len(), 82);
+        assert!(report.landmarks.leave_one_out.max > 50.0 * report.landmarks.leave_one_out.median);
+    }
+
+    #[test]
+    fn with_the_option_off_or_too_few_landmarks_nothing_is_dropped() {
+        let mut pairs = dome_pairs();
+        pairs.target.swap(20, 60);
+        let off = Options { drop_landmark_outliers: false, ..Options::default() };
+        let mut report = Report::default();
+        assert_eq!(drop_outliers(pairs.clone(), &off, &mut report).names.len(), 81);
+        assert!(report.landmarks.outliers.is_empty());
+        // The errors are still measured: the swapped pair stands out.
+        assert!(report.landmarks.leave_one_out.max > 10.0 * report.landmarks.leave_one_out.median);
+
+        let few = LandmarkPairs {
+            names: pairs.names[..MIN_SCREENED_LANDMARKS - 1].to_vec(),
+            source: pairs.source[..MIN_SCREENED_LANDMARKS - 1].to_vec(),
+            target: pairs.target[..MIN_SCREENED_LANDMARKS - 1].to_vec(),
+            ..LandmarkPairs::default()
+        };
+        let mut report = Report::default();
+        assert_eq!(drop_outliers(few, &Options::default(), &mut report).names.len(), 7);
+        assert_eq!(report.landmarks.leave_one_out.count, 0);
+    }
+
+    #[test]
+    fn at_most_a_tenth_of_the_landmarks_is_dropped() {
+        let mut pairs = dome_pairs();
+        // Five swapped pairs in different parts of the sheet: 10 of 81 landmarks.
+        for (a, b) in [(10, 12), (15, 33), (47, 65), (68, 70), (39, 41)] {
+            pairs.target.swap(a, b);
+        }
+        let mut report = Report::default();
+        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        assert_eq!(report.landmarks.outliers.len(), 8);
+        assert_eq!(kept.names.len(), 73);
+    }
 }

@@ -9,6 +9,7 @@ use crate::helpers::{ict, transfer_ict, transfer_onto};
 /// The options of the straight method: the paper as printed (one stick of the landmark
 /// warp, every layer through the dense TPS).
 pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_only": false,
+    "drop_landmark_outliers": false,
     "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
     "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2}"#;
 
@@ -122,6 +123,14 @@ pub(crate) fn check_guards_on(
 fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
     let reports = check_guards(&GUARDS, None);
     for report in &reports {
+        // Clean landmark files lose none to the outlier screen, which measured them all.
+        let landmarks = &report["landmarks"];
+        assert_eq!(landmarks["outliers"], serde_json::json!([]), "{landmarks}");
+        assert_eq!(
+            landmarks["leave_one_out"]["count"],
+            landmarks["used"].as_array().unwrap().len()
+        );
+        assert_eq!(landmarks["warp_folds"], 0, "{landmarks}");
         // The refine stage ran and says what it did.
         let iterations = report["refine"]["iterations"].as_array().unwrap();
         assert_eq!(iterations.len(), 10, "{}", report["refine"]);
@@ -227,6 +236,76 @@ fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
             "{warnings:?}"
         );
     }
+}
+
+/// Two pairs of labels swapped in dev_permuted's landmark file (the middle brow points,
+/// left for right; the lip corners), as a hurried click-through leaves them. Each warps
+/// its region inside out; the `landmark_outliers` stage finds all four by their
+/// leave-one-out errors, leaves them out, and the rig is as good as with the clean file.
+/// With the stage off the same file costs the correspondence and shapes more than half.
+#[test]
+fn issue_4_swapped_landmark_labels_are_left_out_and_the_rig_stays_as_good() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut landmarks: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
+            .unwrap();
+    let list = landmarks["landmarks"].as_array_mut().unwrap();
+    let swapped = ["brow_l_2", "brow_r_2", "lip_outer_00", "lip_outer_06"];
+    for pair in swapped.chunks(2) {
+        // Swapping the names swaps the labels of the two points.
+        for entry in list.iter_mut() {
+            if entry["name"] == pair[0] {
+                entry["name"] = pair[1].into();
+            } else if entry["name"] == pair[1] {
+                entry["name"] = pair[0].into();
+            }
+        }
+    }
+    let mislabelled = dir.path().join("mislabelled_landmarks.json");
+    std::fs::write(&mislabelled, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    let files = |name: &str| {
+        let [target, _, truth] = dev_target(name);
+        [target, mislabelled.clone(), truth]
+    };
+    let reports = check_guards_on(&[Guard { name: "permuted", ..GUARDS[0] }], None, files);
+    for report in &reports {
+        let mut dropped: Vec<&str> = report["landmarks"]["outliers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|o| o["name"].as_str().unwrap())
+            .collect();
+        dropped.sort_unstable();
+        let mut expected = swapped.to_vec();
+        expected.sort_unstable();
+        assert_eq!(dropped, expected, "{}", report["landmarks"]);
+        assert_eq!(report["landmarks"]["used"].as_array().unwrap().len(), 64);
+        // Without them the landmark warp no longer turns the forehead and mouth over.
+        assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", report["landmarks"]);
+        let warnings = report["warnings"].as_array().unwrap();
+        assert!(
+            warnings
+                .iter()
+                .filter_map(|w| w.as_str())
+                .any(|w| w.starts_with("landmark \"brow_l_2\" is") && w.contains("left out")),
+            "{warnings:?}"
+        );
+    }
+
+    // The same file with the stage off: far worse than the guard.
+    let kept = dir.path().join("kept.json");
+    std::fs::write(&kept, r#"{"drop_landmark_outliers": false}"#).unwrap();
+    let [target, _, truth] = dev_target("permuted");
+    let run = transfer_onto(&target, &mislabelled, "kept", dir.path(), Some(&kept));
+    assert!(run.status.success(), "{}", run.stderr);
+    let eval = external::ict_eval(&run.output, &truth);
+    if let Some(reason) = external::eval_skipped(&eval) {
+        eprintln!("{reason}");
+        return;
+    }
+    let (corr, shape) = (figure(&eval, "corr_mean_mm"), figure(&eval, "shape_rel_mean"));
+    eprintln!("swapped labels kept: corr {corr:.3} mm, shape {shape:.4}");
+    assert!(corr > 2.0 * GUARDS[0].corr_mm && shape > 2.0 * GUARDS[0].shape_rel, "{corr} {shape}");
 }
 
 /// `dev_decimated` as a Wavefront OBJ whose faces wind inward (the other convention):

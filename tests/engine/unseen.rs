@@ -56,5 +56,8 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             assert!(n_matches("rejected_border") > 0, "{}", report["refine"]);
         }
         assert!(n_matches("trusted") > 0, "{}", guard.name);
+        // Noise, crops and a dozen landmarks are no reason to drop any.
+        assert_eq!(report["landmarks"]["outliers"], serde_json::json!([]), "{}", guard.name);
+        assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", guard.name);
     }
 }
