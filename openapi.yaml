@@ -551,8 +551,10 @@ components:
             side only (`ignored_source_only`, `ignored_target_only`), the landmark TPS's
             `tps_residual`, each used landmark's `leave_one_out` error (how far the interpolating
             TPS through all the others misses it; a summary in target units, all zeros below 8
-            landmarks) and the `outliers` left out (option `drop_landmark_outliers`: `name`, its
-            leave-one-out `error` and the `median_error` of the rest when it was dropped), and
+            landmarks) and the `outliers` left out (option `drop_landmark_outliers`: `name`, the
+            `reason` (`leave_one_out`, or `swapped` with `swapped_with`, found by the folds of
+            the landmark warp), its leave-one-out `error` and the `median_error` of the rest when
+            it was dropped, null when too few landmarks to screen), and
             `warp_folds`, the skin triangles the landmark warp alone turns inside out (0 for a
             consistent set; a warning names the landmarks nearest them above 0.1 % of the skin).
           properties:
@@ -565,11 +567,13 @@ components:
               type: array
               items:
                 type: object
-                required: [name, error, median_error]
+                required: [name, reason, swapped_with, error, median_error]
                 properties:
                   name: { type: string }
-                  error: { type: number }
-                  median_error: { type: number }
+                  reason: { type: string, enum: [leave_one_out, swapped] }
+                  swapped_with: { type: [string, 'null'] }
+                  error: { type: [number, 'null'] }
+                  median_error: { type: [number, 'null'] }
             warp_folds: { type: integer, minimum: 0 }
         orientation:
           type: object

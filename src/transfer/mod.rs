@@ -268,7 +268,7 @@ fn run_on_worker(
     let target_mesh = TriMesh::new(input.target.positions.clone(), input.target.triangles.clone())
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
-    let pairs = sparse::drop_outliers(pairs, options, &mut report);
+    let pairs = sparse::drop_outliers(pairs, &source_mesh, options, &mut report);
 
     clock.enter(Stage::Tps)?;
     let warp =

@@ -100,10 +100,25 @@ pub struct LandmarkReport {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LandmarkOutlier {
     pub name: String,
-    /// Its leave-one-out error when it was dropped, target units.
-    pub error: f64,
-    /// The median leave-one-out error of the landmarks then in use.
-    pub median_error: f64,
+    /// Why: `leave_one_out` (the others put it far from where it is) or `swapped` (the
+    /// landmark warp folds the skin, and exchanging its position with `swapped_with`'s
+    /// unfolds it).
+    pub reason: OutlierReason,
+    /// The other landmark of a swapped pair.
+    pub swapped_with: Option<String>,
+    /// Its leave-one-out error when it was dropped, target units (`None` for a swapped
+    /// pair found among too few landmarks to screen).
+    pub error: Option<f64>,
+    /// The median leave-one-out error of the landmarks then in use (`None` likewise).
+    pub median_error: Option<f64>,
+}
+
+/// Why the `landmark_outliers` stage left a landmark out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutlierReason {
+    LeaveOneOut,
+    Swapped,
 }
 
 /// The STK stage (§5.3).

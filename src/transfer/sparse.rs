@@ -20,7 +20,7 @@ use crate::geometry::tps::{Tps, coincident_pairs, leave_one_out_errors};
 use crate::rig::NamedPoint;
 use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
 use crate::transfer::options::ShapeScale;
-use crate::transfer::report::{LandmarkOutlier, Summary};
+use crate::transfer::report::{LandmarkOutlier, OutlierReason, Summary};
 use crate::transfer::{Input, Options, Report, Side, TransferError};
 
 /// Fewest landmarks that pin down a 3D affine map.
@@ -139,6 +139,7 @@ pub const MAX_SCREENED_LANDMARKS: usize = 400;
 #[must_use]
 pub fn drop_outliers(
     mut pairs: LandmarkPairs,
+    source_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
 ) -> LandmarkPairs {
@@ -177,9 +178,95 @@ pub fn drop_outliers(
             error / median,
             error / spacing[worst]
         ));
-        report.landmarks.outliers.push(LandmarkOutlier { name, error, median_error: median });
+        report.landmarks.outliers.push(LandmarkOutlier {
+            name,
+            reason: OutlierReason::LeaveOneOut,
+            swapped_with: None,
+            error: Some(error),
+            median_error: Some(median),
+        });
+    }
+    if options.drop_landmark_outliers {
+        pairs = drop_swapped_pair(pairs, source_mesh, options, report);
     }
     report.landmarks.used.clone_from(&pairs.names);
+    pairs
+}
+
+/// Most landmarks searched for a swapped pair by [`drop_swapped_pair`] (each candidate is a
+/// fit and a warp of the skin; larger sets are screened by their leave-one-out errors).
+pub const MAX_SWAP_SEARCH_LANDMARKS: usize = 40;
+
+/// The second half of `landmark_outliers`, for sets too small for the leave-one-out
+/// screen to see a swap (10 landmarks: 1.6× the median): when the landmark warp turns
+/// more than [`WARP_FOLD_WARNING_FRACTION`] of the skin inside out, and exchanging the
+/// targets of one landmark near the folds with another's leaves (almost) no fold, the two
+/// labels were swapped, and both are left out. On dev_sparse with `eye_l_0` and `eye_r_3`
+/// exchanged: 156 folded triangles, 0 with the labels put back; eye joints 3.25 → 1.15 mm
+/// (the clean file: 1.14). A fold no exchange repairs is only warned about (by [`fit`]).
+fn drop_swapped_pair(
+    mut pairs: LandmarkPairs,
+    source_mesh: &TriMesh,
+    options: &Options,
+    report: &mut Report,
+) -> LandmarkPairs {
+    let n = pairs.names.len();
+    let limit = WARP_FOLD_WARNING_FRACTION * source_mesh.n_triangles() as f64;
+    if !(MIN_SHARED_LANDMARKS + 2..=MAX_SWAP_SEARCH_LANDMARKS).contains(&n) {
+        return pairs;
+    }
+    // The folds of the warp onto `targets`, and whether its affine part mirrors (a
+    // candidate exchange must not: mirroring a few landmarks can also unfold a warp).
+    let folds_with = |targets: &[Point3]| -> Option<(Vec<usize>, bool)> {
+        let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
+        let q: Vec<Point3d> = targets.iter().map(to_f64).collect();
+        let tps = Tps::fit(&p, &q, options.tps_regularisation).ok()?;
+        let folds = warp_folds(source_mesh, &tps, &tps.apply_all(source_mesh.positions()));
+        Some((folds, tps.linear().determinant() < 0.0))
+    };
+    let Some((folded, mirrored)) = folds_with(&pairs.target) else { return pairs };
+    if folded.len() as f64 <= limit {
+        return pairs;
+    }
+    let suspects = nearest_landmark_indices(source_mesh, &folded, &pairs);
+    let best = suspects
+        .iter()
+        .flat_map(|&i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+        .filter_map(|(i, j)| {
+            let mut exchanged = pairs.target.clone();
+            exchanged.swap(i, j);
+            folds_with(&exchanged).filter(|&(_, m)| m == mirrored).map(|(f, _)| (f.len(), i, j))
+        })
+        .min();
+    let Some((remaining, i, j)) = best.filter(|&(remaining, ..)| remaining as f64 <= limit) else {
+        return pairs;
+    };
+    report.warnings.push(format!(
+        "landmarks {:?} and {:?} look swapped: the landmark warp turns {} skin triangles \
+         inside out with them as labelled and {remaining} with their positions exchanged; both \
+         left out (option drop_landmark_outliers); check their labels",
+        pairs.names[i],
+        pairs.names[j],
+        folded.len()
+    ));
+    let errors = screening_errors(&pairs);
+    let median = errors.as_ref().map(|_| report.landmarks.leave_one_out.median);
+    for (k, other) in [(i, j), (j, i)] {
+        report.landmarks.outliers.push(LandmarkOutlier {
+            name: pairs.names[k].clone(),
+            reason: OutlierReason::Swapped,
+            swapped_with: Some(pairs.names[other].clone()),
+            error: errors.as_ref().map(|e| e[k]),
+            median_error: median,
+        });
+    }
+    for k in [i.max(j), i.min(j)] {
+        pairs.names.remove(k);
+        pairs.source.remove(k);
+        pairs.target.remove(k);
+    }
+    report.landmarks.leave_one_out =
+        screening_errors(&pairs).map_or_else(Summary::default, |e| Summary::of(&e));
     pairs
 }
 
@@ -355,12 +442,25 @@ fn warp_folds(source_mesh: &TriMesh, tps: &Tps, warped: &[Point3]) -> Vec<usize>
         .collect()
 }
 
-/// The (up to three) landmarks nearest most of the `triangles`, most often first.
+/// The names of the (up to three) landmarks nearest most of the `triangles`, most often
+/// first.
 fn nearest_landmarks(
     source_mesh: &TriMesh,
     triangles: &[usize],
     pairs: &LandmarkPairs,
 ) -> Vec<String> {
+    nearest_landmark_indices(source_mesh, triangles, pairs)
+        .into_iter()
+        .map(|i| pairs.names[i].clone())
+        .collect()
+}
+
+/// The (up to three) landmarks nearest most of the `triangles`, most often first.
+fn nearest_landmark_indices(
+    source_mesh: &TriMesh,
+    triangles: &[usize],
+    pairs: &LandmarkPairs,
+) -> Vec<usize> {
     let mut counts = vec![0usize; pairs.names.len()];
     for &t in triangles {
         let [a, b, c] = source_mesh.triangle_points(t);
@@ -376,7 +476,8 @@ fn nearest_landmarks(
     }
     let mut order: Vec<usize> = (0..counts.len()).filter(|&i| counts[i] > 0).collect();
     order.sort_by_key(|&i| std::cmp::Reverse(counts[i]));
-    order.into_iter().take(3).map(|i| pairs.names[i].clone()).collect()
+    order.truncate(3);
+    order
 }
 
 #[cfg(test)]
@@ -405,6 +506,24 @@ mod tests {
             }
         }
         pairs
+    }
+
+    /// The dome's sheet itself, its landmarks at the vertices (two triangles per cell).
+    fn dome_mesh(pairs: &LandmarkPairs) -> TriMesh {
+        let mut triangles = Vec::new();
+        for i in 0..8u32 {
+            for j in 0..8u32 {
+                let v = i * 9 + j;
+                triangles.push([v, v + 9, v + 1]);
+                triangles.push([v + 1, v + 9, v + 10]);
+            }
+        }
+        TriMesh::new(pairs.source.clone(), triangles).expect("a valid grid")
+    }
+
+    fn screen(pairs: LandmarkPairs, options: &Options, report: &mut Report) -> LandmarkPairs {
+        let mesh = dome_mesh(&dome_pairs());
+        drop_outliers(pairs, &mesh, options, report)
     }
 
     fn names(report: &Report) -> Vec<&str> {
@@ -437,9 +556,52 @@ mod tests {
     }
 
     #[test]
+    fn among_few_landmarks_a_swapped_pair_is_found_by_the_folds_it_makes() {
+        let skin = crate::geometry::test_util::icosphere(3);
+        let mut pairs = LandmarkPairs::default();
+        // Seven points spread over the sphere: too few for the leave-one-out screen.
+        for v in [0, 9, 25, 60, 101, 200, 333] {
+            let p = skin.positions()[v];
+            pairs.names.push(format!("corner{v}"));
+            pairs.source.push(p);
+            pairs.target.push(Point3::from(p.coords * 2.0));
+        }
+        let mut report = Report::default();
+        assert_eq!(
+            drop_outliers(pairs.clone(), &skin, &Options::default(), &mut report).names.len(),
+            7
+        );
+        assert!(report.landmarks.outliers.is_empty());
+
+        pairs.target.swap(1, 3);
+        let mut report = Report::default();
+        let kept = drop_outliers(pairs.clone(), &skin, &Options::default(), &mut report);
+        assert_eq!(
+            kept.names,
+            ["corner0", "corner25", "corner101", "corner200", "corner333"],
+            "{:?}",
+            report.warnings
+        );
+        let outliers = &report.landmarks.outliers;
+        assert_eq!(outliers.len(), 2);
+        assert!(outliers.iter().all(|o| o.reason == OutlierReason::Swapped && o.error.is_none()));
+        assert_eq!(outliers[0].swapped_with.as_deref(), Some(outliers[1].name.as_str()));
+        assert!(
+            report.warnings.iter().any(|w| w.contains("look swapped")),
+            "{:?}",
+            report.warnings
+        );
+
+        // Off, the pair stays (and `fit` warns about the folds).
+        let off = Options { drop_landmark_outliers: false, ..Options::default() };
+        let mut report = Report::default();
+        assert_eq!(drop_outliers(pairs, &skin, &off, &mut report).names.len(), 7);
+    }
+
+    #[test]
     fn a_clean_set_keeps_every_landmark_and_reports_their_errors() {
         let mut report = Report::default();
-        let pairs = drop_outliers(dome_pairs(), &Options::default(), &mut report);
+        let pairs = screen(dome_pairs(), &Options::default(), &mut report);
         assert_eq!(pairs.names.len(), 81);
         assert!(report.landmarks.outliers.is_empty());
         assert_eq!(report.landmarks.leave_one_out.count, 81);
@@ -453,7 +615,7 @@ mod tests {
         pairs.target.swap(20, 60);
         let (a, b) = (pairs.names[20].clone(), pairs.names[60].clone());
         let mut report = Report::default();
-        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        let kept = screen(pairs, &Options::default(), &mut report);
         let mut dropped = names(&report);
         dropped.sort_unstable();
         assert_eq!(dropped, [a.as_str(), b.as_str()]);
@@ -461,7 +623,8 @@ mod tests {
         assert!(!kept.names.contains(&a) && !kept.names.contains(&b));
         assert_eq!(kept.source.len(), 79);
         assert_eq!(kept.target.len(), 79);
-        assert!(report.landmarks.outliers.iter().all(|o| o.error > OUTLIER_RATIO * o.median_error));
+        assert!(report.landmarks.outliers.iter().all(|o| o.reason == OutlierReason::LeaveOneOut
+            && o.error.expect("screened") > OUTLIER_RATIO * o.median_error.expect("screened")));
         assert_eq!(report.warnings.iter().filter(|w| w.contains("left out")).count(), 2);
     }
 
@@ -475,7 +638,7 @@ mod tests {
         pairs.source.push(Point3::new(0.0, 3.0, 0.0));
         pairs.target.push(Point3::new(0.2, 2.9, 0.1));
         let mut report = Report::default();
-        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        let kept = screen(pairs, &Options::default(), &mut report);
         assert!(report.landmarks.outliers.is_empty(), "{:?}", report.landmarks.outliers);
         assert_eq!(kept.names.len(), 82);
         assert!(report.landmarks.leave_one_out.max > 50.0 * report.landmarks.leave_one_out.median);
@@ -487,7 +650,7 @@ mod tests {
         pairs.target.swap(20, 60);
         let off = Options { drop_landmark_outliers: false, ..Options::default() };
         let mut report = Report::default();
-        assert_eq!(drop_outliers(pairs.clone(), &off, &mut report).names.len(), 81);
+        assert_eq!(screen(pairs.clone(), &off, &mut report).names.len(), 81);
         assert!(report.landmarks.outliers.is_empty());
         // The errors are still measured: the swapped pair stands out.
         assert!(report.landmarks.leave_one_out.max > 10.0 * report.landmarks.leave_one_out.median);
@@ -499,7 +662,7 @@ mod tests {
             ..LandmarkPairs::default()
         };
         let mut report = Report::default();
-        assert_eq!(drop_outliers(few, &Options::default(), &mut report).names.len(), 7);
+        assert_eq!(screen(few, &Options::default(), &mut report).names.len(), 7);
         assert_eq!(report.landmarks.leave_one_out.count, 0);
     }
 
@@ -511,7 +674,7 @@ mod tests {
             pairs.target.swap(a, b);
         }
         let mut report = Report::default();
-        let kept = drop_outliers(pairs, &Options::default(), &mut report);
+        let kept = screen(pairs, &Options::default(), &mut report);
         assert_eq!(report.landmarks.outliers.len(), 8);
         assert_eq!(kept.names.len(), 73);
     }

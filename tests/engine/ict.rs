@@ -308,6 +308,58 @@ fn issue_4_swapped_landmark_labels_are_left_out_and_the_rig_stays_as_good() {
     assert!(corr > 2.0 * GUARDS[0].corr_mm && shape > 2.0 * GUARDS[0].shape_rel, "{corr} {shape}");
 }
 
+/// dev_sparse's ten landmarks with two labels swapped (`eye_l_0`, the left eye's inner
+/// corner, with `eye_r_3`, the right eye's): too few for the leave-one-out screen to see
+/// (each prediction is an extrapolation), but the landmark warp folds the skin between
+/// the eyes, and exchanging the two unfolds it. Both are left out and the rig meets the
+/// clean file's guard; kept, the eye joints are more than twice as far off.
+#[test]
+fn issue_4_a_swapped_pair_among_ten_landmarks_is_found_by_the_folds_it_makes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut landmarks: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ict("target_dev_sparse_landmarks.json")).unwrap())
+            .unwrap();
+    for entry in landmarks["landmarks"].as_array_mut().unwrap() {
+        if entry["name"] == "eye_l_0" {
+            entry["name"] = "eye_r_3".into();
+        } else if entry["name"] == "eye_r_3" {
+            entry["name"] = "eye_l_0".into();
+        }
+    }
+    let mislabelled = dir.path().join("mislabelled_landmarks.json");
+    std::fs::write(&mislabelled, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    let files = |name: &str| {
+        let [target, _, truth] = dev_target(name);
+        [target, mislabelled.clone(), truth]
+    };
+    let reports = check_guards_on(&[Guard { name: "sparse", ..GUARDS[3] }], None, files);
+    for report in &reports {
+        let outliers = report["landmarks"]["outliers"].as_array().unwrap();
+        let mut dropped: Vec<&str> = outliers.iter().map(|o| o["name"].as_str().unwrap()).collect();
+        dropped.sort_unstable();
+        assert_eq!(dropped, ["eye_l_0", "eye_r_3"], "{}", report["landmarks"]);
+        assert!(outliers.iter().all(|o| o["reason"] == "swapped"), "{}", report["landmarks"]);
+        assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", report["landmarks"]);
+    }
+
+    let kept = dir.path().join("kept.json");
+    std::fs::write(&kept, r#"{"drop_landmark_outliers": false}"#).unwrap();
+    let [target, _, truth] = dev_target("sparse");
+    let run = transfer_onto(&target, &mislabelled, "kept", dir.path(), Some(&kept));
+    assert!(run.status.success(), "{}", run.stderr);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+    assert!(report["landmarks"]["warp_folds"].as_u64().unwrap() > 100, "{}", report["landmarks"]);
+    let eval = external::ict_eval(&run.output, &truth);
+    if let Some(reason) = external::eval_skipped(&eval) {
+        eprintln!("{reason}");
+        return;
+    }
+    let eye = figure(&eval, "eye_joint_mean_mm");
+    eprintln!("swapped sparse labels kept: eye joints {eye:.3} mm");
+    assert!(eye > 2.0 * GUARDS[3].eye_joint_mm, "{eye}");
+}
+
 /// `dev_decimated` as a Wavefront OBJ whose faces wind inward (the other convention):
 /// the orientation vote finds it, the pipeline matches against the reversed winding and
 /// meets the decimated guards; the output keeps the faces as given.
