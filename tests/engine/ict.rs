@@ -238,6 +238,35 @@ fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
     }
 }
 
+/// dev_`name`'s landmark file with the labels of each pair in `swapped` exchanged (as a
+/// hurried click-through leaves them), written into `dir`.
+fn landmarks_with_labels_swapped(name: &str, swapped: &[[&str; 2]], dir: &Path) -> PathBuf {
+    let file = ict(&format!("target_dev_{name}_landmarks.json"));
+    let mut landmarks: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(file).unwrap()).unwrap();
+    for entry in landmarks["landmarks"].as_array_mut().unwrap() {
+        for [a, b] in swapped {
+            if entry["name"] == *a {
+                entry["name"] = (*b).into();
+            } else if entry["name"] == *b {
+                entry["name"] = (*a).into();
+            }
+        }
+    }
+    let path = dir.join(format!("{name}_mislabelled_landmarks.json"));
+    std::fs::write(&path, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    path
+}
+
+/// The names of the landmarks a report says were left out, sorted.
+fn dropped_landmarks(report: &serde_json::Value) -> Vec<String> {
+    let outliers = report["landmarks"]["outliers"].as_array().unwrap();
+    let mut names: Vec<String> =
+        outliers.iter().map(|o| o["name"].as_str().unwrap().to_owned()).collect();
+    names.sort_unstable();
+    names
+}
+
 /// Two pairs of labels swapped in dev_permuted's landmark file (the middle brow points,
 /// left for right; the lip corners), as a hurried click-through leaves them. Each warps
 /// its region inside out; the `landmark_outliers` stage finds all four by their
@@ -246,39 +275,17 @@ fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
 #[test]
 fn issue_4_swapped_landmark_labels_are_left_out_and_the_rig_stays_as_good() {
     let dir = tempfile::tempdir().unwrap();
-    let mut landmarks: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
-            .unwrap();
-    let list = landmarks["landmarks"].as_array_mut().unwrap();
-    let swapped = ["brow_l_2", "brow_r_2", "lip_outer_00", "lip_outer_06"];
-    for pair in swapped.chunks(2) {
-        // Swapping the names swaps the labels of the two points.
-        for entry in list.iter_mut() {
-            if entry["name"] == pair[0] {
-                entry["name"] = pair[1].into();
-            } else if entry["name"] == pair[1] {
-                entry["name"] = pair[0].into();
-            }
-        }
-    }
-    let mislabelled = dir.path().join("mislabelled_landmarks.json");
-    std::fs::write(&mislabelled, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    let swapped = [["brow_l_2", "brow_r_2"], ["lip_outer_00", "lip_outer_06"]];
+    let mislabelled = landmarks_with_labels_swapped("permuted", &swapped, dir.path());
     let files = |name: &str| {
         let [target, _, truth] = dev_target(name);
         [target, mislabelled.clone(), truth]
     };
     let reports = check_guards_on(&[Guard { name: "permuted", ..GUARDS[0] }], None, files);
     for report in &reports {
-        let mut dropped: Vec<&str> = report["landmarks"]["outliers"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|o| o["name"].as_str().unwrap())
-            .collect();
-        dropped.sort_unstable();
-        let mut expected = swapped.to_vec();
+        let mut expected: Vec<&str> = swapped.concat();
         expected.sort_unstable();
-        assert_eq!(dropped, expected, "{}", report["landmarks"]);
+        assert_eq!(dropped_landmarks(report), expected, "{}", report["landmarks"]);
         assert_eq!(report["landmarks"]["used"].as_array().unwrap().len(), 64);
         // Without them the landmark warp no longer turns the forehead and mouth over.
         assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", report["landmarks"]);
@@ -316,28 +323,16 @@ fn issue_4_swapped_landmark_labels_are_left_out_and_the_rig_stays_as_good() {
 #[test]
 fn issue_4_a_swapped_pair_among_ten_landmarks_is_found_by_the_folds_it_makes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut landmarks: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(ict("target_dev_sparse_landmarks.json")).unwrap())
-            .unwrap();
-    for entry in landmarks["landmarks"].as_array_mut().unwrap() {
-        if entry["name"] == "eye_l_0" {
-            entry["name"] = "eye_r_3".into();
-        } else if entry["name"] == "eye_r_3" {
-            entry["name"] = "eye_l_0".into();
-        }
-    }
-    let mislabelled = dir.path().join("mislabelled_landmarks.json");
-    std::fs::write(&mislabelled, serde_json::to_vec(&landmarks).unwrap()).unwrap();
+    let mislabelled =
+        landmarks_with_labels_swapped("sparse", &[["eye_l_0", "eye_r_3"]], dir.path());
     let files = |name: &str| {
         let [target, _, truth] = dev_target(name);
         [target, mislabelled.clone(), truth]
     };
     let reports = check_guards_on(&[Guard { name: "sparse", ..GUARDS[3] }], None, files);
     for report in &reports {
+        assert_eq!(dropped_landmarks(report), ["eye_l_0", "eye_r_3"], "{}", report["landmarks"]);
         let outliers = report["landmarks"]["outliers"].as_array().unwrap();
-        let mut dropped: Vec<&str> = outliers.iter().map(|o| o["name"].as_str().unwrap()).collect();
-        dropped.sort_unstable();
-        assert_eq!(dropped, ["eye_l_0", "eye_r_3"], "{}", report["landmarks"]);
         assert!(outliers.iter().all(|o| o["reason"] == "swapped"), "{}", report["landmarks"]);
         assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", report["landmarks"]);
     }
