@@ -128,7 +128,8 @@ pub const MAX_SCREENED_LANDMARKS: usize = 400;
 /// [`OUTLIER_MIN_SPACINGS`] × its distance to the nearest other landmark, up to
 /// [`MAX_OUTLIER_FRACTION`] of them; one at a time because an outlier also spoils its
 /// neighbours' predictions (with a lip corner 15 mm off, its neighbours are at 9× the
-/// median until it goes).
+/// median until it goes). Then `drop_swapped_pair` looks for a swapped pair among sets
+/// too small for this screen, by the folds of the landmark warp.
 ///
 /// A landmark that is wrong warps the whole region around it: the pair of swapped brow
 /// labels on dev_permuted folds the forehead over (correspondence error 0.91 → 2.06 mm,
@@ -193,7 +194,7 @@ pub fn drop_outliers(
     pairs
 }
 
-/// Most landmarks searched for a swapped pair by [`drop_swapped_pair`] (each candidate is a
+/// Most landmarks searched for a swapped pair by `drop_swapped_pair` (each candidate is a
 /// fit and a warp of the skin; larger sets are screened by their leave-one-out errors).
 pub const MAX_SWAP_SEARCH_LANDMARKS: usize = 40;
 
