@@ -188,11 +188,20 @@ pub fn drop_outliers(
         });
     }
     if options.drop_landmark_outliers {
-        pairs = drop_swapped_pair(pairs, source_mesh, options, report);
+        for _ in 0..MAX_SWAPPED_PAIRS {
+            let found;
+            (pairs, found) = drop_swapped_pair(pairs, source_mesh, options, report);
+            if !found {
+                break;
+            }
+        }
     }
     report.landmarks.used.clone_from(&pairs.names);
     pairs
 }
+
+/// Most swapped pairs `drop_swapped_pair` leaves out, one pair per search.
+pub const MAX_SWAPPED_PAIRS: usize = 2;
 
 /// Most landmarks searched for a swapped pair by `drop_swapped_pair` (each candidate is a
 /// fit and a warp of the skin; larger sets are screened by their leave-one-out errors).
@@ -201,8 +210,9 @@ pub const MAX_SWAP_SEARCH_LANDMARKS: usize = 40;
 /// The second half of `landmark_outliers`, for sets too small for the leave-one-out
 /// screen to see a swap (10 landmarks: 1.6× the median): when the landmark warp turns
 /// more than [`WARP_FOLD_WARNING_FRACTION`] of the skin inside out, and exchanging the
-/// targets of one landmark near the folds with another's leaves (almost) no fold, the two
-/// labels were swapped, and both are left out. On dev_sparse with `eye_l_0` and `eye_r_3`
+/// targets of one landmark near the folds with another's leaves (almost) no fold, or a
+/// quarter of them at most (another pair is swapped too), the two labels were swapped,
+/// and both are left out; then the search runs again, for [`MAX_SWAPPED_PAIRS`] pairs. On dev_sparse with `eye_l_0` and `eye_r_3`
 /// exchanged: 156 folded triangles, 0 with the labels put back; eye joints 3.25 → 1.15 mm
 /// (the clean file: 1.14). A fold no exchange repairs is only warned about (by [`fit`]).
 fn drop_swapped_pair(
@@ -210,11 +220,11 @@ fn drop_swapped_pair(
     source_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
-) -> LandmarkPairs {
+) -> (LandmarkPairs, bool) {
     let n = pairs.names.len();
     let limit = WARP_FOLD_WARNING_FRACTION * source_mesh.n_triangles() as f64;
     if !(MIN_SHARED_LANDMARKS + 2..=MAX_SWAP_SEARCH_LANDMARKS).contains(&n) {
-        return pairs;
+        return (pairs, false);
     }
     // The folds of the warp onto `targets`, and whether its affine part mirrors (a
     // candidate exchange must not: mirroring a few landmarks can also unfold a warp).
@@ -225,9 +235,9 @@ fn drop_swapped_pair(
         let folds = warp_folds(source_mesh, &tps, &tps.apply_all(source_mesh.positions()));
         Some((folds, tps.linear().determinant() < 0.0))
     };
-    let Some((folded, mirrored)) = folds_with(&pairs.target) else { return pairs };
+    let Some((folded, mirrored)) = folds_with(&pairs.target) else { return (pairs, false) };
     if folded.len() as f64 <= limit {
-        return pairs;
+        return (pairs, false);
     }
     let suspects = nearest_landmark_indices(source_mesh, &folded, &pairs);
     let best = suspects
@@ -239,8 +249,10 @@ fn drop_swapped_pair(
             folds_with(&exchanged).filter(|&(_, m)| m == mirrored).map(|(f, _)| (f.len(), i, j))
         })
         .min();
-    let Some((remaining, i, j)) = best.filter(|&(remaining, ..)| remaining as f64 <= limit) else {
-        return pairs;
+    let Some((remaining, i, j)) =
+        best.filter(|&(remaining, ..)| remaining as f64 <= limit.max(folded.len() as f64 / 4.0))
+    else {
+        return (pairs, false);
     };
     report.warnings.push(format!(
         "landmarks {:?} and {:?} look swapped: the landmark warp turns {} skin triangles \
@@ -268,7 +280,7 @@ fn drop_swapped_pair(
     }
     report.landmarks.leave_one_out =
         screening_errors(&pairs).map_or_else(Summary::default, |e| Summary::of(&e));
-    pairs
+    (pairs, true)
 }
 
 /// Per point, the distance to the nearest other point (brute force: landmark sets are
@@ -597,6 +609,29 @@ mod tests {
         let off = Options { drop_landmark_outliers: false, ..Options::default() };
         let mut report = Report::default();
         assert_eq!(drop_outliers(pairs, &skin, &off, &mut report).names.len(), 7);
+    }
+
+    #[test]
+    fn two_swaps_that_fold_alike_drop_no_landmark_that_was_right() {
+        // Exchanging either pair back leaves about half the folds, and so does exchanging
+        // one of them with a third landmark: no single exchange is convincing, so none is
+        // made (`fit` warns about the folds). Accepting "half the folds" would drop p550,
+        // which is right, and keep p60, which is not.
+        let skin = crate::geometry::test_util::icosphere(3);
+        let mut pairs = LandmarkPairs::default();
+        for v in [0, 9, 25, 60, 101, 200, 333, 400, 450, 500, 550] {
+            let p = skin.positions()[v];
+            pairs.names.push(format!("p{v}"));
+            pairs.source.push(p);
+            pairs.target.push(p);
+        }
+        pairs.target.swap(1, 3);
+        pairs.target.swap(5, 8);
+        let mut report = Report::default();
+        let kept = drop_outliers(pairs, &skin, &Options::default(), &mut report);
+        let swapped = ["p9", "p60", "p200", "p450"];
+        assert!(names(&report).iter().all(|n| swapped.contains(n)), "{:?}", report.warnings);
+        assert!(kept.names.len() >= 7);
     }
 
     #[test]
