@@ -36,6 +36,22 @@ pub fn to_f32(p: &Point3d) -> Point3 {
     p.cast::<f32>()
 }
 
+/// The length of the axis-aligned bounding box's diagonal of `points` (0 for none or one),
+/// in their own precision.
+///
+/// ```
+/// use rigtransfer::geometry::math::{Point3, bounding_diagonal};
+/// let points = [Point3::new(0.0, 0.0, 0.0), Point3::new(3.0, 0.0, 0.0), Point3::new(1.0, 4.0, 0.0)];
+/// assert_eq!(bounding_diagonal(&points), 5.0);
+/// assert_eq!(bounding_diagonal::<f32>(&[]), 0.0);
+/// ```
+#[must_use]
+pub fn bounding_diagonal<T: nalgebra::RealField + Copy>(points: &[nalgebra::Point3<T>]) -> T {
+    let Some(first) = points.first() else { return T::zero() };
+    let (lo, hi) = points[1..].iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    (hi - lo).norm()
+}
+
 /// Largest absolute coordinate [`crate::geometry::mesh::TriMesh`] accepts.
 ///
 /// Squared distances and squared cross products of edges stay far from `f32` overflow

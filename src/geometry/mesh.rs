@@ -19,7 +19,7 @@
 use rayon::prelude::*;
 
 use crate::geometry::closest::{SurfacePoint, is_degenerate_triangle};
-use crate::geometry::math::{MAX_COORDINATE_ABS, Point3, Vector3};
+use crate::geometry::math::{MAX_COORDINATE_ABS, Point3, Vector3, bounding_diagonal};
 
 /// Why a mesh was rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -145,6 +145,16 @@ pub(crate) fn vertex_rows<I: IntoIterator<Item = (u32, u32)>>(
     (offsets, values)
 }
 
+/// The unnormalised face normal `(b − a) × (c − a)` of `triangle` with its corners at
+/// `positions` (another embedding of a mesh's topology, say): it points out of the
+/// counter-clockwise front face and its length is twice the triangle's area.
+#[must_use]
+#[inline]
+pub fn face_normal_at(positions: &[Point3], triangle: &[u32; 3]) -> Vector3 {
+    let [a, b, c] = triangle.map(|v| positions[v as usize]);
+    (b - a).cross(&(c - a))
+}
+
 /// Sums each triangle's unnormalised face normal into its corners, then normalises.
 ///
 /// The face normals and the normalisation run in parallel; the sums run in triangle
@@ -153,10 +163,7 @@ fn area_weighted_normals(triangles: &[[u32; 3]], positions: &[Point3]) -> Vec<Ve
     let faces: Vec<Vector3> = triangles
         .par_iter()
         .with_min_len(PARALLEL_MIN_LEN)
-        .map(|tri| {
-            let [a, b, c] = tri.map(|v| positions[v as usize]);
-            (b - a).cross(&(c - a))
-        })
+        .map(|tri| face_normal_at(positions, tri))
         .collect();
     let mut normals = vec![Vector3::zeros(); positions.len()];
     for (tri, n) in triangles.iter().zip(&faces) {
@@ -309,8 +316,7 @@ impl TriMesh {
     /// If `t >= self.n_triangles()`.
     #[must_use]
     pub fn face_normal(&self, t: usize) -> Vector3 {
-        let [a, b, c] = self.triangle_points(t);
-        (b - a).cross(&(c - a))
+        face_normal_at(&self.positions, &self.triangles[t])
     }
 
     /// Number of triangles the nearest-point query treats as degenerate (see
@@ -378,8 +384,7 @@ impl TriMesh {
     /// Length of the bounding box diagonal (0 for a single point).
     #[must_use]
     pub fn diagonal(&self) -> f32 {
-        let (lo, hi) = self.bounding_box();
-        (hi - lo).norm()
+        bounding_diagonal(&self.positions)
     }
 
     /// Vertex-to-vertex adjacency over the triangle edges (self-loops from degenerate

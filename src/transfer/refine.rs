@@ -36,7 +36,7 @@ use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::{SurfacePoint, closest_on_segment};
-use crate::geometry::math::{Point3, Point3d, Vector3, Vector3d, to_f32, to_f64};
+use crate::geometry::math::{Point3, Point3d, Vector3, bounding_diagonal, to_f32, to_f64};
 use crate::geometry::mesh::{Border, TriMesh};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
@@ -562,17 +562,8 @@ const DUPLICATE_REL: f64 = 1e-5;
 /// forward and a reverse match that found the same spot, say). Refitting after each
 /// [`TpsError::Coincident`] would cost one dense solve per duplicate.
 fn drop_near_duplicates(p: &[Point3d], q: &[Point3d]) -> (Vec<Point3d>, Vec<Point3d>) {
-    let size = |v: &[Point3d]| {
-        let (mut lo, mut hi) =
-            (Vector3d::repeat(f64::INFINITY), Vector3d::repeat(f64::NEG_INFINITY));
-        for x in v {
-            lo = lo.inf(&x.coords);
-            hi = hi.sup(&x.coords);
-        }
-        (hi - lo).norm()
-    };
-    let tol_p = (DUPLICATE_REL * size(p)).powi(2);
-    let tol_q = (DUPLICATE_REL * size(q)).powi(2);
+    let tol_p = (DUPLICATE_REL * bounding_diagonal(p)).powi(2);
+    let tol_q = (DUPLICATE_REL * bounding_diagonal(q)).powi(2);
     let mut keep_p: Vec<Point3d> = Vec::with_capacity(p.len());
     let mut keep_q: Vec<Point3d> = Vec::with_capacity(q.len());
     for (&a, &b) in p.iter().zip(q) {

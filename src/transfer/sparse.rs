@@ -12,8 +12,8 @@
 
 use rayon::prelude::*;
 
-use crate::geometry::math::{Matrix3d, Point3, Point3d, to_f32, to_f64};
-use crate::geometry::mesh::TriMesh;
+use crate::geometry::math::{Matrix3d, Point3, Point3d, bounding_diagonal, to_f32, to_f64};
+use crate::geometry::mesh::{TriMesh, face_normal_at};
 use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::{Tps, coincident_pairs, leave_one_out_errors};
@@ -145,7 +145,7 @@ pub fn drop_outliers(
     report: &mut Report,
 ) -> LandmarkPairs {
     let max_dropped = ((pairs.names.len() as f64 * MAX_OUTLIER_FRACTION) as usize).max(1);
-    let size = diagonal(&pairs.target);
+    let size = bounding_diagonal(&pairs.target.iter().map(to_f64).collect::<Vec<_>>());
     while let Some(errors) = screening_errors(&pairs) {
         report.landmarks.leave_one_out = Summary::of(&errors);
         if !options.drop_landmark_outliers
@@ -228,8 +228,8 @@ fn drop_swapped_pair(
     }
     // The folds of the warp onto `targets`, and whether its affine part mirrors (a
     // candidate exchange must not: mirroring a few landmarks can also unfold a warp).
+    let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
     let folds_with = |targets: &[Point3]| -> Option<(Vec<usize>, bool)> {
-        let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
         let q: Vec<Point3d> = targets.iter().map(to_f64).collect();
         let tps = Tps::fit(&p, &q, options.tps_regularisation).ok()?;
         let folds = warp_folds(source_mesh, &tps, &tps.apply_all(source_mesh.positions()));
@@ -309,18 +309,6 @@ fn screening_errors(pairs: &LandmarkPairs) -> Option<Vec<f64>> {
     let p: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
     let q: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
     leave_one_out_errors(&p, &q).ok()
-}
-
-/// The bounding-box diagonal of `points`.
-fn diagonal(points: &[Point3]) -> f64 {
-    let (lo, hi) = points.iter().fold(
-        (Point3d::from([f64::INFINITY; 3]), Point3d::from([f64::NEG_INFINITY; 3])),
-        |(lo, hi), p| {
-            let p = to_f64(p);
-            (lo.inf(&p), hi.sup(&p))
-        },
-    );
-    if points.is_empty() { 0.0 } else { (hi - lo).norm() }
 }
 
 /// How the target is turned: the rotation of the least-squares similarity of the landmark
@@ -442,15 +430,11 @@ fn warp_folds(source_mesh: &TriMesh, tps: &Tps, warped: &[Point3]) -> Vec<usize>
         .par_iter()
         .map(|p| to_f32(&Point3d::from(linear * to_f64(p).coords + translation)))
         .collect();
-    let normal = |p: &[Point3], t: &[u32; 3]| {
-        let [a, b, c] = t.map(|i| p[i as usize]);
-        (b - a).cross(&(c - a))
-    };
     (0..source_mesh.n_triangles())
         .into_par_iter()
         .filter(|&k| {
             let t = &source_mesh.triangles()[k];
-            normal(&affine, t).dot(&normal(warped, t)) < 0.0
+            face_normal_at(&affine, t).dot(&face_normal_at(warped, t)) < 0.0
         })
         .collect()
 }

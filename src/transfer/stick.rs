@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::{Point3, Vector3};
-use crate::geometry::mesh::TriMesh;
+use crate::geometry::mesh::{TriMesh, face_normal_at};
 use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::Report;
 use crate::transfer::refine::{MatchFilter, Verdict, Verdicts, judge_matches, skin_normals};
@@ -151,15 +151,11 @@ pub fn find_matches(
 /// embeddings of the same topology.
 #[must_use]
 pub fn count_folds(triangles: &[[u32; 3]], before: &[Point3], after: &[Point3]) -> (usize, usize) {
-    let normal = |p: &[Point3], t: &[u32; 3]| {
-        let [a, b, c] = t.map(|i| p[i as usize]);
-        (b - a).cross(&(c - a))
-    };
     triangles
         .par_iter()
         .map(|t| {
-            let n0 = normal(before, t);
-            let n1 = normal(after, t);
+            let n0 = face_normal_at(before, t);
+            let n1 = face_normal_at(after, t);
             let area0 = n0.norm();
             let area1 = n1.norm();
             if area0 == 0.0 {
