@@ -4,24 +4,30 @@
 //! q'(t) = q'₀ q₀⁻¹ q(t), where q₀ and q'₀ are its source and target rest rotations (the
 //! identity change for every non-root node, see [`crate::transfer::skeleton`]), so
 //! rotation curves carry over. Morph-weight curves are copied. Translation keys t(t), in
-//! the parent's frame, are adapted with the linear part A of the landmark TPS:
-//! t'(t) = t'₀ + L (t(t) − t₀), with L = (W'_parent)⁻¹ A W_parent the map A written in
-//! the parent's old and new frames; a jaw that slides 5 mm on the source slides 50 cm on
-//! a target a hundred times larger. Scale keys keep their ratio to the rest scale.
-//! Cubic-spline tangents follow the same linear maps without the offsets.
+//! the parent's frame, are adapted with the map M the shapes' deltas go through
+//! ([`DeltaMap`]: s R by default, the landmark TPS's linear part A with
+//! `shape_mapping: linear` as in the paper):
+//! t'(t) = t'₀ + L (t(t) − t₀), with L = (W'_parent)⁻¹ M W_parent the map M written in
+//! the parent's old and new frames. A lip joint that slides 3 mm with a smile then
+//! slides as far, and the same way, as the smile's shape moves the skin around it: scaled
+//! by the declared units (0.3 cm on a target in centimetres), turned with the head, and
+//! not stretched along the axes in which the identity differs (A would lengthen it by
+//! the face's own growth). Since the frames turn by the same R, L = s I in the default
+//! mapping. Scale keys keep their ratio to the rest scale. Cubic-spline tangents follow
+//! the same linear maps without the offsets.
 
 use crate::geometry::math::{Matrix3d, Quaternion, Vector3d};
 use crate::rig::{Channel, Clip, Interpolation, Property, Rig};
 use crate::transfer::Report;
+use crate::transfer::shapes::DeltaMap;
 use crate::transfer::skeleton::Frames;
-use crate::transfer::sparse::SparseWarp;
 
 /// Adapts every clip of the source to the moved frames.
 #[must_use]
 pub fn adapt_clips(
     source: &Rig,
     frames: &Frames,
-    warp: &SparseWarp,
+    delta: &DeltaMap,
     report: &mut Report,
 ) -> Vec<Clip> {
     let mut dropped = 0;
@@ -41,7 +47,7 @@ pub fn adapt_clips(
                     }
                     keep
                 })
-                .map(|ch| adapt_channel(ch, source, frames, warp))
+                .map(|ch| adapt_channel(ch, source, frames, &delta.matrix))
                 .collect();
             Clip { name: clip.name.clone(), channels }
         })
@@ -54,7 +60,7 @@ pub fn adapt_clips(
     clips
 }
 
-fn adapt_channel(ch: &Channel, source: &Rig, frames: &Frames, warp: &SparseWarp) -> Channel {
+fn adapt_channel(ch: &Channel, source: &Rig, frames: &Frames, delta: &Matrix3d) -> Channel {
     let n = ch.node.0;
     let old = &source.nodes[n].local;
     let new = &frames.nodes[n].local;
@@ -62,7 +68,7 @@ fn adapt_channel(ch: &Channel, source: &Rig, frames: &Frames, warp: &SparseWarp)
     let cubic = ch.interpolation == Interpolation::CubicSpline;
     match ch.property {
         Property::Translation => {
-            let map = parent_frame_map(source, frames, n, &warp.linear);
+            let map = parent_frame_map(source, frames, n, delta);
             for (i, v) in values.chunks_exact_mut(3).enumerate() {
                 let x = Vector3d::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]));
                 // In a cubic spline every key is (in-tangent, value, out-tangent).
@@ -110,7 +116,8 @@ fn adapt_channel(ch: &Channel, source: &Rig, frames: &Frames, warp: &SparseWarp)
     }
 }
 
-/// A written in node `n`'s parent frame: (W'_parent)⁻¹ A W_parent (3×3 parts).
+/// `linear` (the delta map M) written in node `n`'s parent frame: (W'_parent)⁻¹ M W_parent
+/// (3×3 parts).
 fn parent_frame_map(source: &Rig, frames: &Frames, n: usize, linear: &Matrix3d) -> Matrix3d {
     match frames.nodes[n].parent {
         Some(p) => {

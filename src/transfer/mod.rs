@@ -25,7 +25,7 @@
 //! 8. [`shapes`]: shape deltas mapped by the similarity part of the landmark TPS (or its
 //!    linear part, Eq. 5), carried, smoothed (§6.1).
 //! 9. [`skeleton`]: node frames moved by the dense warp, bind matrices recomputed (§5.6).
-//! 10. [`animation`]: clips kept; translation keys adapted by the linear part (§6.2).
+//! 10. [`animation`]: clips kept; translation keys adapted by the shapes' delta map (§6.2).
 //!
 //! Invariant: the pipeline is pure. It never touches files, the network or a clock other
 //! than for the stage timings in the report; results do not depend on the thread count.
@@ -383,10 +383,11 @@ fn run_on_worker(
         options,
         &mut report,
     );
+    let delta = shapes::DeltaMap::of(&warp, &turn, options, &mut report);
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn },
+        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn, delta: &delta },
         &source_mesh,
         &target_mesh,
         options,
@@ -397,7 +398,7 @@ fn run_on_worker(
     let frames = skeleton::move_nodes(input.source, &dense, &turn, &layers.rigid);
 
     clock.enter(Stage::Animation)?;
-    let clips = animation::adapt_clips(input.source, &frames, &warp, &mut report);
+    let clips = animation::adapt_clips(input.source, &frames, &delta, &mut report);
     report.n_clips = clips.len();
 
     let source = input.source;

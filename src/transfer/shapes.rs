@@ -50,6 +50,38 @@ pub struct Warps<'a> {
     pub dense: &'a DenseWarp,
     /// The turn of the deltas (see [`crate::transfer::turn`]).
     pub turn: &'a nalgebra::Matrix3<f64>,
+    /// The one map of every delta ([`DeltaMap::of`]).
+    pub delta: &'a DeltaMap,
+}
+
+/// How a displacement of the source maps into the target as a whole: `s R` (the
+/// similarity mappings) or A (`linear`, Eq. 5). Shapes use it (the local mappings rescale
+/// their maps to its `scale`), and so do the animation's translation keys, so a joint
+/// that slides with an expression slides as far, and the same way, as the expression's
+/// deltas move the skin.
+#[derive(Debug, Clone, Copy)]
+pub struct DeltaMap {
+    pub matrix: nalgebra::Matrix3<f64>,
+    /// The uniform scale in `matrix` (∛|det A| for `linear`).
+    pub scale: f64,
+}
+
+impl DeltaMap {
+    /// The map for `options.shape_mapping`, with the scale recorded in the report's
+    /// `scale.shapes` (and a warning when declared units were not trusted).
+    pub fn of(
+        warp: &SparseWarp,
+        turn: &nalgebra::Matrix3<f64>,
+        options: &Options,
+        report: &mut Report,
+    ) -> Self {
+        let scale = delta_scale(warp, options, report);
+        let matrix = match options.shape_mapping {
+            ShapeMapping::Linear => warp.linear,
+            _ => turn * scale,
+        };
+        Self { matrix, scale }
+    }
 }
 
 /// Transfers every shape of the skin onto the target.
@@ -57,7 +89,7 @@ pub struct Warps<'a> {
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    Warps { sparse: warp, dense, turn }: Warps<'_>,
+    Warps { sparse: warp, dense, turn, delta }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
@@ -71,11 +103,8 @@ pub fn transfer_shapes(
         source_mesh,
         target_mesh,
     );
-    let scale = delta_scale(warp, options, report);
-    let linear = match options.shape_mapping {
-        ShapeMapping::Similarity => (turn * scale).cast::<f32>(),
-        _ => warp.linear.cast::<f32>(),
-    };
+    let scale = delta.scale;
+    let linear = delta.matrix.cast::<f32>();
     let rotation = turn.cast::<f32>();
     // A flat landmark map (scale 0) leaves the local maps as they are rather than NaN.
     let rescale = if warp.scale > 0.0 { scale / warp.scale } else { 1.0 };

@@ -5,8 +5,8 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use rigtransfer::geometry::math::Point3;
 use rigtransfer::gltf_io::{self, Limits};
 use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
-use rigtransfer::rig::{Rig, SurfaceMesh};
-use rigtransfer::transfer::options::{ShapeScale, ShapeTurn};
+use rigtransfer::rig::{Channel, Clip, Interpolation, Property, Rig, SurfaceMesh};
+use rigtransfer::transfer::options::{ShapeMapping, ShapeScale, ShapeTurn};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
 use crate::helpers::ict;
@@ -288,4 +288,58 @@ fn expressions_turn_with_the_skin_the_head_carries_not_with_the_jaw_landmarks() 
     // Measured 0.12° and 1.19° (the skin weighted 0.9–1 to the head moves a little).
     assert!(rigid_skin < 0.2, "deltas turned {rigid_skin}° off R");
     assert!(landmarks > 5.0 * rigid_skin, "deltas turned {landmarks}° off R by the landmarks");
+}
+
+/// The source with one more clip, `Slide`: `LipCorner_L` at rest at 0 s and moved by
+/// `slide` (in its parent's frame, metres) at 1 s, as a facial rig's lip joints are
+/// animated.
+fn with_a_sliding_lip_corner(rig: &Rig, slide: Vector3<f32>) -> Rig {
+    let node = rig.node_named("LipCorner_L").unwrap();
+    let rest = rig.nodes[node.0].local.translation.cast::<f32>();
+    let moved = rest + slide;
+    let mut rig = rig.clone();
+    rig.clips.push(Clip {
+        name: "Slide".to_owned(),
+        channels: vec![Channel {
+            node,
+            property: Property::Translation,
+            interpolation: Interpolation::Linear,
+            times: vec![0.0, 1.0],
+            values: vec![rest.x, rest.y, rest.z, moved.x, moved.y, moved.z],
+        }],
+    });
+    rig
+}
+
+/// How far and which way (world axes) `LipCorner_L` moves between the two keys of the
+/// `Slide` clip of `rig`.
+fn world_slide(rig: &Rig) -> Vector3<f64> {
+    let node = rig.node_named("LipCorner_L").unwrap();
+    let clip = rig.clips.iter().find(|c| c.name == "Slide").expect("the Slide clip is kept");
+    let channel = clip.channels.iter().find(|c| c.node == node).unwrap();
+    let v: Vec<f64> = channel.values.iter().map(|&x| f64::from(x)).collect();
+    let local = Vector3::new(v[3] - v[0], v[4] - v[1], v[5] - v[2]);
+    let parent = rig.nodes[node.0].parent.unwrap();
+    rig.world_matrices()[parent.0].fixed_view::<3, 3>(0, 0) * local
+}
+
+#[test]
+fn a_sliding_joint_slides_as_far_as_the_expressions_move_the_skin_not_with_the_faces_growth() {
+    let (rig, lm) = source();
+    let rig = with_a_sliding_lip_corner(&rig, Vector3::new(0.003, 0.001, 0.002));
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
+    let r = Rotation3::from_axis_angle(&Vector3::y_axis(), 15f64.to_radians());
+    let expected = r * (world_slide(&rig) * 100.0);
+    let out = run(&rig, &lm, &target, &target_lm);
+    let slide = world_slide(&out.rig);
+    // 3.7 mm on the source: 0.37 cm on the face 1.1× larger in centimetres, as its shapes
+    // (the TPS's A would make it 0.41 cm); turned with the head to within the turn's error.
+    let angle = slide.angle(&expected).to_degrees();
+    assert!((slide.norm() / expected.norm() - 1.0).abs() < 1e-3, "{slide} vs {expected}");
+    assert!(angle < 0.5, "slide {slide} is {angle}° off {expected}");
+    // The paper's mapping, A, grows it with the face.
+    let linear = Options { shape_mapping: ShapeMapping::Linear, ..options() };
+    let paper = world_slide(&run_with(&rig, &lm, &target, &target_lm, &linear).rig);
+    let growth = paper.norm() / expected.norm();
+    assert!((growth - 1.1).abs() < 0.01, "A should grow the slide 1.1×: {growth}");
 }
