@@ -15,6 +15,16 @@
 //! Zero-area (degenerate) triangles, including ones that repeat a vertex index, are
 //! accepted because real scans contain them; every query handles them, and
 //! [`TriMesh::n_degenerate_triangles`] counts them so a caller can report them.
+//!
+//! Seams: an exporter splits a vertex wherever its UV or normal changes, so a textured
+//! asset's surface is cut along its UV seams into pieces whose borders coincide. The
+//! topology here is that of the surface, not of the index list: vertices at bit-for-bit
+//! the same position are copies of one surface point ([`TriMesh::representative`], the
+//! lowest index). Edges are matched, borders found, neighbours listed and vertex normals
+//! summed over copies, so a seam is no border, a field smoothed over the
+//! [`Adjacency`] stays equal on copies that start equal (a shape's delta does not open
+//! the seam), and a copy's normal is the surface's. Meshes without coincident vertices
+//! (every ICT file) are unaffected.
 
 use rayon::prelude::*;
 
@@ -55,6 +65,9 @@ const MAX_TRIANGLES: usize = (u32::MAX / 6) as usize;
 pub struct TriMesh {
     positions: Vec<Point3>,
     triangles: Vec<[u32; 3]>,
+    /// Each vertex's representative among the vertices at its position (module docs);
+    /// `None` when no two vertices share a position.
+    copies: Option<Vec<u32>>,
 }
 
 /// Vertex-to-vertex adjacency in compressed sparse row form.
@@ -70,6 +83,19 @@ pub struct Adjacency {
 }
 
 impl Adjacency {
+    /// Every vertex given its representative's row (`copies[v]`, see [`TriMesh`]'s seams).
+    fn shared_by_copies(&self, copies: &[u32]) -> Self {
+        let mut offsets = Vec::with_capacity(copies.len() + 1);
+        let mut neighbours = Vec::with_capacity(self.neighbours.len());
+        offsets.push(0u32);
+        for &r in copies {
+            neighbours.extend_from_slice(self.neighbours(r as usize));
+            // At most six entries per triangle corner, bounded by u32 (module invariants).
+            offsets.push(u32::try_from(neighbours.len()).unwrap_or(u32::MAX));
+        }
+        Self { offsets, neighbours }
+    }
+
     /// Number of vertices the adjacency covers.
     #[must_use]
     pub fn n_vertices(&self) -> usize {
@@ -159,16 +185,26 @@ pub fn face_normal_at(positions: &[Point3], triangle: &[u32; 3]) -> Vector3 {
 ///
 /// The face normals and the normalisation run in parallel; the sums run in triangle
 /// order on one thread, so the result does not depend on the thread count.
-fn area_weighted_normals(triangles: &[[u32; 3]], positions: &[Point3]) -> Vec<Vector3> {
+fn area_weighted_normals(
+    triangles: &[[u32; 3]],
+    positions: &[Point3],
+    copies: Option<&[u32]>,
+) -> Vec<Vector3> {
     let faces: Vec<Vector3> = triangles
         .par_iter()
         .with_min_len(PARALLEL_MIN_LEN)
         .map(|tri| face_normal_at(positions, tri))
         .collect();
     let mut normals = vec![Vector3::zeros(); positions.len()];
+    let at = |v: u32| copies.map_or(v, |c| c[v as usize]) as usize;
     for (tri, n) in triangles.iter().zip(&faces) {
         for &v in tri {
-            normals[v as usize] += n;
+            normals[at(v)] += n;
+        }
+    }
+    if let Some(copies) = copies {
+        for (v, &r) in copies.iter().enumerate() {
+            normals[v] = normals[r as usize];
         }
     }
     normals.par_iter_mut().with_min_len(PARALLEL_MIN_LEN).for_each(|n| {
@@ -179,6 +215,57 @@ fn area_weighted_normals(triangles: &[[u32; 3]], positions: &[Point3]) -> Vec<Ve
 
 /// Smallest piece of a per-vertex or per-triangle loop given to one rayon task.
 const PARALLEL_MIN_LEN: usize = 4096;
+
+/// The vertex adjacency of `triangles` over `n` vertices (each corner names its two
+/// triangle neighbours; rows sorted and de-duplicated).
+fn adjacency_of(n: usize, triangles: &[[u32; 3]]) -> Adjacency {
+    let (counts, mut raw) = vertex_rows(n, triangles, |_, [a, b, c]| {
+        [(a, b), (a, c), (b, c), (b, a), (c, a), (c, b)].into_iter().filter(|(v, u)| u != v)
+    });
+    // Sort and de-duplicate each row, compacting in place.
+    let mut offsets = vec![0u32; n + 1];
+    let mut write = 0usize;
+    for v in 0..n {
+        let (start, end) = (counts[v] as usize, counts[v + 1] as usize);
+        raw[start..end].sort_unstable();
+        let mut last = None;
+        for i in start..end {
+            let u = raw[i];
+            if last != Some(u) {
+                raw[write] = u;
+                write += 1;
+                last = Some(u);
+            }
+        }
+        // `write` ≤ the number of raw entries, which the constructor bounds by u32.
+        offsets[v + 1] = u32::try_from(write).unwrap_or(u32::MAX);
+    }
+    raw.truncate(write);
+    raw.shrink_to_fit();
+    Adjacency { offsets, neighbours: raw }
+}
+
+/// Each vertex's representative: the lowest index at bit-for-bit its position (−0 as +0);
+/// `None` when every position is distinct.
+fn representatives(positions: &[Point3]) -> Option<Vec<u32>> {
+    let bits = |x: f32| if x == 0.0 { 0 } else { x.to_bits() };
+    // The constructor bounds the vertex count by what the triangles index (u32).
+    let mut keyed: Vec<([u32; 3], u32)> = positions
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| ([bits(p.x), bits(p.y), bits(p.z)], i as u32))
+        .collect();
+    keyed.par_sort_unstable();
+    let mut copies: Option<Vec<u32>> = None;
+    for run in keyed.chunk_by(|a, b| a.0 == b.0).filter(|run| run.len() > 1) {
+        let copies = copies.get_or_insert_with(|| (0..positions.len()).map(|v| v as u32).collect());
+        // Sorted by (position, index): the first is the lowest index.
+        for &(_, v) in &run[1..] {
+            copies[v as usize] = run[0].1;
+        }
+    }
+    copies
+}
 
 fn check_position(vertex_idx: usize, p: &Point3) -> Result<(), MeshError> {
     if !p.coords.iter().all(|x| x.is_finite()) {
@@ -236,7 +323,8 @@ impl TriMesh {
         for (vertex_idx, p) in positions.iter().enumerate() {
             check_position(vertex_idx, p)?;
         }
-        Ok(Self { positions, triangles })
+        let copies = representatives(&positions);
+        Ok(Self { positions, triangles, copies })
     }
 
     /// The same topology with new positions (for example the warped or stuck skin).
@@ -256,7 +344,44 @@ impl TriMesh {
     /// ```
     pub fn with_positions(&self, positions: Vec<Point3>) -> Result<Self, MeshError> {
         self.check_replacement(&positions)?;
-        Ok(Self { positions, triangles: self.triangles.clone() })
+        // The seams are this surface's (its copies stay copies of one point wherever the
+        // new positions put it); points that newly coincide, two vertices stuck onto one
+        // target corner, say, are not welded.
+        Ok(Self { positions, triangles: self.triangles.clone(), copies: self.copies.clone() })
+    }
+
+    /// The vertex that stands for `v`'s surface point: the lowest-index vertex at
+    /// bit-for-bit the same position (`v` itself unless an exporter split it along a seam).
+    ///
+    /// ```
+    /// use rigtransfer::geometry::math::Point3;
+    /// use rigtransfer::geometry::mesh::TriMesh;
+    /// let p = |x: f32, y: f32| Point3::new(x, y, 0.0);
+    /// // Two triangles sharing an edge whose ends are split (a UV seam).
+    /// let mesh = TriMesh::new(
+    ///     vec![p(0.0, 0.0), p(1.0, 0.0), p(0.0, 1.0), p(1.0, 0.0), p(0.0, 1.0), p(1.0, 1.0)],
+    ///     vec![[0, 1, 2], [3, 5, 4]],
+    /// )
+    /// .unwrap();
+    /// assert_eq!((mesh.representative(3), mesh.representative(4), mesh.representative(5)), (1, 2, 5));
+    /// assert!(mesh.boundary_edges().iter().all(|&m| m.count_ones() == 2)); // the seam is no border
+    /// ```
+    #[must_use]
+    pub fn representative(&self, v: usize) -> usize {
+        self.copies.as_ref().map_or(v, |c| c[v] as usize)
+    }
+
+    /// Whether some vertices are copies of others (the mesh was split along seams).
+    #[must_use]
+    pub fn has_seams(&self) -> bool {
+        self.copies.is_some()
+    }
+
+    /// The triangles with every corner at its representative (module docs), when there
+    /// are copies.
+    pub(crate) fn welded_triangles(&self) -> Option<Vec<[u32; 3]>> {
+        let copies = self.copies.as_ref()?;
+        Some(self.triangles.par_iter().map(|t| t.map(|v| copies[v as usize])).collect())
     }
 
     /// Whether `positions` may stand in for this mesh's: one per vertex, each finite and
@@ -345,7 +470,7 @@ impl TriMesh {
     /// ```
     #[must_use]
     pub fn vertex_normals(&self) -> Vec<Vector3> {
-        area_weighted_normals(&self.triangles, &self.positions)
+        area_weighted_normals(&self.triangles, &self.positions, self.copies.as_deref())
     }
 
     /// [`TriMesh::vertex_normals`] of this topology at other `positions` (the warped or
@@ -366,7 +491,7 @@ impl TriMesh {
     /// ```
     pub fn vertex_normals_at(&self, positions: &[Point3]) -> Result<Vec<Vector3>, MeshError> {
         self.check_replacement(positions)?;
-        Ok(area_weighted_normals(&self.triangles, positions))
+        Ok(area_weighted_normals(&self.triangles, positions, self.copies.as_deref()))
     }
 
     /// The axis-aligned bounding box `(min, max)` of all vertices.
@@ -400,32 +525,12 @@ impl TriMesh {
     /// ```
     #[must_use]
     pub fn vertex_adjacency(&self) -> Adjacency {
-        let n = self.positions.len();
-        // With duplicates: each corner names its two triangle neighbours.
-        let (counts, mut raw) = vertex_rows(n, &self.triangles, |_, [a, b, c]| {
-            [(a, b), (a, c), (b, c), (b, a), (c, a), (c, b)].into_iter().filter(|(v, u)| u != v)
-        });
-        // Sort and de-duplicate each row, compacting in place.
-        let mut offsets = vec![0u32; n + 1];
-        let mut write = 0usize;
-        for v in 0..n {
-            let (start, end) = (counts[v] as usize, counts[v + 1] as usize);
-            raw[start..end].sort_unstable();
-            let mut last = None;
-            for i in start..end {
-                let u = raw[i];
-                if last != Some(u) {
-                    raw[write] = u;
-                    write += 1;
-                    last = Some(u);
-                }
+        match (&self.copies, self.welded_triangles()) {
+            (Some(copies), Some(welded)) => {
+                adjacency_of(self.positions.len(), &welded).shared_by_copies(copies)
             }
-            // `write` ≤ the number of raw entries, which the constructor bounds by u32.
-            offsets[v + 1] = u32::try_from(write).unwrap_or(u32::MAX);
+            _ => adjacency_of(self.positions.len(), &self.triangles),
         }
-        raw.truncate(write);
-        raw.shrink_to_fit();
-        Adjacency { offsets, neighbours: raw }
     }
 
     /// Mean length over the distinct (undirected) edges; 0 if every triangle is a single
@@ -435,7 +540,8 @@ impl TriMesh {
         let adjacency = self.vertex_adjacency();
         let mut sum = 0.0f64;
         let mut count = 0usize;
-        for v in 0..adjacency.n_vertices() {
+        // Copies share their representative's row: each edge once, between representatives.
+        for v in (0..adjacency.n_vertices()).filter(|&v| self.representative(v) == v) {
             for &u in adjacency.neighbours(v) {
                 if (u as usize) > v {
                     sum += f64::from((self.positions[u as usize] - self.positions[v]).norm());
@@ -500,9 +606,16 @@ impl TriMesh {
     /// each undirected edge, one group per edge.
     fn edge_groups(&self) -> EdgeGroups {
         let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
+        let welded = self.welded_triangles();
+        let triangles = welded.as_deref().unwrap_or(&self.triangles);
         let mut edges: Vec<((u32, u32), u32)> = Vec::with_capacity(self.triangles.len() * 3);
-        for (t, tri) in self.triangles.iter().enumerate() {
+        for (t, tri) in triangles.iter().enumerate() {
             for k in 0..3 {
+                // An edge between two copies of one point (a sliver an exporter left on a
+                // seam) has no length: no border, no neighbour.
+                if self.copies.is_some() && tri[k] == tri[(k + 1) % 3] {
+                    continue;
+                }
                 let edge = key(tri[k], tri[(k + 1) % 3]);
                 // The constructor bounds the triangle count by u32.
                 edges.push((edge, (t as u32) * 3 + k as u32));
@@ -528,9 +641,15 @@ impl TriMesh {
         for (tri, &mask) in self.triangles.iter().zip(mask) {
             for k in 0..3 {
                 if mask & (1 << k) != 0 {
-                    on_border[tri[k] as usize] = true;
-                    on_border[tri[(k + 1) % 3] as usize] = true;
+                    on_border[self.representative(tri[k] as usize)] = true;
+                    on_border[self.representative(tri[(k + 1) % 3] as usize)] = true;
                 }
+            }
+        }
+        // Every copy of a border point is on the border.
+        if let Some(copies) = &self.copies {
+            for (v, &r) in copies.iter().enumerate() {
+                on_border[v] = on_border[r as usize];
             }
         }
         on_border
@@ -597,10 +716,12 @@ impl Border {
             .into_iter()
             .map(|(t, k)| {
                 let tri = mesh.triangles()[t as usize];
-                (tri[k as usize], tri[(k as usize + 1) % 3])
+                let at = |c: usize| mesh.representative(tri[c] as usize) as u32;
+                (at(k as usize), at((k as usize + 1) % 3))
             })
             .collect();
-        // Union-find over the border vertices, by edge.
+        // Union-find over the border vertices (their representatives: a loop that crosses
+        // a seam is one loop), by edge.
         let mut parent: Vec<u32> = (0..mesh.n_vertices() as u32).collect();
         fn root(parent: &mut [u32], mut v: u32) -> u32 {
             while parent[v as usize] != v {
@@ -628,7 +749,10 @@ impl Border {
             return Vec::new();
         };
         (0..mesh.n_vertices() as u32)
-            .filter(|&v| self.vertices[v as usize] && root(&mut parent, v) == longest)
+            .filter(|&v| {
+                self.vertices[v as usize]
+                    && root(&mut parent, mesh.representative(v as usize) as u32) == longest
+            })
             .collect()
     }
 
@@ -664,7 +788,7 @@ impl Border {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::geometry::test_util::{face_grid, icosphere};
 
@@ -760,6 +884,62 @@ mod tests {
         assert_eq!(mesh.n_degenerate_triangles(), 1);
         assert_eq!(mesh.vertex_adjacency().neighbours(3), &[] as &[u32]);
         assert_eq!(mesh.vertex_normals()[3], Vector3::zeros());
+    }
+
+    /// `face_grid(6, 4)` and the same grid split down the column x = ½ as an exporter
+    /// splits a UV seam: the triangles right of it use appended copies of its vertices.
+    /// Answers (whole, split, original of each split vertex).
+    pub(crate) fn grid_split_down_the_middle() -> (TriMesh, TriMesh, Vec<usize>) {
+        let whole = face_grid(6, 4);
+        let on_seam = |v: u32| (whole.positions()[v as usize].x - 0.5).abs() < 1e-6;
+        let mut positions = whole.positions().to_vec();
+        let mut original: Vec<usize> = (0..positions.len()).collect();
+        let mut copy_of = std::collections::HashMap::new();
+        let triangles = whole
+            .triangles()
+            .iter()
+            .map(|t| {
+                let right = t.iter().map(|&v| whole.positions()[v as usize].x).sum::<f32>() > 1.5;
+                t.map(|v| {
+                    if !(right && on_seam(v)) {
+                        return v;
+                    }
+                    *copy_of.entry(v).or_insert_with(|| {
+                        positions.push(whole.positions()[v as usize]);
+                        original.push(v as usize);
+                        (positions.len() - 1) as u32
+                    })
+                })
+            })
+            .collect();
+        let split = TriMesh::new(positions, triangles).expect("valid");
+        (whole, split, original)
+    }
+
+    #[test]
+    fn a_seam_is_no_border_and_its_copies_are_one_surface_point() {
+        let (whole, split, original) = grid_split_down_the_middle();
+        assert_eq!(split.n_vertices(), whole.n_vertices() + 5);
+        assert!(split.has_seams() && !whole.has_seams());
+        for (v, &o) in original.iter().enumerate() {
+            assert_eq!(split.representative(v), o);
+        }
+        let count = |m: &TriMesh| m.boundary_edges().iter().map(|b| b.count_ones()).sum::<u32>();
+        assert_eq!(count(&split), count(&whole));
+        let (bw, bs) = (whole.boundary_vertices(), split.boundary_vertices());
+        assert!(original.iter().enumerate().all(|(v, &o)| bs[v] == bw[o]));
+        // The outline crosses the seam at the top and the bottom: one loop, with both copies.
+        let (lw, ls) =
+            (Border::of(&whole).longest_loop(&whole), Border::of(&split).longest_loop(&split));
+        assert_eq!(ls.len(), lw.len() + 2);
+        let (nw, ns) = (whole.vertex_normals(), split.vertex_normals());
+        assert!(original.iter().enumerate().all(|(v, &o)| ns[v] == nw[o]));
+        let (aw, adj) = (whole.vertex_adjacency(), split.vertex_adjacency());
+        for (v, &o) in original.iter().enumerate() {
+            assert_eq!(adj.neighbours(v), aw.neighbours(o), "vertex {v}");
+        }
+        assert_eq!(split.mean_edge_length(), whole.mean_edge_length());
+        assert!(split.crease_edges(0.5).is_empty());
     }
 
     /// A 4×4 grid and, beside it, a 2×2 grid a fifth its size, as one mesh.

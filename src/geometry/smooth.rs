@@ -317,8 +317,10 @@ mod tests {
 
     #[test]
     fn hand_computed_path() {
-        // A path 0 − 1 − 2 from a degenerate fan: values 0, 3, 0.
-        let positions = vec![crate::geometry::math::Point3::origin(); 3];
+        // A path 0 − 1 − 2 from a degenerate fan (three points on a line; not one point,
+        // whose copies would be welded into one vertex): values 0, 3, 0.
+        let positions =
+            (0..3).map(|i| crate::geometry::math::Point3::new(i as f32, 0.0, 0.0)).collect();
         let mesh = crate::geometry::mesh::TriMesh::new(positions, vec![[0, 1, 1], [1, 2, 2]])
             .expect("accepted");
         let adjacency = mesh.vertex_adjacency();

@@ -48,7 +48,11 @@ impl SurfaceWalk {
     /// Indexes the triangles around each vertex of `mesh`.
     #[must_use]
     pub fn new(mesh: &TriMesh) -> Self {
-        let (offsets, triangles) = vertex_rows(mesh.n_vertices(), mesh.triangles(), |t, tri| {
+        // Around each surface point: a walk crosses the seams an exporter split the mesh
+        // along (see `TriMesh::representative`), since the surface goes on there.
+        let welded = mesh.welded_triangles();
+        let corners = welded.as_deref().unwrap_or(mesh.triangles());
+        let (offsets, triangles) = vertex_rows(mesh.n_vertices(), corners, |t, tri| {
             // A corner repeated within a triangle is listed once.
             (0..3).filter(move |&k| !tri[..k].contains(&tri[k])).map(move |k| (tri[k], t))
         });
@@ -94,7 +98,8 @@ impl SurfaceWalk {
         };
         let (mut t, mut point, mut bary, mut d2) = nearest_on(start.triangle);
         for _ in 0..MAX_STEPS {
-            let corners = mesh.triangles()[t as usize];
+            let corners =
+                mesh.triangles()[t as usize].map(|v| mesh.representative(v as usize) as u32);
             let zeros = bary.iter().filter(|&&w| w <= 0.0).count();
             let nearest_of = |candidates: &mut dyn Iterator<Item = u32>| {
                 candidates.map(nearest_on).min_by(|x, y| x.3.total_cmp(&y.3))
@@ -140,6 +145,16 @@ mod tests {
 
     fn wave(x: f32, y: f32) -> f32 {
         0.1 * (6.0 * x).sin() * (5.0 * y).cos()
+    }
+
+    #[test]
+    fn a_walk_crosses_a_seam_the_mesh_was_split_along() {
+        let (_, split, _) = crate::geometry::mesh::tests::grid_split_down_the_middle();
+        let bvh = MeshBvh::build(&split);
+        let start = bvh.closest(&split, Point3::new(0.2, 0.5, 0.1));
+        let query = Point3::new(0.8, 0.4, 0.1);
+        let (hit, done) = SurfaceWalk::new(&split).walk(&split, query, &start);
+        assert!(done && (hit.point - Point3::new(0.8, 0.4, 0.0)).norm() < 1e-5, "{hit:?}");
     }
 
     #[test]

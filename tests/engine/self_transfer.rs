@@ -343,3 +343,82 @@ fn a_sliding_joint_slides_as_far_as_the_expressions_move_the_skin_not_with_the_f
     let growth = paper.norm() / expected.norm();
     assert!((growth - 1.1).abs() < 0.01, "A should grow the slide 1.1×: {growth}");
 }
+
+/// `surface` split along UV seams as an exporter writes a textured asset: each vertex
+/// where the four islands (left/right of the midline, above/below a ring 5 cm up the
+/// head) meet is one copy per island, copies appended. Answers the split surface and
+/// each of its vertices' original.
+fn split_along_seams(surface: &SurfaceMesh) -> (SurfaceMesh, Vec<usize>) {
+    let p = &surface.positions;
+    let island = |t: &[u32; 3]| {
+        let c = (p[t[0] as usize].coords + p[t[1] as usize].coords + p[t[2] as usize].coords) / 3.0;
+        usize::from(c.x > 0.0) * 2 + usize::from(c.y > 0.05 * 100.0 * 1.1)
+    };
+    let mut first = vec![usize::MAX; p.len()];
+    let mut copies = std::collections::HashMap::new();
+    let mut original: Vec<usize> = (0..p.len()).collect();
+    let mut split = surface.clone();
+    for t in &mut split.triangles {
+        let i = island(t);
+        for v in t.iter_mut() {
+            let o = *v as usize;
+            if first[o] == usize::MAX {
+                first[o] = i;
+            }
+            if first[o] != i {
+                *v = *copies.entry((o, i)).or_insert_with(|| {
+                    original.push(o);
+                    u32::try_from(original.len() - 1).unwrap()
+                });
+            }
+        }
+    }
+    split.positions = original.iter().map(|&o| p[o]).collect();
+    split.normals = None;
+    (split, original)
+}
+
+#[test]
+fn a_target_split_along_uv_seams_gets_the_same_rig_and_its_shapes_do_not_open_the_seams() {
+    let (rig, lm) = source();
+    let (whole, target_lm) = larger_in_declared_centimetres(&rig, &lm);
+    let (split, original) = split_along_seams(&whole);
+    let n_copies = split.positions.len() - whole.positions.len();
+    assert!(n_copies > 300, "{n_copies} copies");
+    // The default shape smoothing runs over the target's neighbours, across the seams.
+    let defaults = Options::default();
+    let out_whole = run_with(&rig, &lm, &whole, &target_lm, &defaults);
+    let out_split = run_with(&rig, &lm, &split, &target_lm, &defaults);
+    assert_eq!(out_split.report.refine.target_border, out_whole.report.refine.target_border);
+    for (a, b) in out_whole.rig.skin.shapes.iter().zip(&out_split.rig.skin.shapes) {
+        let size = a.position_deltas.iter().map(|d| d.norm()).fold(0.0f32, f32::max);
+        let off = b
+            .position_deltas
+            .iter()
+            .zip(&original)
+            .map(|(d, &o)| (d - a.position_deltas[o]).norm())
+            .fold(0.0f32, f32::max);
+        // A crack: two copies of one point moved apart by the expression.
+        let crack = (whole.positions.len()..split.positions.len())
+            .map(|v| (b.position_deltas[v] - b.position_deltas[original[v]]).norm())
+            .fold(0.0f32, f32::max);
+        assert!(crack <= 1e-6 * size, "{}: the seam opens by {crack} (size {size})", a.name);
+        assert!(off <= 0.02 * size, "{}: {off} off the whole mesh's (size {size})", a.name);
+    }
+    let weights = |out: &transfer::Output, v: usize| -> Vec<(u16, f32)> {
+        out.rig.skin.weights.vertex(v).collect()
+    };
+    let dense = |w: Vec<(u16, f32)>| {
+        let mut d = [0.0f32; 16];
+        for (j, x) in w {
+            d[usize::from(j)] += x;
+        }
+        d
+    };
+    for (v, &o) in original.iter().enumerate() {
+        assert_eq!(weights(&out_split, v), weights(&out_split, o), "vertex {v}");
+        let (a, b) = (dense(weights(&out_whole, o)), dense(weights(&out_split, v)));
+        let tv: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>() / 2.0;
+        assert!(tv < 0.02, "vertex {v}: weights {a:?} became {b:?}");
+    }
+}

@@ -1,8 +1,9 @@
 //! Targets of kinds the method was not tuned on, derived from the development truth files
 //! by `tests/tools/make_unseen_targets.py` (see its table): a cropped front scan, a noisy
 //! scan, millimetres in an oblique pose, a dense (45k) subdivision, a doubled caricature
-//! with 12 landmarks, a voxel remesh (vertex clustering, non-manifold in places) and a
-//! face-only mask in turned centimetres. Each has an exact truth file, so the same
+//! with 12 landmarks, a voxel remesh (vertex clustering, non-manifold in places), a
+//! face-only mask in turned centimetres and a mesh split along UV seams as a textured
+//! asset's exporter writes it. Each has an exact truth file, so the same
 //! evaluator scores it.
 
 use std::path::PathBuf;
@@ -11,12 +12,15 @@ use crate::external;
 use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
-const GUARDS: [Guard; 7] = [
+const GUARDS: [Guard; 8] = [
     Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.065, inner_mm: 2.63, eye_joint_mm: 1.20 },
     Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.062, inner_mm: 1.86, eye_joint_mm: 1.04 },
     Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.064, inner_mm: 2.63, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
     Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.066, inner_mm: 1.97, eye_joint_mm: 1.31 },
+    // Measured 0.907 / 0.0440 / 1.708 / 0.902 (dev_permuted, not split: 0.906 / 0.0434);
+    // straight 2.336 / 0.0897 / 2.179 / 1.163.
+    Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.046, inner_mm: 1.77, eye_joint_mm: 0.94 },
     // Measured 0.651 / 0.0472 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
     Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.049, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
@@ -54,6 +58,12 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
         // A scan's cut is a target border: matches onto it are refused.
         if guard.name == "cropped" || guard.name == "facemask" {
             assert!(n_matches("rejected_border") > 0, "{}", report["refine"]);
+        }
+        // A UV seam is not: its copies are one surface point, so the seams refuse no more
+        // matches than dev_permuted's own border does (30 over ten refits; 35 when the
+        // seams counted as border).
+        if guard.name == "seams" {
+            assert!(n_matches("rejected_border") <= 32, "{}", report["refine"]);
         }
         assert!(n_matches("trusted") > 0, "{}", guard.name);
         // Noise, crops and a dozen landmarks are no reason to drop any.

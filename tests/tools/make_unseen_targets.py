@@ -16,6 +16,7 @@ from the development truth files, by operations whose effect on the truth is kno
 | `caricature12` | dev_permuted | the identity's offset from the mean face (the source) doubled; 12 landmarks | ICT is linear in identity, so skin, teeth, eyes and joints are extrapolated the same way |
 | `facemask` | dev_units | a face-only scan: the narrow face area kept (the source's `_REGION` 0), no forehead above the brows' band, ears, head or neck; centimetres, turned 15 deg | the kept vertices' truth |
 | `remeshed` | dev_permuted | voxel remesh by vertex clustering (4 mm cells): one vertex per occupied cell, at the cell mean's closest point on the surface; triangles between three different cells | each vertex's closest point (triangle, barycentrics) on the original surface, as for the decimated targets |
+| `seams` | dev_permuted | split along UV seams, as a textured asset's exporter writes it: every vertex where four UV islands meet (left/right of the midline, above/below a ring 5 cm up the head) is one copy per island, so the seams are open borders with coincident sides; normals per island | each copy has its vertex's truth |
 
 Usage: make_unseen_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
 
@@ -300,6 +301,39 @@ def facemask(ict, out):
                                          "area (_REGION 0): a face-only scan"})
 
 
+def seams(ict, out):
+    """A textured studio asset: vertices split where UV islands meet, as glTF exporters
+    must (one vertex per position *and* UV). Four islands: left/right of the midline and
+    above/below a ring 5 cm up the head, so the seams cross the mouth, the nose, the
+    forehead and the back of the head. Each island keeps the original index of its first
+    corner's vertex; later islands get appended copies."""
+    doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
+    lms = load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
+    p = face_world(doc)
+    tris = face_triangles(doc)
+    centre = p[tris].mean(1)
+    island = (centre[:, 0] > 0).astype(int) * 2 + (centre[:, 1] > 0.05).astype(int)
+    first = -np.ones(len(p), np.int64)
+    copies = {}
+    origin = list(range(len(p)))
+    split = tris.copy()
+    for t, corners in enumerate(tris):
+        for k, v in enumerate(corners):
+            if first[v] < 0:
+                first[v] = island[t]
+            if first[v] == island[t]:
+                continue
+            key = (int(v), int(island[t]))
+            if key not in copies:
+                copies[key] = len(origin)
+                origin.append(int(v))
+            split[t, k] = copies[key]
+    resample_face(doc, *one_hot(np.array(origin)), split)
+    # The landmarks' vertices keep their indices (copies are appended).
+    save_set(out, "seams", doc, lms, {"derived": "dev_permuted split along UV seams "
+                                      "(midline and a ring 5 cm up): %d copies" % len(copies)})
+
+
 def noisy(ict, out):
     """A scan with 0.3 mm of Gaussian noise on every vertex."""
     doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
@@ -528,7 +562,8 @@ def remeshed(ict, out):
 
 
 BUILDERS = {"cropped": cropped, "noisy": noisy, "oblique": oblique, "dense": dense,
-            "caricature12": caricature12, "remeshed": remeshed, "facemask": facemask}
+            "caricature12": caricature12, "remeshed": remeshed, "facemask": facemask,
+            "seams": seams}
 
 
 def main(argv):
