@@ -490,7 +490,7 @@ impl BorderMatch {
         if segments.is_empty() {
             return Self { vertices: Vec::new(), segments, kind: TargetBorder::None };
         }
-        let vertices = match kind {
+        let vertices: Vec<u32> = match kind {
             // Only the outer cut (the neck, a mask's outline) is paired with creases: a
             // closed target folds or fills the eye and mouth openings, and the eyelid and
             // lip margins are creases too (a 2 mm closed shell of dev_permuted: eye joints
@@ -501,6 +501,11 @@ impl BorderMatch {
                 .map(|v| v as u32)
                 .collect(),
         };
+        // One pair per border point: a seam's copies of it would only repeat it.
+        let vertices = vertices
+            .into_iter()
+            .filter(|&v| source_mesh.representative(v as usize) == v as usize)
+            .collect();
         Self { vertices, segments, kind }
     }
 

@@ -345,14 +345,14 @@ fn a_sliding_joint_slides_as_far_as_the_expressions_move_the_skin_not_with_the_f
 }
 
 /// `surface` split along UV seams as an exporter writes a textured asset: each vertex
-/// where the four islands (left/right of the midline, above/below a ring 5 cm up the
-/// head) meet is one copy per island, copies appended. Answers the split surface and
+/// where the four islands (left/right of the midline, above/below a ring at
+/// `ring_height`, 5 cm up the head) meet is one copy per island, copies appended. Answers the split surface and
 /// each of its vertices' original.
-fn split_along_seams(surface: &SurfaceMesh) -> (SurfaceMesh, Vec<usize>) {
+fn split_along_seams(surface: &SurfaceMesh, ring_height: f32) -> (SurfaceMesh, Vec<usize>) {
     let p = &surface.positions;
     let island = |t: &[u32; 3]| {
         let c = (p[t[0] as usize].coords + p[t[1] as usize].coords + p[t[2] as usize].coords) / 3.0;
-        usize::from(c.x > 0.0) * 2 + usize::from(c.y > 0.05 * 100.0 * 1.1)
+        usize::from(c.x > 0.0) * 2 + usize::from(c.y > ring_height)
     };
     let mut first = vec![usize::MAX; p.len()];
     let mut copies = std::collections::HashMap::new();
@@ -382,7 +382,7 @@ fn split_along_seams(surface: &SurfaceMesh) -> (SurfaceMesh, Vec<usize>) {
 fn a_target_split_along_uv_seams_gets_the_same_rig_and_its_shapes_do_not_open_the_seams() {
     let (rig, lm) = source();
     let (whole, target_lm) = larger_in_declared_centimetres(&rig, &lm);
-    let (split, original) = split_along_seams(&whole);
+    let (split, original) = split_along_seams(&whole, 0.05 * 100.0 * 1.1);
     let n_copies = split.positions.len() - whole.positions.len();
     assert!(n_copies > 300, "{n_copies} copies");
     // The default shape smoothing runs over the target's neighbours, across the seams.
@@ -420,5 +420,74 @@ fn a_target_split_along_uv_seams_gets_the_same_rig_and_its_shapes_do_not_open_th
         let (a, b) = (dense(weights(&out_whole, o)), dense(weights(&out_split, v)));
         let tv: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>() / 2.0;
         assert!(tv < 0.02, "vertex {v}: weights {a:?} became {b:?}");
+    }
+}
+
+/// The source rig with its skin split along the seams of [`split_along_seams`]: every
+/// per-vertex array (normals, weights, custom attributes, shape deltas) follows its
+/// vertex's copies; the landmarks' vertices keep their indices.
+fn rig_split_along_seams(rig: &Rig) -> (Rig, Vec<usize>) {
+    let (surface, original) = split_along_seams(&rig.skin.surface, 0.05);
+    let pick = |values: &[f32], width: usize| -> Vec<f32> {
+        original.iter().flat_map(|&o| values[o * width..(o + 1) * width].iter().copied()).collect()
+    };
+    let mut split = rig.clone();
+    let skin = &mut split.skin;
+    skin.surface = surface;
+    skin.surface.normals =
+        rig.skin.surface.normals.as_ref().map(|n| original.iter().map(|&o| n[o]).collect());
+    for a in &mut skin.surface.passthrough {
+        a.values = pick(&a.values, a.components);
+    }
+    let k = skin.weights.influences_per_vertex;
+    skin.weights.weights = pick(&rig.skin.weights.weights, k);
+    skin.weights.joints = original
+        .iter()
+        .flat_map(|&o| rig.skin.weights.joints[o * k..(o + 1) * k].iter().copied())
+        .collect();
+    for a in &mut skin.attributes {
+        a.values = pick(&a.values, a.components);
+    }
+    for shape in &mut skin.shapes {
+        shape.position_deltas = original.iter().map(|&o| shape.position_deltas[o]).collect();
+        shape.normal_deltas =
+            shape.normal_deltas.as_ref().map(|d| original.iter().map(|&o| d[o]).collect());
+    }
+    (split, original)
+}
+
+#[test]
+fn a_source_rig_split_along_uv_seams_gives_the_rig_the_whole_one_gives() {
+    let (rig, lm) = source();
+    let (split, original) = rig_split_along_seams(&rig);
+    assert!(split.skin.n_vertices() > rig.skin.n_vertices() + 300);
+    assert!(original.iter().enumerate().all(|(v, &o)| v == o || v >= rig.skin.n_vertices()));
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
+    let defaults = Options::default();
+    let whole = run_with(&rig, &lm, &target, &target_lm, &defaults);
+    let from_split = run_with(&split, &lm, &target, &target_lm, &defaults);
+    // The seams are no border: the same border pairs (the neck, eye and mouth openings).
+    let border_pairs = |out: &transfer::Output| out.report.refine.iterations[0].border_pairs;
+    assert_eq!(border_pairs(&from_split), border_pairs(&whole));
+    // Which source point each target vertex was matched to (_SRCPOS, metres).
+    let srcpos = |out: &transfer::Output| {
+        out.rig.skin.attributes.iter().find(|a| a.name == "_SRCPOS").unwrap().values.clone()
+    };
+    let (a, b) = (srcpos(&whole), srcpos(&from_split));
+    let worst = a
+        .chunks_exact(3)
+        .zip(b.chunks_exact(3))
+        .map(|(x, y)| Vector3::from_column_slice(x).metric_distance(&Vector3::from_column_slice(y)))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "a target vertex's source point moved by {worst} m");
+    for (x, y) in whole.rig.skin.shapes.iter().zip(&from_split.rig.skin.shapes) {
+        let size = x.position_deltas.iter().map(|d| d.norm()).fold(0.0f32, f32::max);
+        let off = x
+            .position_deltas
+            .iter()
+            .zip(&y.position_deltas)
+            .map(|(p, q)| (p - q).norm())
+            .fold(0.0f32, f32::max);
+        assert!(off <= 0.01 * size, "{}: {off} off (size {size})", x.name);
     }
 }
