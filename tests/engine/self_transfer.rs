@@ -18,6 +18,11 @@ fn source() -> (Rig, Landmarks) {
     (rig, lm)
 }
 
+/// The largest distance between matching entries of two delta fields.
+fn largest_difference(a: &[Vector3<f32>], b: &[Vector3<f32>]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).norm()).fold(0.0, f32::max)
+}
+
 fn options() -> Options {
     Options { shape_smoothing_iterations: 0, ..Options::default() }
 }
@@ -55,12 +60,7 @@ fn transfer_onto_itself_reproduces_the_rig() {
     assert!(worst < 1e-5, "_SRCPOS off by {worst}");
     for (a, b) in rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
         assert_eq!(a.name, b.name);
-        let err = a
-            .position_deltas
-            .iter()
-            .zip(&b.position_deltas)
-            .map(|(x, y)| (x - y).norm())
-            .fold(0.0, f32::max);
+        let err = largest_difference(&a.position_deltas, &b.position_deltas);
         assert!(err < 1e-5, "shape {} off by {err}", a.name);
     }
     let (w_in, w_out) = (&rig.skin.weights, &out.rig.skin.weights);
@@ -482,12 +482,7 @@ fn a_source_rig_split_along_uv_seams_gives_the_rig_the_whole_one_gives() {
     assert!(worst < 1e-4, "a target vertex's source point moved by {worst} m");
     for (x, y) in whole.rig.skin.shapes.iter().zip(&from_split.rig.skin.shapes) {
         let size = x.position_deltas.iter().map(|d| d.norm()).fold(0.0f32, f32::max);
-        let off = x
-            .position_deltas
-            .iter()
-            .zip(&y.position_deltas)
-            .map(|(p, q)| (p - q).norm())
-            .fold(0.0f32, f32::max);
+        let off = largest_difference(&x.position_deltas, &y.position_deltas);
         assert!(off <= 0.01 * size, "{}: {off} off (size {size})", x.name);
     }
 }
