@@ -580,11 +580,13 @@ components:
           description: |
             The `orient_target` vote: sampled skin points whose normals agree with the target's
             (`facing`) and point the opposite way (`facing_away`), and whether the target was
-            therefore matched with its winding reversed (`flipped`).
+            therefore matched with its winding reversed (`flipped`); before it, `rewound`
+            triangles wound against their neighbours were turned over to agree with them.
           properties:
             facing: { type: integer }
             facing_away: { type: integer }
             flipped: { type: boolean }
+            rewound: { type: integer, minimum: 0 }
         scale:
           type: object
           description: |

@@ -602,6 +602,105 @@ impl TriMesh {
             .collect()
     }
 
+    /// The mesh with every triangle wound as its neighbours are, when some are not (a
+    /// scan or a cleanup tool that left faces flipped), and how many were turned over.
+    ///
+    /// Two triangles sharing an edge agree when they run along it in opposite directions.
+    /// Over each connected piece (joined by edges with exactly two triangles, seams
+    /// included), the triangles are sorted into the two windings a consistent surface
+    /// allows, and the smaller group is turned over: the piece keeps the winding most of
+    /// its triangles had (whether that is outward is the orientation vote's question). A
+    /// piece that allows no consistent winding (a Möbius strip) keeps the first winding
+    /// reached. `None` when every piece is consistent already.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(3, 3);
+    /// assert!(grid.consistently_wound().is_none());
+    /// let mut triangles = grid.triangles().to_vec();
+    /// triangles[4] = [triangles[4][0], triangles[4][2], triangles[4][1]];
+    /// let flipped = grid.with_triangles(triangles);
+    /// let (fixed, turned) = flipped.consistently_wound().expect("one face disagrees");
+    /// assert_eq!((turned, fixed.triangles()), (1, grid.triangles()));
+    /// ```
+    #[must_use]
+    pub fn consistently_wound(&self) -> Option<(Self, usize)> {
+        let welded = self.welded_triangles();
+        let corners = welded.as_deref().unwrap_or(&self.triangles);
+        let n = self.triangles.len();
+        // Per manifold edge, its two triangles and whether they run along it the same way.
+        let mut links: Vec<Vec<(u32, bool)>> = vec![Vec::new(); n];
+        for slots in self.edge_groups().iter() {
+            if let [a, b] = *slots {
+                let (t, u) = ((a / 3) as usize, (b / 3) as usize);
+                let start = |s: u32| corners[(s / 3) as usize][(s % 3) as usize];
+                let same_way = start(a) == start(b);
+                if t != u {
+                    links[t].push((u as u32, same_way));
+                    links[u].push((t as u32, same_way));
+                }
+            }
+        }
+        let mut turn = vec![None::<bool>; n];
+        let mut piece: Vec<usize> = Vec::new();
+        let mut stack: Vec<usize> = Vec::new();
+        let mut turned = 0usize;
+        for seed in 0..n {
+            if turn[seed].is_some() {
+                continue;
+            }
+            turn[seed] = Some(false);
+            piece.clear();
+            stack.push(seed);
+            while let Some(t) = stack.pop() {
+                piece.push(t);
+                let here = turn[t] == Some(true);
+                for &(u, same_way) in &links[t] {
+                    let u = u as usize;
+                    if turn[u].is_none() {
+                        // Running the edge the same way, u must be turned unlike t.
+                        turn[u] = Some(here ^ same_way);
+                        stack.push(u);
+                    }
+                }
+            }
+            let against = piece.iter().filter(|&&t| turn[t] == Some(true)).count();
+            // Keep the winding most of the piece has.
+            let flip_marked = against * 2 <= piece.len();
+            for &t in &piece {
+                let marked = turn[t] == Some(true);
+                turn[t] = Some(marked == flip_marked);
+            }
+            turned += if flip_marked { against } else { piece.len() - against };
+        }
+        if turned == 0 {
+            return None;
+        }
+        let triangles = self
+            .triangles
+            .iter()
+            .zip(&turn)
+            .map(|(&[a, b, c], t)| if *t == Some(true) { [a, c, b] } else { [a, b, c] })
+            .collect();
+        Some((self.with_triangles(triangles), turned))
+    }
+
+    /// The same vertices (and seams) with other triangles over them, whose indices must be
+    /// in range (a rewinding or a reordering of this mesh's own).
+    ///
+    /// # Panics
+    /// If a triangle indexes past the vertices (a caller bug).
+    #[must_use]
+    pub fn with_triangles(&self, triangles: Vec<[u32; 3]>) -> Self {
+        let n = self.positions.len();
+        assert!(
+            triangles.iter().flatten().all(|&v| (v as usize) < n)
+                && triangles.len() <= MAX_TRIANGLES,
+            "with_triangles: indices out of range"
+        );
+        Self { positions: self.positions.clone(), triangles, copies: self.copies.clone() }
+    }
+
     /// The triangle corners `3 t + k` (edge from corner `k` to `k + 1` of triangle `t`) of
     /// each undirected edge, one group per edge.
     fn edge_groups(&self) -> EdgeGroups {
@@ -940,6 +1039,31 @@ pub(crate) mod tests {
         }
         assert_eq!(split.mean_edge_length(), whole.mean_edge_length());
         assert!(split.crease_edges(0.5).is_empty());
+    }
+
+    #[test]
+    fn faces_wound_against_their_neighbours_are_turned_back_piece_by_piece() {
+        let sphere = icosphere(2);
+        let grid = face_grid(4, 4);
+        // Two pieces: the sphere, and a grid beside it wound the other way round.
+        let offset = sphere.n_vertices() as u32;
+        let mut positions = sphere.positions().to_vec();
+        positions.extend(grid.positions().iter().map(|p| p + Vector3::new(3.0, 0.0, 0.0)));
+        let mut triangles = sphere.triangles().to_vec();
+        triangles
+            .extend(grid.triangles().iter().map(|t| [t[0] + offset, t[2] + offset, t[1] + offset]));
+        let both = TriMesh::new(positions, triangles).expect("valid");
+        assert!(both.consistently_wound().is_none(), "each piece is consistent");
+        // Every third face of each piece turned over: a minority, turned back.
+        let mut scrambled = both.triangles().to_vec();
+        for t in scrambled.iter_mut().step_by(3) {
+            *t = [t[0], t[2], t[1]];
+        }
+        let turned_over = scrambled.len().div_ceil(3);
+        let (fixed, turned) =
+            both.with_triangles(scrambled).consistently_wound().expect("some disagree");
+        assert_eq!(turned, turned_over);
+        assert_eq!(fixed.triangles(), both.triangles());
     }
 
     /// A 4×4 grid and, beside it, a 2×2 grid a fifth its size, as one mesh.

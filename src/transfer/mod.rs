@@ -215,13 +215,27 @@ fn oriented_target(
     options: &Options,
     report: &mut Report,
 ) -> Result<(TriMesh, MeshBvh), TransferError> {
-    let bvh = MeshBvh::build(&target_mesh);
     if !options.orient_target {
+        let bvh = MeshBvh::build(&target_mesh);
         return Ok((target_mesh, bvh));
     }
+    // Faces wound against their neighbours first, so the vote sees one surface.
+    let target_mesh = match target_mesh.consistently_wound() {
+        Some((rewound, turned)) => {
+            report.orientation.rewound = turned;
+            report.warnings.push(orientation::rewound_warning(turned, target_mesh.n_triangles()));
+            rewound
+        }
+        None => target_mesh,
+    };
+    let bvh = MeshBvh::build(&target_mesh);
     let max_distance = options.match_max_distance * target_mesh.diagonal();
-    let mut vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
-    vote.flipped = vote.facing_away > vote.facing;
+    let vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
+    let vote = orientation::OrientationReport {
+        flipped: vote.facing_away > vote.facing,
+        rewound: report.orientation.rewound,
+        ..vote
+    };
     report.orientation = vote;
     if !vote.flipped {
         return Ok((target_mesh, bvh));

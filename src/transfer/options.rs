@@ -144,8 +144,9 @@ pub struct Options {
     /// In the final stick, vertices whose match is not trusted stay at their (refined)
     /// warped position instead of snapping to the closest target point.
     pub stick_trusted_only: bool,
-    /// Vote whether the target is wound inside out (its normals into the head) and, if so,
-    /// match against the reversed winding (`orientation`); the output keeps the input's
+    /// Turn triangles wound against their neighbours to agree with them, then vote whether
+    /// the target is wound inside out (its normals into the head) and, if so, match
+    /// against the reversed winding (`orientation`); the output keeps the input's
     /// triangles.
     pub orient_target: bool,
     /// Rounds of the `relax` stage (smooth the stick's correction over the skin, project

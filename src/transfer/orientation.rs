@@ -15,8 +15,15 @@
 //! the input's own triangles (rigtransfer does not change the geometry it was given), and
 //! the report says so in a warning.
 //!
-//! One global flip, not per-triangle orientation repair: a target whose components wind
-//! differently (a non-manifold remesh) is beyond a vote, and is left as it is.
+//! Before the vote, triangles wound against their neighbours (a scan or a cleanup tool
+//! that left faces flipped) are turned to agree with the rest of their piece of surface
+//! ([`TriMesh::consistently_wound`], `orientation.rewound` in the report, with a
+//! warning): each flipped face's normal points into the head, so the trust test refused
+//! every match on it and the vertex normals around it cancelled. Measured on dev_permuted
+//! with a random 10 % / 30 % of its faces flipped: shape error 0.0494 / 0.0957 without
+//! it, 0.0434 (the clean file's) with it. The vote then turns the whole surface when it
+//! faces inward; pieces joined only by non-manifold edges are wound each by its own
+//! majority.
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -41,6 +48,8 @@ pub struct OrientationReport {
     pub facing_away: usize,
     /// Whether the pipeline matched against the reversed winding.
     pub flipped: bool,
+    /// Triangles turned over to agree with their neighbours before the vote.
+    pub rewound: usize,
 }
 
 /// The vote of the warped skin (`warped`, the source mesh's vertices under the landmark
@@ -68,7 +77,7 @@ pub fn vote(
             (usize::from(cos >= DECISIVE_COS), usize::from(cos <= -DECISIVE_COS))
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    OrientationReport { facing, facing_away, flipped: false }
+    OrientationReport { facing, facing_away, flipped: false, rewound: 0 }
 }
 
 /// The target with every triangle's winding reversed.
@@ -78,6 +87,15 @@ pub fn vote(
 pub fn reversed(target: &TriMesh) -> Result<TriMesh, MeshError> {
     let triangles = target.triangles().iter().map(|&[a, b, c]| [a, c, b]).collect();
     TriMesh::new(target.positions().to_vec(), triangles)
+}
+
+/// The warning for a target some of whose triangles were wound against their neighbours.
+#[must_use]
+pub fn rewound_warning(turned: usize, n_triangles: usize) -> String {
+    format!(
+        "{turned} of the target's {n_triangles} triangles were wound against their \
+         neighbours: matched as turned over to agree; the output keeps the input's triangles"
+    )
 }
 
 /// The warning for a flipped target.

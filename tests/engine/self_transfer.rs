@@ -486,3 +486,41 @@ fn a_source_rig_split_along_uv_seams_gives_the_rig_the_whole_one_gives() {
         assert!(off <= 0.01 * size, "{}: {off} off (size {size})", x.name);
     }
 }
+
+#[test]
+fn faces_a_cleanup_tool_left_turned_over_are_matched_as_their_neighbours_are() {
+    let (rig, lm) = source();
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
+    let mut scrambled = target.clone();
+    for t in scrambled.triangles.iter_mut().skip(1).step_by(4) {
+        *t = [t[0], t[2], t[1]];
+    }
+    let defaults = Options::default();
+    let clean = run_with(&rig, &lm, &target, &target_lm, &defaults);
+    let out = run_with(&rig, &lm, &scrambled, &target_lm, &defaults);
+    assert_eq!(out.report.orientation.rewound, scrambled.triangles.len() / 4);
+    assert!(!out.report.orientation.flipped);
+    assert!(out.report.warnings.iter().any(|w| w.contains("wound against their neighbours")));
+    // Matched as the clean mesh is, and written with the triangles it was given.
+    assert_eq!(out.rig.skin.surface.triangles, scrambled.triangles);
+    for (a, b) in clean.rig.skin.shapes.iter().zip(&out.rig.skin.shapes) {
+        let off = largest_difference(&a.position_deltas, &b.position_deltas);
+        assert!(off == 0.0, "{}: {off} off the clean mesh's", a.name);
+    }
+    let off_without = run_with(
+        &rig,
+        &lm,
+        &scrambled,
+        &target_lm,
+        &Options { orient_target: false, ..Options::default() },
+    );
+    let worst = clean
+        .rig
+        .skin
+        .shapes
+        .iter()
+        .zip(&off_without.rig.skin.shapes)
+        .map(|(a, b)| largest_difference(&a.position_deltas, &b.position_deltas))
+        .fold(0.0f32, f32::max);
+    assert!(worst > 0.01, "without the repair the shapes should differ: {worst}");
+}

@@ -17,7 +17,8 @@ const GUARDS: [Guard; 8] = [
     Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.062, inner_mm: 1.86, eye_joint_mm: 1.04 },
     Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.064, inner_mm: 2.63, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.066, inner_mm: 1.97, eye_joint_mm: 1.31 },
+    // Measured 1.219 / 0.0569 / 1.920 / 1.259 (5 faces rewound).
+    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.059, inner_mm: 1.98, eye_joint_mm: 1.30 },
     // Measured 0.907 / 0.0440 / 1.708 / 0.902 (dev_permuted, not split: 0.906 / 0.0434);
     // straight 2.336 / 0.0897 / 2.179 / 1.163.
     Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.046, inner_mm: 1.77, eye_joint_mm: 0.94 },
