@@ -19,8 +19,9 @@
 //! Seams: an exporter splits a vertex wherever its UV or normal changes, so a textured
 //! asset's surface is cut along its UV seams into pieces whose borders coincide. The
 //! topology here is that of the surface, not of the index list: vertices at bit-for-bit
-//! the same position are copies of one surface point ([`TriMesh::representative`], the
-//! lowest index). Edges are matched, borders found, neighbours listed and vertex normals
+//! the same position whose normals (over their own triangles) agree within 90° are copies
+//! of one surface point ([`TriMesh::representative`], the lowest index); touching sheets
+//! that face apart (closed lips with coincident vertices) are not. Edges are matched, borders found, neighbours listed and vertex normals
 //! summed over copies, so a seam is no border, a field smoothed over the
 //! [`Adjacency`] stays equal on copies that start equal (a shape's delta does not open
 //! the seam), and a copy's normal is the surface's. Meshes without coincident vertices
@@ -245,9 +246,13 @@ fn adjacency_of(n: usize, triangles: &[[u32; 3]]) -> Adjacency {
     Adjacency { offsets, neighbours: raw }
 }
 
-/// Each vertex's representative: the lowest index at bit-for-bit its position (−0 as +0);
-/// `None` when every position is distinct.
-fn representatives(positions: &[Point3]) -> Option<Vec<u32>> {
+/// Each vertex's representative: the lowest index at bit-for-bit its position (−0 as +0)
+/// whose own normal (over its own triangles) is within 90° of its; `None` when no vertex
+/// has such a copy. The normal test tells a seam, where the two sides continue one
+/// surface, from two sheets that touch (closed lips modelled with coincident vertices),
+/// whose normals are opposite: those stay apart, so each lip keeps its own neighbours and
+/// normals. A copy used by no triangle (no normal) joins the first vertex at its position.
+fn representatives(positions: &[Point3], triangles: &[[u32; 3]]) -> Option<Vec<u32>> {
     let bits = |x: f32| if x == 0.0 { 0 } else { x.to_bits() };
     // The constructor bounds the vertex count by what the triangles index (u32).
     let mut keyed: Vec<([u32; 3], u32)> = positions
@@ -256,15 +261,34 @@ fn representatives(positions: &[Point3]) -> Option<Vec<u32>> {
         .map(|(i, p)| ([bits(p.x), bits(p.y), bits(p.z)], i as u32))
         .collect();
     keyed.par_sort_unstable();
-    let mut copies: Option<Vec<u32>> = None;
-    for run in keyed.chunk_by(|a, b| a.0 == b.0).filter(|run| run.len() > 1) {
-        let copies = copies.get_or_insert_with(|| (0..positions.len()).map(|v| v as u32).collect());
-        // Sorted by (position, index): the first is the lowest index.
-        for &(_, v) in &run[1..] {
-            copies[v as usize] = run[0].1;
+    let runs: Vec<&[([u32; 3], u32)]> =
+        keyed.chunk_by(|a, b| a.0 == b.0).filter(|run| run.len() > 1).collect();
+    if runs.is_empty() {
+        return None;
+    }
+    let normals = area_weighted_normals(triangles, positions, None);
+    let mut copies: Vec<u32> = (0..positions.len()).map(|v| v as u32).collect();
+    let mut heads: Vec<u32> = Vec::new();
+    let mut any = false;
+    for run in runs {
+        // Sorted by (position, index): each vertex joins the lowest-index one it agrees with.
+        heads.clear();
+        for &(_, v) in run {
+            let n = normals[v as usize];
+            let agrees = |h: &&u32| {
+                let m = normals[**h as usize];
+                n == Vector3::zeros() || m == Vector3::zeros() || n.dot(&m) > 0.0
+            };
+            match heads.iter().find(agrees) {
+                Some(&h) => {
+                    copies[v as usize] = h;
+                    any = true;
+                }
+                None => heads.push(v),
+            }
         }
     }
-    copies
+    any.then_some(copies)
 }
 
 fn check_position(vertex_idx: usize, p: &Point3) -> Result<(), MeshError> {
@@ -323,7 +347,7 @@ impl TriMesh {
         for (vertex_idx, p) in positions.iter().enumerate() {
             check_position(vertex_idx, p)?;
         }
-        let copies = representatives(&positions);
+        let copies = representatives(&positions, &triangles);
         Ok(Self { positions, triangles, copies })
     }
 
@@ -351,7 +375,9 @@ impl TriMesh {
     }
 
     /// The vertex that stands for `v`'s surface point: the lowest-index vertex at
-    /// bit-for-bit the same position (`v` itself unless an exporter split it along a seam).
+    /// bit-for-bit the same position whose normal is within 90° of `v`'s (`v` itself
+    /// unless an exporter split it along a seam; two touching sheets, such as closed lips
+    /// modelled with coincident vertices, face apart and stay apart).
     ///
     /// ```
     /// use rigtransfer::geometry::math::Point3;
@@ -1039,6 +1065,27 @@ pub(crate) mod tests {
         }
         assert_eq!(split.mean_edge_length(), whole.mean_edge_length());
         assert!(split.crease_edges(0.5).is_empty());
+    }
+
+    #[test]
+    fn sheets_that_touch_facing_apart_are_not_one_surface() {
+        // Closed lips: two sheets lying on each other, one facing +y and one −y, meet along
+        // the x axis at coincident vertices (0, 1 and 3, 4).
+        let positions = vec![
+            p(0.0, 0.0, 0.0),
+            p(1.0, 0.0, 0.0),
+            p(0.5, 0.0, -1.0),
+            p(0.0, 0.0, 0.0),
+            p(1.0, 0.0, 0.0),
+            p(0.5, 0.0, -0.9),
+        ];
+        let lips = TriMesh::new(positions, vec![[0, 1, 2], [3, 5, 4]]).expect("valid");
+        let n = lips.vertex_normals();
+        assert!(n[0].dot(&n[3]) < 0.0, "they face apart: {n:?}");
+        assert!(!lips.has_seams());
+        assert_eq!((lips.representative(3), lips.representative(4)), (3, 4));
+        assert_eq!(lips.boundary_edges().iter().map(|m| m.count_ones()).sum::<u32>(), 6);
+        assert_eq!(lips.vertex_adjacency().neighbours(0), &[1, 2]);
     }
 
     #[test]
