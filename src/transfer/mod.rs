@@ -206,45 +206,41 @@ impl<'a> Clock<'a> {
     }
 }
 
-/// The target as the pipeline matches against it, and its BVH: reversed when
-/// `orient_target` finds it wound inside out (see [`orientation`]).
+/// The target as the pipeline matches against it, and its BVH: with `orient_target`,
+/// faces wound against their neighbours turned back, and the whole reversed when the
+/// vote finds it wound inside out (see [`orientation`]).
 fn oriented_target(
     source_mesh: &TriMesh,
     warped: &[crate::geometry::math::Point3],
     target_mesh: TriMesh,
     options: &Options,
     report: &mut Report,
-) -> Result<(TriMesh, MeshBvh), TransferError> {
+) -> (TriMesh, MeshBvh) {
     if !options.orient_target {
         let bvh = MeshBvh::build(&target_mesh);
-        return Ok((target_mesh, bvh));
+        return (target_mesh, bvh);
     }
     // Faces wound against their neighbours first, so the vote sees one surface.
-    let target_mesh = match target_mesh.consistently_wound() {
+    let (target_mesh, rewound) = match target_mesh.consistently_wound() {
         Some((rewound, turned)) => {
-            report.orientation.rewound = turned;
             report.warnings.push(orientation::rewound_warning(turned, target_mesh.n_triangles()));
-            rewound
+            (rewound, turned)
         }
-        None => target_mesh,
+        None => (target_mesh, 0),
     };
     let bvh = MeshBvh::build(&target_mesh);
     let max_distance = options.match_max_distance * target_mesh.diagonal();
-    let vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
-    let vote = orientation::OrientationReport {
-        flipped: vote.facing_away > vote.facing,
-        rewound: report.orientation.rewound,
-        ..vote
-    };
+    let mut vote = orientation::vote(source_mesh, warped, &target_mesh, &bvh, max_distance);
+    vote.flipped = vote.facing_away > vote.facing;
+    vote.rewound = rewound;
     report.orientation = vote;
     if !vote.flipped {
-        return Ok((target_mesh, bvh));
+        return (target_mesh, bvh);
     }
     report.warnings.push(orientation::warning(&vote));
-    let reversed = orientation::reversed(&target_mesh)
-        .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
+    let reversed = orientation::reversed(&target_mesh);
     let bvh = MeshBvh::build(&reversed);
-    Ok((reversed, bvh))
+    (reversed, bvh)
 }
 
 /// Transfers the source rig onto the target surface.
@@ -290,7 +286,7 @@ fn run_on_worker(
 
     clock.enter(Stage::Refine)?;
     let (target_mesh, target_bvh) =
-        oriented_target(&source_mesh, &warp.warped, target_mesh, options, &mut report)?;
+        oriented_target(&source_mesh, &warp.warped, target_mesh, options, &mut report);
     let filter = refine::MatchFilter::new(&target_mesh, options);
     // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the

@@ -30,7 +30,7 @@ use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::math::Point3;
-use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::mesh::TriMesh;
 use crate::transfer::refine::skin_normals;
 
 /// About this many skin vertices vote.
@@ -80,13 +80,10 @@ pub fn vote(
     OrientationReport { facing, facing_away, flipped: false, rewound: 0 }
 }
 
-/// The target with every triangle's winding reversed.
-///
-/// # Errors
-/// None in practice: the vertices and corners are a valid mesh's.
-pub fn reversed(target: &TriMesh) -> Result<TriMesh, MeshError> {
-    let triangles = target.triangles().iter().map(|&[a, b, c]| [a, c, b]).collect();
-    TriMesh::new(target.positions().to_vec(), triangles)
+/// The target with every triangle's winding reversed (the same vertices and seams).
+#[must_use]
+pub fn reversed(target: &TriMesh) -> TriMesh {
+    target.with_triangles(target.triangles().iter().map(|&[a, b, c]| [a, c, b]).collect())
 }
 
 /// The warning for a target some of whose triangles were wound against their neighbours.
@@ -135,12 +132,12 @@ mod tests {
         let bvh = MeshBvh::build(&cap);
         let outward = vote(&cap, &lifted, &cap, &bvh, 0.1);
         assert!(outward.facing > 900 && outward.facing_away == 0, "{outward:?}");
-        let inward = reversed(&cap).expect("valid");
+        let inward = reversed(&cap);
         let bvh = MeshBvh::build(&inward);
         let flipped = vote(&cap, &lifted, &inward, &bvh, 0.1);
         assert!(flipped.facing_away > 900 && flipped.facing == 0, "{flipped:?}");
         // Reversing twice gives the mesh back.
-        assert_eq!(reversed(&inward).expect("valid").triangles(), cap.triangles());
+        assert_eq!(reversed(&inward).triangles(), cap.triangles());
     }
 
     #[test]
