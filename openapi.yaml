@@ -639,6 +639,22 @@ components:
             folds_after: { type: integer }
             momentum: { type: number }
             pinned: { type: integer }
+        shape_smoothing:
+          type: object
+          description: |
+            The `shape_smoothing` stage: whether the amount followed the input (`adaptive`, option
+            `shape_smoothing_adaptive`), the target's measured `target_noise` (the median normal
+            roughness its curvature does not explain, over the median edge length) and the
+            landmarks' `landmark_spread` (their median leave-one-out error in source edge lengths),
+            the total `amount` (steps × λ at the source's resolution), the umbrella `steps` applied
+            and each step's `lambda` on the target. Both measures are 0 when not measured.
+          properties:
+            adaptive: { type: boolean }
+            target_noise: { type: number, minimum: 0 }
+            landmark_spread: { type: number, minimum: 0 }
+            amount: { type: number, minimum: 0 }
+            steps: { type: integer, minimum: 0 }
+            lambda: { type: number, minimum: 0 }
         warnings: { type: array, items: { type: string } }
         source_from_cache:
           type: boolean

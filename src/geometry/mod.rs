@@ -9,6 +9,7 @@ pub mod closest;
 pub mod interp;
 pub mod math;
 pub mod mesh;
+pub mod noise;
 pub mod procrustes;
 pub mod sampling;
 pub mod smooth;

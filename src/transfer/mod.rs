@@ -397,7 +397,13 @@ fn run_on_worker(
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn, delta: &delta },
+        shapes::Warps {
+            sparse: &warp,
+            dense: &dense,
+            turn: &turn,
+            delta: &delta,
+            landmark_error: report.landmarks.leave_one_out.median,
+        },
         &source_mesh,
         &target_mesh,
         options,

@@ -203,14 +203,19 @@ pub struct Options {
     /// delta turns with the error.
     pub shape_turn: ShapeTurn,
     /// Iterations of the umbrella smoothing applied to each transferred shape on the
-    /// target mesh (§6.1 step 6). 0 disables the filter. Default 1: with the relaxed,
-    /// facing correspondence there is little noise left to filter, and more steps blur
-    /// the eyelid and lip deltas (shape error on permuted 0.060 at 1 step, 0.063 at 2,
-    /// 0.071 at 4; at 0 steps the 12-landmark caricature gets worse).
+    /// target mesh (§6.1 step 6) when `shape_smoothing_adaptive` is off. 0 disables the
+    /// filter in both modes. Default 1 (shape error on permuted 0.060 at 1 step, 0.063
+    /// at 2, 0.071 at 4, before the adaptive amount).
     pub shape_smoothing_iterations: usize,
     /// Step of each smoothing iteration, in (0, 1], at the source's resolution (scaled down
     /// on coarser targets so the smoothing radius stays the same on the face).
     pub shape_smoothing_lambda: f32,
+    /// Stage `shape_smoothing` (beyond the paper): smooth the shapes as much as the
+    /// target's measured noise calls for ([`crate::geometry::noise`]) instead of a fixed
+    /// number of steps: none on a clean mesh, where the filter only blurs the lip and
+    /// eyelid deltas, more on a noisy scan, whose vertices jitter the correspondence.
+    /// Steps are at most `shape_smoothing_lambda` each. See [`crate::transfer::shapes`].
+    pub shape_smoothing_adaptive: bool,
     /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
     pub max_influences: usize,
     /// Custom attributes to treat as labels (nearest-corner transfer) whatever the reader
@@ -264,6 +269,7 @@ impl Default for Options {
             shape_turn: ShapeTurn::RigidSkin,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
+            shape_smoothing_adaptive: true,
             max_influences: 4,
             label_attributes: Vec::new(),
             continuous_attributes: Vec::new(),

@@ -265,6 +265,25 @@ pub struct ShapeReport {
     pub target_max_displacement: f64,
 }
 
+/// Stage `shape_smoothing`: how much the transferred shapes were smoothed, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ShapeSmoothingReport {
+    /// Whether the amount followed the target's noise (`shape_smoothing_adaptive`).
+    pub adaptive: bool,
+    /// The target's measured noise level ([`crate::geometry::noise::surface_noise`]),
+    /// median residual over median edge length; 0 when not measured.
+    pub target_noise: f64,
+    /// The landmarks' median leave-one-out error in source edge lengths (scaled to the
+    /// target): how loosely they pin the correspondence between them; 0 when not measured.
+    pub landmark_spread: f64,
+    /// Total smoothing, steps × λ at the source's resolution.
+    pub amount: f64,
+    /// Umbrella steps applied.
+    pub steps: usize,
+    /// λ of each step on the target (after the resolution scaling).
+    pub lambda: f64,
+}
+
 /// One transferred custom attribute.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct AttributeReport {
@@ -331,6 +350,7 @@ pub struct Report {
     pub influence_objects: Vec<InfluenceReport>,
     pub weights: WeightReport,
     pub shapes: Vec<ShapeReport>,
+    pub shape_smoothing: ShapeSmoothingReport,
     pub attributes: Vec<AttributeReport>,
     pub n_clips: usize,
     /// Whether the service reused the source rig a previous job read from the same file

@@ -9,8 +9,20 @@
 //! axis stretch, which measures how the identity differs from the source's, not how far
 //! its expressions move. The mapped field is carried to each target vertex by the
 //! barycentric blend at its correspondence point, then smoothed on the target mesh (§6.1
-//! step 6) with the umbrella operator Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i),
-//! `shape_smoothing_iterations` times.
+//! step 6) with the umbrella operator Δ_i ← Δ_i + λ (mean of the neighbours' Δ − Δ_i).
+//!
+//! How much (stage `shape_smoothing`, beyond the paper). The filter trades blur for noise:
+//! where the correspondence is right it only blurs the sharp lip and eyelid deltas, but
+//! where it jitters from vertex to vertex (a scan's noise moves each vertex along the
+//! surface too) or is uncertain by millimetres (a dozen landmarks), averaging neighbours
+//! lowers the error, as a blurred prediction does under position uncertainty. So with
+//! `shape_smoothing_adaptive` (the default) the amount, steps × λ, is measured on the
+//! input: `8 (noise − 0.02)⁺ + 0.4 (spread − 1)⁺`, at most 2, where `noise` is the
+//! target's [`surface_noise`] and `spread` the landmarks' median leave-one-out error in
+//! source edge lengths (scaled to the target); it is applied in the fewest steps of at
+//! most `shape_smoothing_lambda`. A clean 68-landmark target gets none (noise 0.011–0.033,
+//! spread 0.2–0.3 on the ICT targets), 0.3 mm of scan noise about ½, 10 landmarks about 1.
+//! Without it, `shape_smoothing_iterations` steps of `shape_smoothing_lambda`.
 //!
 //! The filter is defined at the source's resolution: one umbrella step diffuses over about
 //! one edge length h, so on a target whose edges are longer than the source's (scaled to
@@ -32,13 +44,14 @@ use rayon::prelude::*;
 
 use crate::geometry::math::{Vector3, to_f64};
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::noise::surface_noise;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::rig::Shape;
 use crate::transfer::correspondence::Correspondence;
 use crate::transfer::layers::DenseWarp;
 use crate::transfer::options::{ShapeMapping, ShapeScale};
-use crate::transfer::report::ShapeReport;
+use crate::transfer::report::{ShapeReport, ShapeSmoothingReport};
 use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report};
 
@@ -52,6 +65,8 @@ pub struct Warps<'a> {
     pub turn: &'a nalgebra::Matrix3<f64>,
     /// The one map of every delta ([`DeltaMap::of`]).
     pub delta: &'a DeltaMap,
+    /// The landmarks' median leave-one-out error, target units (0 when not screened).
+    pub landmark_error: f64,
 }
 
 /// How a displacement of the source maps into the target as a whole: `s R` (the
@@ -89,20 +104,16 @@ impl DeltaMap {
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    Warps { sparse: warp, dense, turn, delta }: Warps<'_>,
+    Warps { sparse: warp, dense, turn, delta, landmark_error }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
 ) -> Vec<Shape> {
-    let adjacency =
-        (options.shape_smoothing_iterations > 0).then(|| target_mesh.vertex_adjacency());
-    let lambda = resolution_aware_lambda(
-        options.shape_smoothing_lambda,
-        warp.scale,
-        source_mesh,
-        target_mesh,
-    );
+    let smoothing = smoothing_plan(options, warp.scale, landmark_error, source_mesh, target_mesh);
+    report.shape_smoothing = smoothing.clone();
+    let adjacency = (smoothing.steps > 0).then(|| target_mesh.vertex_adjacency());
+    let (steps, lambda) = (smoothing.steps, smoothing.lambda as f32);
     let scale = delta.scale;
     let linear = delta.matrix.cast::<f32>();
     let rotation = turn.cast::<f32>();
@@ -123,7 +134,7 @@ pub fn transfer_shapes(
                 None => carry(&shape.position_deltas, corr, &linear),
             };
             if let Some(adj) = &adjacency {
-                smooth_vector_field(adj, &mut deltas, options.shape_smoothing_iterations, lambda);
+                smooth_vector_field(adj, &mut deltas, steps, lambda);
             }
             let normal_deltas = shape.normal_deltas.as_ref().map(|nd| carry(nd, corr, &rotation));
             let shape_report = ShapeReport {
@@ -210,21 +221,128 @@ fn carry(field: &[Vector3], corr: &Correspondence, map: &nalgebra::Matrix3<f32>)
         .collect()
 }
 
-/// λ · min(1, (s h_source / h_target)²): the same smoothing radius on denser or coarser targets.
-fn resolution_aware_lambda(
-    lambda: f32,
+/// Target noise at or below which the adaptive filter does nothing: clean meshes measure
+/// 0.011–0.033 (module docs of [`crate::geometry::noise`]).
+const NOISE_FLOOR: f64 = 0.02;
+/// Smoothing amount (steps × λ) per unit of noise above the floor.
+const AMOUNT_PER_NOISE: f64 = 8.0;
+/// Landmark leave-one-out error, in source edge lengths, below which the landmarks pin
+/// the correspondence down well enough for no smoothing.
+const SPREAD_FLOOR: f64 = 1.0;
+/// Smoothing amount per source edge length of landmark error above the floor.
+const AMOUNT_PER_SPREAD: f64 = 0.4;
+/// The most the adaptive filter smooths (four steps of ½).
+const MAX_AMOUNT: f64 = 2.0;
+/// Amounts below this change no delta visibly and are not applied.
+const MIN_AMOUNT: f64 = 0.05;
+
+/// How many umbrella steps of which λ the shapes get (module docs): the fixed filter, or
+/// with `shape_smoothing_adaptive` the amount the target's noise and the landmarks'
+/// spread call for, in steps of at most `shape_smoothing_lambda`; either way scaled to
+/// the target's resolution.
+fn smoothing_plan(
+    options: &Options,
     scale: f64,
+    landmark_error: f64,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
-) -> f32 {
+) -> ShapeSmoothingReport {
+    let adaptive = options.shape_smoothing_adaptive;
+    let max_step = f64::from(options.shape_smoothing_lambda);
+    let mut plan = ShapeSmoothingReport { adaptive, ..ShapeSmoothingReport::default() };
+    let step = if options.shape_smoothing_iterations == 0 {
+        0.0
+    } else if adaptive {
+        plan.target_noise = f64::from(surface_noise(target_mesh));
+        let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
+        plan.landmark_spread = if h_source > 0.0 { landmark_error / h_source } else { 0.0 };
+        let amount = adaptive_amount(plan.target_noise, plan.landmark_spread);
+        plan.steps = (amount / max_step).ceil() as usize;
+        if plan.steps > 0 { amount / plan.steps as f64 } else { 0.0 }
+    } else {
+        plan.steps = options.shape_smoothing_iterations;
+        max_step
+    };
+    plan.amount = plan.steps as f64 * step;
+    plan.lambda = step * resolution_factor(scale, source_mesh, target_mesh);
+    plan
+}
+
+/// The adaptive filter's amount, `8 (noise − 0.02)⁺ + 0.4 (spread − 1)⁺` within [0, 2]
+/// (0 below 0.05). The noise term is fitted to Gaussian vertex noise of σ = 0.1–0.5 mm on
+/// the 11k ICT face, and σ = 0.3 mm on its decimation and in centimetres, where it is
+/// within 1 % of the best fixed amount for each (amounts 0, ¼, ½, 1, 2 tried). The spread
+/// term: with 68 landmarks their leave-one-out error is 0.2–0.3 source edges, with 12 on
+/// a caricature 1.7 (best fixed amount about ½), with 10 on another 3.6 (best 1–2).
+fn adaptive_amount(noise: f64, spread: f64) -> f64 {
+    let from_spread = AMOUNT_PER_SPREAD * (spread - SPREAD_FLOOR).max(0.0);
+    let amount = AMOUNT_PER_NOISE.mul_add((noise - NOISE_FLOOR).max(0.0), from_spread);
+    if amount < MIN_AMOUNT { 0.0 } else { amount.min(MAX_AMOUNT) }
+}
+
+/// min(1, (s h_source / h_target)²): the same smoothing radius on denser or coarser targets.
+fn resolution_factor(scale: f64, source_mesh: &TriMesh, target_mesh: &TriMesh) -> f64 {
     let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
     let h_target = f64::from(target_mesh.mean_edge_length());
     if h_target <= 0.0 || !h_source.is_finite() {
-        return lambda;
+        return 1.0;
     }
-    lambda * ((h_source / h_target).powi(2).min(1.0) as f32)
+    (h_source / h_target).powi(2).min(1.0)
 }
 
 fn max_norm(v: &[Vector3]) -> f64 {
     v.iter().map(|d| f64::from(d.norm())).fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::math::Point3;
+    use crate::geometry::test_util::{Lcg, icosphere};
+
+    fn noisy_sphere(amplitude_in_edges: f32) -> TriMesh {
+        let sphere = icosphere(4);
+        let a = amplitude_in_edges * sphere.mean_edge_length();
+        let mut rng = Lcg::new(3);
+        let mut jitter = || rng.range(-a, a);
+        let positions = sphere
+            .positions()
+            .iter()
+            .map(|p| Point3::new(p.x + jitter(), p.y + jitter(), p.z + jitter()))
+            .collect();
+        sphere.with_positions(positions).expect("finite")
+    }
+
+    #[test]
+    fn a_clean_well_landmarked_target_is_not_smoothed_and_uncertainty_is() {
+        assert_eq!(adaptive_amount(0.012, 0.2), 0.0);
+        // Just above the floors: too little to apply.
+        assert_eq!(adaptive_amount(0.024, 1.02), 0.0);
+        assert!((adaptive_amount(0.085, 0.25) - 0.52).abs() < 1e-9);
+        assert!((adaptive_amount(0.02, 3.5) - 1.0).abs() < 1e-9);
+        assert!(adaptive_amount(0.1, 3.0) > adaptive_amount(0.1, 2.0));
+        assert_eq!(adaptive_amount(1.0, 50.0), MAX_AMOUNT);
+    }
+
+    #[test]
+    fn the_plan_follows_the_measured_noise_in_steps_no_larger_than_lambda() {
+        let clean = icosphere(4);
+        let noisy = noisy_sphere(0.3);
+        let options = Options::default();
+        let plan =
+            |target: &TriMesh, options: &Options| smoothing_plan(options, 1.0, 0.0, &clean, target);
+        let none = plan(&clean, &options);
+        assert_eq!((none.steps, none.amount), (0, 0.0), "{none:?}");
+        let some = plan(&noisy, &options);
+        assert!(some.target_noise > 0.1, "{some:?}");
+        assert!(some.steps >= 2 && some.lambda <= 0.5 + 1e-9, "{some:?}");
+        assert!((some.amount - adaptive_amount(some.target_noise, 0.0)).abs() < 1e-9);
+        // 0 iterations switch the filter off in both modes.
+        let off = Options { shape_smoothing_iterations: 0, ..options.clone() };
+        assert_eq!(plan(&noisy, &off).steps, 0);
+        // The fixed filter ignores the noise.
+        let fixed = Options { shape_smoothing_adaptive: false, ..options };
+        let fixed = plan(&clean, &fixed);
+        assert_eq!((fixed.steps, fixed.lambda, fixed.target_noise), (1, 0.5, 0.0));
+    }
 }

@@ -11,7 +11,8 @@ use crate::helpers::{ict, transfer_ict, transfer_onto};
 pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_only": false,
     "drop_landmark_outliers": false,
     "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
-    "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2}"#;
+    "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2,
+    "shape_smoothing_adaptive": false}"#;
 
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
@@ -29,16 +30,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping turned
 /// by the skin the head carries, and surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.045, inner_mm: 1.77, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
         corr_mm: 1.65,
-        shape_rel: 0.064,
+        shape_rel: 0.062,
         inner_mm: 2.63,
         eye_joint_mm: 1.09,
     },
-    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 1.27, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.167, inner_mm: 3.53, eye_joint_mm: 1.18 },
+    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.052, inner_mm: 1.27, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.164, inner_mm: 3.53, eye_joint_mm: 1.18 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -158,6 +159,20 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
             let name = object["name"].as_str().unwrap();
             let expected = if name.starts_with("Muscle_") { "surface" } else { "rigid" };
             assert_eq!(object["mapping"], expected, "{name}");
+        }
+    }
+    // The shape filter measured every target: clean meshes, so with 68 landmarks no
+    // smoothing; dev_sparse's 10 landmarks leave the correspondence loose, so some.
+    for (guard, report) in GUARDS.iter().zip(&reports) {
+        let smoothing = &report["shape_smoothing"];
+        assert_eq!(smoothing["adaptive"], true, "{smoothing}");
+        assert!(smoothing["target_noise"].as_f64().unwrap() < 0.04, "{}: {smoothing}", guard.name);
+        let spread = smoothing["landmark_spread"].as_f64().unwrap();
+        let steps = smoothing["steps"].as_u64().unwrap();
+        if guard.name == "sparse" {
+            assert!(spread > 2.0 && steps > 0, "{smoothing}");
+        } else {
+            assert!(spread > 0.0 && spread < 0.5 && steps == 0, "{}: {smoothing}", guard.name);
         }
     }
 }

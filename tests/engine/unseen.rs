@@ -13,17 +13,18 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
-    Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.065, inner_mm: 2.63, eye_joint_mm: 1.20 },
+    Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.062, inner_mm: 2.63, eye_joint_mm: 1.20 },
     Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.062, inner_mm: 1.86, eye_joint_mm: 1.04 },
-    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.064, inner_mm: 2.63, eye_joint_mm: 1.09 },
+    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.062, inner_mm: 2.63, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    // Measured 1.219 / 0.0569 / 1.920 / 1.259 (5 faces rewound).
-    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.059, inner_mm: 1.98, eye_joint_mm: 1.30 },
-    // Measured 0.907 / 0.0440 / 1.708 / 0.902 (dev_permuted, not split: 0.906 / 0.0434);
+    // Measured 1.219 / 0.0496 / 1.920 / 1.259 (5 faces rewound; 0.0569 with the fixed
+    // one-step shape filter).
+    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.051, inner_mm: 1.98, eye_joint_mm: 1.30 },
+    // Measured 0.907 / 0.0396 / 1.708 / 0.902 (dev_permuted, not split: 0.906 / 0.0392);
     // straight 2.336 / 0.0897 / 2.179 / 1.163.
-    Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.046, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    // Measured 0.651 / 0.0472 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
-    Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.049, inner_mm: 1.12, eye_joint_mm: 0.67 },
+    Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
+    // Measured 0.651 / 0.0437 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.045, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
         corr_mm: 2.26,
@@ -67,6 +68,21 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             assert!(n_matches("rejected_border") <= 32, "{}", report["refine"]);
         }
         assert!(n_matches("trusted") > 0, "{}", guard.name);
+        // The shape filter smooths the noisy scan and the 12-landmark caricature, whose
+        // correspondence is uncertain, and leaves the clean, well-landmarked kinds sharp.
+        let smoothing = &report["shape_smoothing"];
+        let steps = smoothing["steps"].as_u64().unwrap();
+        match guard.name {
+            "noisy" => assert!(
+                smoothing["target_noise"].as_f64().unwrap() > 0.06 && steps > 0,
+                "{smoothing}"
+            ),
+            "caricature12" => assert!(
+                smoothing["landmark_spread"].as_f64().unwrap() > 1.2 && steps > 0,
+                "{smoothing}"
+            ),
+            _ => assert_eq!(steps, 0, "{}: {smoothing}", guard.name),
+        }
         // Noise, crops and a dozen landmarks are no reason to drop any.
         assert_eq!(report["landmarks"]["outliers"], serde_json::json!([]), "{}", guard.name);
         assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", guard.name);
