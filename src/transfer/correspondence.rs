@@ -23,6 +23,24 @@
 //! ICT targets (shape error with the test on / off): decimated 0.076 / 0.093, units
 //! 0.102 / 0.127, sparse 0.254 / 0.284, remeshed 0.092 / 0.093; at 60° remeshed rose to
 //! 0.105.
+//!
+//! Lookup surface (stage `correspondence_smoothing`, beyond the paper; option
+//! `correspondence_smoothing_steps`, 0 = the stuck skin as printed): the stuck skin with
+//! its correction lightly smoothed, warped + S(stuck − warped), S two umbrella steps of
+//! ½ over the skin. The stick projects every skin vertex onto the target on its own, so
+//! its correction is rough from vertex to vertex where the target is coarser than the
+//! skin or cuts across a gap (eyelid margins and mouth corners on a decimated or remeshed
+//! target), and the lookup then puts target vertices on the wrong side of a lid or lip
+//! line by tenths of a millimetre. Two steps smooth that roughness and leave a smooth
+//! correction, hence the surface, as it is (the lookup surface lies 0.07 mm from the stuck
+//! skin on average, about 1 mm at most, on the ICT targets). Measured (shape error, steps
+//! 0 → 2): remeshed 0.0496 → 0.0447 (nearly all of it one mouth-corner vertex that now
+//! lands on its own lip), decimated and oblique 0.0603 → 0.0599 (spread over the eyelid
+//! margins, whose most improved vertices move 0.1–0.2 mm nearer the truth), cropped
+//! 0.0600 → 0.0596, sparse
+//! 0.1588 → 0.1580, permuted 0.0392 → 0.0391, units 0.0500 → 0.0499; noisy 0.0605 → 0.0611;
+//! correspondence error within 0.01 mm everywhere. 1–4 steps measure alike; more measure
+//! worse on permuted (shape 0.0411 at 5, 0.0425 at 10).
 
 use rayon::prelude::*;
 
@@ -30,6 +48,7 @@ use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::smooth::smooth_vector_field;
 use crate::transfer::report::Summary;
 use crate::transfer::stick::Stuck;
 use crate::transfer::{Options, Report};
@@ -70,7 +89,11 @@ pub fn locate(
     report: &mut Report,
 ) -> Result<Correspondence, MeshError> {
     let source_mesh = skin.source_mesh;
-    let stuck_mesh = source_mesh.with_positions(skin.stuck.positions.clone())?;
+    let lookup = lookup_surface(skin, options.correspondence_smoothing_steps);
+    let offsets: Vec<f64> =
+        lookup.iter().zip(&skin.stuck.positions).map(|(l, s)| f64::from((l - s).norm())).collect();
+    report.correspondence.lookup_offset = Summary::of(&offsets);
+    let stuck_mesh = source_mesh.with_positions(lookup)?;
     let bvh = MeshBvh::build(&stuck_mesh);
     let mut hits = bvh.closest_points(&stuck_mesh, target_mesh.positions());
     if options.facing_correspondence {
@@ -93,6 +116,18 @@ pub fn locate(
     report.correspondence.n_target_vertices = hits.len();
     report.correspondence.distance = Summary::of(&d);
     Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec() })
+}
+
+/// The surface target vertices are located on (module docs): the warped skin plus its
+/// stick correction after `steps` umbrella steps of ½ (the stuck skin for 0).
+fn lookup_surface(skin: StuckSkin<'_>, steps: usize) -> Vec<Point3> {
+    if steps == 0 {
+        return skin.stuck.positions.clone();
+    }
+    let mut correction: Vec<Vector3> =
+        skin.stuck.positions.iter().zip(skin.warped).map(|(s, w)| s - w).collect();
+    smooth_vector_field(&skin.source_mesh.vertex_adjacency(), &mut correction, steps, 0.5);
+    skin.warped.iter().zip(&correction).map(|(w, c)| w + c).collect()
 }
 
 /// Moves every hit whose triangle faces away from its target vertex onto the nearest
@@ -179,6 +214,30 @@ mod tests {
         }
         assert_eq!(report.correspondence.refaced, 3);
         assert_eq!(report.correspondence.facing_kept, 0);
+    }
+
+    #[test]
+    fn the_lookup_surface_evens_out_a_vertex_stuck_unlike_its_neighbours() {
+        let skin = face_grid(6, 6);
+        let shift = Vector3::new(0.0, 0.0, 0.1);
+        let mut stuck: Vec<Point3> = skin.positions().iter().map(|p| p + shift).collect();
+        // An interior vertex dragged sideways by its own projection.
+        let dragged = 24;
+        stuck[dragged].x += 0.5;
+        let stuck = Stuck {
+            positions: stuck,
+            target_bvh: MeshBvh::build(&skin),
+            judged_by: Vec::new(),
+            hits: Vec::new(),
+        };
+        let view = StuckSkin { source_mesh: &skin, stuck: &stuck, warped: skin.positions() };
+        assert_eq!(lookup_surface(view, 0), stuck.positions);
+        let lookup = lookup_surface(view, 2);
+        let drag = |p: &[Point3]| p[dragged].x - skin.positions()[dragged].x;
+        assert!(drag(&lookup) < 0.5 * drag(&stuck.positions), "{}", drag(&lookup));
+        // The shared correction is kept wherever the drag does not reach (two rings).
+        let far = skin.positions().len() - 1;
+        assert!((lookup[far] - (skin.positions()[far] + shift)).norm() < 1e-6);
     }
 
     #[test]

@@ -172,6 +172,11 @@ pub struct Options {
     /// How far (a fraction of the target's bounding-box diagonal) a target vertex may be
     /// moved to reach a triangle facing its way, for `facing_correspondence`.
     pub facing_max_distance: f32,
+    /// Umbrella steps (λ = ½, over the skin) on the stick's correction (stuck − warped)
+    /// before the correspondence is looked up on the corrected skin, stage
+    /// `correspondence_smoothing` (beyond the paper, whose lookup surface is the stuck skin
+    /// itself: 0). See [`crate::transfer::correspondence`].
+    pub correspondence_smoothing_steps: usize,
     /// How shape deltas are mapped into the target: `linear` (Eq. 5), `similarity`,
     /// `jacobian` or `local_rotation` (see [`ShapeMapping`]). Default `similarity`: an
     /// expression moves a wider face's skin as far as a narrower one's (scaled with the
@@ -263,6 +268,7 @@ impl Default for Options {
             facing_correspondence: true,
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,
+            correspondence_smoothing_steps: 2,
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
             layer_depth_scale: ShapeScale::Units,
@@ -322,6 +328,7 @@ impl Options {
             real("relax_momentum", self.relax_momentum, Momentum),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
+            count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),
             count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
             real("shape_smoothing_lambda", self.shape_smoothing_lambda, Step),
             count("max_influences", self.max_influences, 1, 8),

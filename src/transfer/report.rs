@@ -196,6 +196,9 @@ pub struct RefineReport {
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct CorrespondenceReport {
     pub n_target_vertices: usize,
+    /// How far the lookup surface (stage `correspondence_smoothing`) lies from the stuck
+    /// skin, per skin vertex, target units (zeros with the stage off).
+    pub lookup_offset: Summary,
     /// Distance of each target vertex to the stuck source surface, target units.
     pub distance: Summary,
     /// Facing test (`facing_correspondence`): target vertices whose closest stuck triangle

@@ -12,7 +12,7 @@ pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_onl
     "drop_landmark_outliers": false,
     "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
     "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2,
-    "shape_smoothing_adaptive": false}"#;
+    "shape_smoothing_adaptive": false, "correspondence_smoothing_steps": 0}"#;
 
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from
@@ -154,6 +154,12 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
             "{}",
             report["correspondence"]
         );
+        // The lookup surface is the stuck skin, smoothed by tenths of a millimetre.
+        let offset = &report["correspondence"]["lookup_offset"];
+        let mm = report["scale"]["target_per_source"].as_f64().unwrap() * 1e-3;
+        assert!(offset["mean"].as_f64().unwrap() > 0.01 * mm, "{offset}");
+        assert!(offset["mean"].as_f64().unwrap() < 0.2 * mm, "{offset}");
+        assert!(offset["max"].as_f64().unwrap() < 5.0 * mm, "{offset}");
         // Muscle sheets are surface layers; teeth, tongue and eyeballs are rigid ones.
         for object in report["influence_objects"].as_array().unwrap() {
             let name = object["name"].as_str().unwrap();

@@ -14,16 +14,16 @@ use crate::ict::{Guard, check_guards_on};
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
     Guard { name: "cropped", corr_mm: 1.26, shape_rel: 0.062, inner_mm: 2.63, eye_joint_mm: 1.20 },
-    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.062, inner_mm: 1.86, eye_joint_mm: 1.04 },
+    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.063, inner_mm: 1.86, eye_joint_mm: 1.04 },
     Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.062, inner_mm: 2.63, eye_joint_mm: 1.09 },
     Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    // Measured 1.219 / 0.0496 / 1.920 / 1.259 (5 faces rewound; 0.0569 with the fixed
-    // one-step shape filter).
-    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.051, inner_mm: 1.98, eye_joint_mm: 1.30 },
-    // Measured 0.907 / 0.0396 / 1.708 / 0.902 (dev_permuted, not split: 0.906 / 0.0392);
+    // Measured 1.217 / 0.0447 / 1.920 / 1.259 (5 faces rewound; 0.0569 with the fixed
+    // one-step shape filter, 0.0496 looked up on the stuck skin itself).
+    Guard { name: "remeshed", corr_mm: 1.26, shape_rel: 0.046, inner_mm: 1.98, eye_joint_mm: 1.30 },
+    // Measured 0.906 / 0.0395 / 1.708 / 0.902 (dev_permuted, not split: 0.905 / 0.0391);
     // straight 2.336 / 0.0897 / 2.179 / 1.163.
     Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.94 },
-    // Measured 0.651 / 0.0437 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    // Measured 0.652 / 0.0436 / 1.081 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
     Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.045, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
