@@ -26,6 +26,8 @@
 //! 11k-vertex face (median edge about 2.3 mm), 0.051 with σ = 0.3 mm on its 4.5k-vertex
 //! decimation.
 
+use rayon::prelude::*;
+
 use crate::geometry::mesh::TriMesh;
 
 /// The surface's noise level (module docs): `median |ρ_i| / median edge length`, 0 for a
@@ -44,6 +46,7 @@ pub fn surface_noise(mesh: &TriMesh) -> f32 {
     let positions = mesh.positions();
     let counted = |v: usize| mesh.representative(v) == v && adjacency.degree(v) > 0;
     let normal_umbrella: Vec<f32> = (0..positions.len())
+        .into_par_iter()
         .map(|v| {
             if !counted(v) {
                 return 0.0;
@@ -56,20 +59,27 @@ pub fn surface_noise(mesh: &TriMesh) -> f32 {
             normals[v].dot(&(positions[v].coords - mean))
         })
         .collect();
-    let mut residuals: Vec<f32> = Vec::with_capacity(positions.len());
-    let mut edge_lengths: Vec<f32> = Vec::with_capacity(adjacency.all_neighbours().len() / 2);
-    for v in (0..positions.len()).filter(|&v| counted(v)) {
-        let neighbours = adjacency.neighbours(v);
-        let mean = neighbours.iter().map(|&u| normal_umbrella[u as usize]).sum::<f32>()
-            / neighbours.len() as f32;
-        residuals.push((normal_umbrella[v] - mean).abs());
-        edge_lengths.extend(
-            neighbours
+    let mut residuals: Vec<f32> = (0..positions.len())
+        .into_par_iter()
+        .filter(|&v| counted(v))
+        .map(|v| {
+            let neighbours = adjacency.neighbours(v);
+            let mean = neighbours.iter().map(|&u| normal_umbrella[u as usize]).sum::<f32>()
+                / neighbours.len() as f32;
+            (normal_umbrella[v] - mean).abs()
+        })
+        .collect();
+    let mut edge_lengths: Vec<f32> = (0..positions.len())
+        .into_par_iter()
+        .filter(|&v| counted(v))
+        .flat_map_iter(|v| {
+            adjacency
+                .neighbours(v)
                 .iter()
-                .filter(|&&u| (u as usize) > v)
-                .map(|&u| (positions[u as usize] - positions[v]).norm()),
-        );
-    }
+                .filter(move |&&u| (u as usize) > v)
+                .map(move |&u| (positions[u as usize] - positions[v]).norm())
+        })
+        .collect();
     let h = median(&mut edge_lengths);
     if h > 0.0 { median(&mut residuals) / h } else { 0.0 }
 }

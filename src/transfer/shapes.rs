@@ -120,6 +120,7 @@ pub fn transfer_shapes(
     // A flat landmark map (scale 0) leaves the local maps as they are rather than NaN.
     let rescale = if warp.scale > 0.0 { scale / warp.scale } else { 1.0 };
     let local = local_maps(options.shape_mapping, warp, dense, source_mesh, rescale);
+    let blends: Blends = (0..corr.hits.len()).into_par_iter().map(|v| corr.corners(v)).collect();
     // One task per shape: 53 shapes of an 11k skin are each too small to split well, and
     // the loops inside still split a film-resolution shape.
     let (shapes, reports): (Vec<Shape>, Vec<ShapeReport>) = shapes
@@ -129,14 +130,15 @@ pub fn transfer_shapes(
                 Some(maps) => {
                     let mapped: Vec<Vector3> =
                         shape.position_deltas.par_iter().zip(maps).map(|(d, m)| m * d).collect();
-                    carry(&mapped, corr, &nalgebra::Matrix3::identity())
+                    carry(&mapped, &blends, &nalgebra::Matrix3::identity())
                 }
-                None => carry(&shape.position_deltas, corr, &linear),
+                None => carry(&shape.position_deltas, &blends, &linear),
             };
             if let Some(adj) = &adjacency {
                 smooth_vector_field(adj, &mut deltas, steps, lambda);
             }
-            let normal_deltas = shape.normal_deltas.as_ref().map(|nd| carry(nd, corr, &rotation));
+            let normal_deltas =
+                shape.normal_deltas.as_ref().map(|nd| carry(nd, &blends, &rotation));
             let shape_report = ShapeReport {
                 name: shape.name.clone(),
                 source_max_displacement: max_norm(&shape.position_deltas),
@@ -207,12 +209,20 @@ fn local_maps(
     }
 }
 
+/// Each target vertex's source corners and barycentric weights, gathered once for all
+/// shapes (the correspondence's hits hold them behind a triangle index).
+type Blends = Vec<([u32; 3], [f32; 3])>;
+
+/// Target vertices blended per rayon task: an 11k face is one task (its shapes already run
+/// in parallel), a film-resolution one splits.
+const CARRY_MIN_LEN: usize = 1 << 15;
+
 /// Blends a per-source-vertex field at each target vertex's correspondence and maps it.
-fn carry(field: &[Vector3], corr: &Correspondence, map: &nalgebra::Matrix3<f32>) -> Vec<Vector3> {
-    (0..corr.hits.len())
-        .into_par_iter()
-        .map(|v| {
-            let (tri, bary) = corr.corners(v);
+fn carry(field: &[Vector3], blends: &Blends, map: &nalgebra::Matrix3<f32>) -> Vec<Vector3> {
+    blends
+        .par_iter()
+        .with_min_len(CARRY_MIN_LEN)
+        .map(|(tri, bary)| {
             let blended = field[tri[0] as usize] * bary[0]
                 + field[tri[1] as usize] * bary[1]
                 + field[tri[2] as usize] * bary[2];
@@ -250,11 +260,13 @@ fn smoothing_plan(
     let adaptive = options.shape_smoothing_adaptive;
     let max_step = f64::from(options.shape_smoothing_lambda);
     let mut plan = ShapeSmoothingReport { adaptive, ..ShapeSmoothingReport::default() };
-    let step = if options.shape_smoothing_iterations == 0 {
-        0.0
-    } else if adaptive {
+    if options.shape_smoothing_iterations == 0 {
+        return plan;
+    }
+    // The source's edge length in target units, h = s h_source.
+    let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
+    let step = if adaptive {
         plan.target_noise = f64::from(surface_noise(target_mesh));
-        let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
         plan.landmark_spread = if h_source > 0.0 { landmark_error / h_source } else { 0.0 };
         let amount = adaptive_amount(plan.target_noise, plan.landmark_spread);
         plan.steps = (amount / max_step).ceil() as usize;
@@ -263,8 +275,10 @@ fn smoothing_plan(
         plan.steps = options.shape_smoothing_iterations;
         max_step
     };
-    plan.amount = plan.steps as f64 * step;
-    plan.lambda = step * resolution_factor(scale, source_mesh, target_mesh);
+    if plan.steps > 0 {
+        plan.amount = plan.steps as f64 * step;
+        plan.lambda = step * resolution_factor(h_source, target_mesh);
+    }
     plan
 }
 
@@ -280,9 +294,9 @@ fn adaptive_amount(noise: f64, spread: f64) -> f64 {
     if amount < MIN_AMOUNT { 0.0 } else { amount.min(MAX_AMOUNT) }
 }
 
-/// min(1, (s h_source / h_target)²): the same smoothing radius on denser or coarser targets.
-fn resolution_factor(scale: f64, source_mesh: &TriMesh, target_mesh: &TriMesh) -> f64 {
-    let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
+/// min(1, (s h_source / h_target)²) for `h_source` = s h_source: the same smoothing radius
+/// on denser or coarser targets.
+fn resolution_factor(h_source: f64, target_mesh: &TriMesh) -> f64 {
     let h_target = f64::from(target_mesh.mean_edge_length());
     if h_target <= 0.0 || !h_source.is_finite() {
         return 1.0;
