@@ -97,19 +97,7 @@ fn median(values: &mut [f32]) -> f32 {
 mod tests {
     use super::*;
     use crate::geometry::math::Point3;
-    use crate::geometry::test_util::{Lcg, face_grid, icosphere};
-
-    /// `mesh` with every vertex moved by up to `amplitude` along each axis.
-    fn jittered(mesh: &TriMesh, amplitude: f32, seed: u64) -> TriMesh {
-        let mut rng = Lcg::new(seed);
-        let mut jitter = || rng.range(-amplitude, amplitude);
-        let positions: Vec<Point3> = mesh
-            .positions()
-            .iter()
-            .map(|p| Point3::new(p.x + jitter(), p.y + jitter(), p.z + jitter()))
-            .collect();
-        mesh.with_positions(positions).expect("finite")
-    }
+    use crate::geometry::test_util::{face_grid, icosphere, jittered};
 
     #[test]
     fn curvature_is_not_noise() {

@@ -176,3 +176,20 @@ pub fn random_soup(n_triangles: usize, seed: u64) -> TriMesh {
     }
     TriMesh::new(positions, triangles).expect("the soup is a valid mesh")
 }
+
+/// `mesh` with every vertex moved by up to `amplitude` along each axis (uniform noise,
+/// reproducible by `seed`).
+///
+/// # Panics
+/// Never for finite inputs (the jittered mesh keeps the original's topology).
+#[must_use]
+pub fn jittered(mesh: &TriMesh, amplitude: f32, seed: u64) -> TriMesh {
+    let mut rng = Lcg::new(seed);
+    let mut jitter = || rng.range(-amplitude, amplitude);
+    let positions: Vec<Point3> = mesh
+        .positions()
+        .iter()
+        .map(|p| Point3::new(p.x + jitter(), p.y + jitter(), p.z + jitter()))
+        .collect();
+    mesh.with_positions(positions).expect("jittered positions are finite")
+}

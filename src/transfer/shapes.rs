@@ -311,20 +311,11 @@ fn max_norm(v: &[Vector3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::math::Point3;
-    use crate::geometry::test_util::{Lcg, icosphere};
+    use crate::geometry::test_util::{icosphere, jittered};
 
     fn noisy_sphere(amplitude_in_edges: f32) -> TriMesh {
         let sphere = icosphere(4);
-        let a = amplitude_in_edges * sphere.mean_edge_length();
-        let mut rng = Lcg::new(3);
-        let mut jitter = || rng.range(-a, a);
-        let positions = sphere
-            .positions()
-            .iter()
-            .map(|p| Point3::new(p.x + jitter(), p.y + jitter(), p.z + jitter()))
-            .collect();
-        sphere.with_positions(positions).expect("finite")
+        jittered(&sphere, amplitude_in_edges * sphere.mean_edge_length(), 3)
     }
 
     #[test]
