@@ -231,8 +231,9 @@ fn carry(field: &[Vector3], blends: &Blends, map: &nalgebra::Matrix3<f32>) -> Ve
         .collect()
 }
 
-/// Target noise at or below which the adaptive filter does nothing: clean meshes measure
-/// 0.011–0.033 (module docs of [`crate::geometry::noise`]).
+/// Target noise at or below which the adaptive filter does nothing. Clean meshes measure
+/// 0.011–0.033 (module docs of [`crate::geometry::noise`]): the few above the floor get at
+/// most 0.1 from it, against ½ for 0.3 mm of scan noise.
 const NOISE_FLOOR: f64 = 0.02;
 /// Smoothing amount (steps × λ) per unit of noise above the floor.
 const AMOUNT_PER_NOISE: f64 = 8.0;
