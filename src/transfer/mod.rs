@@ -402,6 +402,7 @@ fn run_on_worker(
             dense: &dense,
             turn: &turn,
             delta: &delta,
+            // Measured by the `landmark_outliers` screen on the pairs the warps used.
             landmark_error: report.landmarks.leave_one_out.median,
         },
         &source_mesh,

@@ -216,9 +216,10 @@ pub struct Options {
     /// on coarser targets so the smoothing radius stays the same on the face).
     pub shape_smoothing_lambda: f32,
     /// Stage `shape_smoothing` (beyond the paper): smooth the shapes as much as the
-    /// target's measured noise calls for ([`crate::geometry::noise`]) instead of a fixed
-    /// number of steps: none on a clean mesh, where the filter only blurs the lip and
-    /// eyelid deltas, more on a noisy scan, whose vertices jitter the correspondence.
+    /// correspondence is uncertain, measured by the target's noise
+    /// ([`crate::geometry::noise`]) and the landmarks' leave-one-out spread, instead of a
+    /// fixed number of steps: none on a clean, well-landmarked mesh, where the filter only
+    /// blurs the lip and eyelid deltas, more on a noisy scan or with a dozen landmarks.
     /// Steps are at most `shape_smoothing_lambda` each. See [`crate::transfer::shapes`].
     pub shape_smoothing_adaptive: bool,
     /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
