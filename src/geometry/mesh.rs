@@ -26,6 +26,13 @@
 //! [`Adjacency`] stays equal on copies that start equal (a shape's delta does not open
 //! the seam), and a copy's normal is the surface's. Meshes without coincident vertices
 //! (every ICT file) are unaffected.
+//!
+//! Topology caches: the vertex adjacency and the edge groups (borders, creases, winding)
+//! depend on the triangles and the seams only. Each is built on first use and shared by
+//! every mesh [`TriMesh::with_positions`] derives (the warped, stuck and relaxed skins), so
+//! a transfer builds each once per surface; [`TriMesh::with_triangles`] starts afresh.
+
+use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
 
@@ -62,13 +69,31 @@ const MAX_TRIANGLES: usize = (u32::MAX / 6) as usize;
 /// # Invariants
 /// See the module documentation: non-empty, indices in range, coordinates finite and
 /// bounded.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct TriMesh {
     positions: Vec<Point3>,
     triangles: Vec<[u32; 3]>,
     /// Each vertex's representative among the vertices at its position (module docs);
     /// `None` when no two vertices share a position.
     copies: Option<Vec<u32>>,
+    /// [`TriMesh::vertex_adjacency`], built on first use. It depends on the triangles
+    /// and the copies only, so meshes made by [`TriMesh::with_positions`] (the warped,
+    /// stuck and relaxed skins) share one: a transfer builds each surface's adjacency
+    /// once instead of once per stage that smooths over it.
+    adjacency: Arc<OnceLock<Adjacency>>,
+    /// [`TriMesh::edge_groups`], built on first use and shared like `adjacency` (the
+    /// border, the crease and the winding tests all start from it).
+    edges: Arc<OnceLock<EdgeGroups>>,
+}
+
+/// Equal positions, triangles and seams; whether the adjacency was built yet is no part
+/// of a mesh's value.
+impl PartialEq for TriMesh {
+    fn eq(&self, other: &Self) -> bool {
+        self.positions == other.positions
+            && self.triangles == other.triangles
+            && self.copies == other.copies
+    }
 }
 
 /// Vertex-to-vertex adjacency in compressed sparse row form.
@@ -348,7 +373,7 @@ impl TriMesh {
             check_position(vertex_idx, p)?;
         }
         let copies = representatives(&positions, &triangles);
-        Ok(Self { positions, triangles, copies })
+        Ok(Self { positions, triangles, copies, adjacency: Arc::default(), edges: Arc::default() })
     }
 
     /// The same topology with new positions (for example the warped or stuck skin).
@@ -371,7 +396,13 @@ impl TriMesh {
         // The seams are this surface's (its copies stay copies of one point wherever the
         // new positions put it); points that newly coincide, two vertices stuck onto one
         // target corner, say, are not welded.
-        Ok(Self { positions, triangles: self.triangles.clone(), copies: self.copies.clone() })
+        Ok(Self {
+            positions,
+            triangles: self.triangles.clone(),
+            copies: self.copies.clone(),
+            adjacency: Arc::clone(&self.adjacency),
+            edges: Arc::clone(&self.edges),
+        })
     }
 
     /// The vertex that stands for `v`'s surface point: the lowest-index vertex at
@@ -539,24 +570,26 @@ impl TriMesh {
     }
 
     /// Vertex-to-vertex adjacency over the triangle edges (self-loops from degenerate
-    /// triangles are dropped). Vertices used by no triangle have no neighbours.
+    /// triangles are dropped). Vertices used by no triangle have no neighbours. Built on
+    /// the first call and kept (shared with the meshes [`TriMesh::with_positions`] makes).
     ///
     /// ```
     /// use rigtransfer::geometry::test_util::face_grid;
     /// // 3 × 3 vertices; the centre (4) touches all eight others but 2 and 6, because
     /// // every cell is split along its (i, j)–(i + 1, j + 1) diagonal.
-    /// let adjacency = face_grid(2, 2).vertex_adjacency();
+    /// let grid = face_grid(2, 2);
+    /// let adjacency = grid.vertex_adjacency();
     /// assert_eq!(adjacency.neighbours(4), &[0, 1, 3, 5, 7, 8]);
     /// assert_eq!(adjacency.neighbours(0), &[1, 3, 4]);
     /// ```
     #[must_use]
-    pub fn vertex_adjacency(&self) -> Adjacency {
-        match (&self.copies, self.welded_triangles()) {
+    pub fn vertex_adjacency(&self) -> &Adjacency {
+        self.adjacency.get_or_init(|| match (&self.copies, self.welded_triangles()) {
             (Some(copies), Some(welded)) => {
                 adjacency_of(self.positions.len(), &welded).shared_by_copies(copies)
             }
             _ => adjacency_of(self.positions.len(), &self.triangles),
-        }
+        })
     }
 
     /// Mean length over the distinct (undirected) edges; 0 if every triangle is a single
@@ -724,12 +757,22 @@ impl TriMesh {
                 && triangles.len() <= MAX_TRIANGLES,
             "with_triangles: indices out of range"
         );
-        Self { positions: self.positions.clone(), triangles, copies: self.copies.clone() }
+        Self {
+            positions: self.positions.clone(),
+            triangles,
+            copies: self.copies.clone(),
+            adjacency: Arc::default(),
+            edges: Arc::default(),
+        }
     }
 
     /// The triangle corners `3 t + k` (edge from corner `k` to `k + 1` of triangle `t`) of
-    /// each undirected edge, one group per edge.
-    fn edge_groups(&self) -> EdgeGroups {
+    /// each undirected edge, one group per edge (built once per topology, see `edges`).
+    fn edge_groups(&self) -> &EdgeGroups {
+        self.edges.get_or_init(|| self.group_edges())
+    }
+
+    fn group_edges(&self) -> EdgeGroups {
         let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
         let welded = self.welded_triangles();
         let triangles = welded.as_deref().unwrap_or(&self.triangles);
@@ -748,9 +791,11 @@ impl TriMesh {
         }
         edges.par_sort_unstable();
         let (keys, slots): (Vec<(u32, u32)>, Vec<u32>) = edges.into_iter().unzip();
-        let mut starts: Vec<usize> =
-            (0..keys.len()).filter(|&i| i == 0 || keys[i] != keys[i - 1]).collect();
-        starts.push(keys.len());
+        // At most three corners per triangle, and the triangle count is bounded by u32 / 6.
+        let at = |i: usize| u32::try_from(i).unwrap_or(u32::MAX);
+        let mut starts: Vec<u32> =
+            (0..keys.len()).filter(|&i| i == 0 || keys[i] != keys[i - 1]).map(at).collect();
+        starts.push(at(keys.len()));
         EdgeGroups { slots, starts }
     }
 
@@ -782,15 +827,16 @@ impl TriMesh {
 }
 
 /// Triangle corners grouped by the undirected edge they start (see `TriMesh::edge_groups`).
+#[derive(Debug)]
 struct EdgeGroups {
     slots: Vec<u32>,
     /// Where each group starts in `slots`, and `slots.len()` last.
-    starts: Vec<usize>,
+    starts: Vec<u32>,
 }
 
 impl EdgeGroups {
     fn iter(&self) -> impl Iterator<Item = &[u32]> {
-        self.starts.windows(2).map(|w| &self.slots[w[0]..w[1]])
+        self.starts.windows(2).map(|w| &self.slots[w[0] as usize..w[1] as usize])
     }
 }
 
@@ -981,6 +1027,29 @@ pub(crate) mod tests {
         let scaled: Vec<Point3> = mesh.positions().iter().map(|q| q * 2.0).collect();
         let moved = mesh.with_positions(scaled).expect("finite");
         assert_eq!(moved.face_normal(0), Vector3::new(0.0, 0.0, 4.0));
+    }
+
+    #[test]
+    fn moved_copies_share_the_topology_caches_and_new_triangles_do_not() {
+        let grid = face_grid(3, 3);
+        let lifted: Vec<Point3> = grid.positions().iter().map(|q| q + Vector3::z()).collect();
+        let moved = grid.with_positions(lifted).expect("same count");
+        // Built once, on the moved copy: the original finds it.
+        let built = moved.vertex_adjacency();
+        assert!(std::ptr::eq(built, grid.vertex_adjacency()));
+        assert_eq!(moved.boundary_edges(), grid.boundary_edges());
+
+        let mut triangles = grid.triangles().to_vec();
+        triangles.truncate(2);
+        let fewer = grid.with_triangles(triangles);
+        assert!(!std::ptr::eq(fewer.vertex_adjacency(), grid.vertex_adjacency()));
+        assert_ne!(fewer.vertex_adjacency(), grid.vertex_adjacency());
+        assert_ne!(fewer.boundary_edges(), grid.boundary_edges());
+        // Whether a cache was filled is no part of the value.
+        assert_eq!(
+            grid,
+            TriMesh::new(grid.positions().to_vec(), grid.triangles().to_vec()).unwrap()
+        );
     }
 
     #[test]

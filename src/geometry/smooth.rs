@@ -290,7 +290,7 @@ mod tests {
             .map(|_| Vector3::new(rng.unit(), rng.unit(), rng.unit()))
             .collect();
         let mut expected = start.clone();
-        smooth_vector_field(&adjacency, &mut expected, 7, 0.5);
+        smooth_vector_field(adjacency, &mut expected, 7, 0.5);
         // Jobs injected from outside the pool, as concurrent transfers are: a worker
         // waiting inside one call's step picks up another's whole job.
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a pool");
@@ -302,7 +302,7 @@ mod tests {
                             .filter(|_| {
                                 pool.install(|| {
                                     let mut field = start.clone();
-                                    smooth_vector_field(&adjacency, &mut field, 7, 0.5);
+                                    smooth_vector_field(adjacency, &mut field, 7, 0.5);
                                     field == expected
                                 })
                             })
@@ -325,12 +325,12 @@ mod tests {
             .expect("accepted");
         let adjacency = mesh.vertex_adjacency();
         let mut field = vec![Vector3::zeros(), Vector3::new(3.0, 0.0, 0.0), Vector3::zeros()];
-        smooth_vector_field(&adjacency, &mut field, 1, 0.5);
+        smooth_vector_field(adjacency, &mut field, 1, 0.5);
         // x0 ← 0 + 0.5 (3 − 0) = 1.5; x1 ← 3 + 0.5 (0 − 3) = 1.5; x2 as x0.
         assert_eq!(field, vec![Vector3::new(1.5, 0.0, 0.0); 3]);
         // Pinning the middle keeps it.
         let mut field = vec![Vector3::zeros(), Vector3::new(3.0, 0.0, 0.0), Vector3::zeros()];
-        smooth_vector_field_pinned(&adjacency, &mut field, 2, 1.0, Some(&[false, true, false]))
+        smooth_vector_field_pinned(adjacency, &mut field, 2, 1.0, Some(&[false, true, false]))
             .expect("ok");
         assert_eq!(field[1], Vector3::new(3.0, 0.0, 0.0));
         assert_eq!(field[0], Vector3::new(3.0, 0.0, 0.0));
@@ -338,32 +338,33 @@ mod tests {
 
     #[test]
     fn errors_leave_the_field_unchanged() {
-        let adjacency = face_grid(2, 2).vertex_adjacency();
+        let grid = face_grid(2, 2);
+        let adjacency = grid.vertex_adjacency();
         let mut short = vec![Vector3::zeros(); 3];
         assert_eq!(
-            smooth_vector_field_pinned(&adjacency, &mut short, 1, 0.5, None),
+            smooth_vector_field_pinned(adjacency, &mut short, 1, 0.5, None),
             Err(SmoothError::FieldLength { expected: 9, found: 3 })
         );
         let mut field = vec![Vector3::x(); 9];
         assert_eq!(
-            smooth_vector_field_pinned(&adjacency, &mut field, 1, 0.5, Some(&[true])),
+            smooth_vector_field_pinned(adjacency, &mut field, 1, 0.5, Some(&[true])),
             Err(SmoothError::PinnedLength { expected: 9, found: 1 })
         );
         assert!(matches!(
-            taubin_smooth_vector_field(&adjacency, &mut field, 1, 0.5, f32::NAN, None),
+            taubin_smooth_vector_field(adjacency, &mut field, 1, 0.5, f32::NAN, None),
             Err(SmoothError::InvalidFactor { .. })
         ));
         field[5].y = f32::INFINITY;
         assert_eq!(
-            smooth_vector_field_pinned(&adjacency, &mut field, 1, 0.5, None),
+            smooth_vector_field_pinned(adjacency, &mut field, 1, 0.5, None),
             Err(SmoothError::NonFinite { vertex_idx: 5 })
         );
         assert_eq!(field[0], Vector3::x());
         // The unchecked form leaves a non-finite field alone.
-        smooth_vector_field(&adjacency, &mut field, 1, 0.5);
+        smooth_vector_field(adjacency, &mut field, 1, 0.5);
         assert_eq!(field[0], Vector3::x());
         let mut field = vec![Vector3::x(); 9];
-        smooth_vector_field(&adjacency, &mut field, 1, f32::NAN);
+        smooth_vector_field(adjacency, &mut field, 1, f32::NAN);
         assert_eq!(field, vec![Vector3::x(); 9]);
     }
 
@@ -381,17 +382,17 @@ mod tests {
             f.iter().zip(&clean).map(|(a, b)| (a - b).norm()).sum::<f32>() / f.len() as f32
         };
         let mut laplace = noisy.clone();
-        smooth_vector_field(&adjacency, &mut laplace, 5, 0.5);
+        smooth_vector_field(adjacency, &mut laplace, 5, 0.5);
         let mut taubin = noisy.clone();
-        taubin_smooth_vector_field(&adjacency, &mut taubin, 5, 0.5, -0.53, None).expect("ok");
+        taubin_smooth_vector_field(adjacency, &mut taubin, 5, 0.5, -0.53, None).expect("ok");
         assert!(error(&laplace) < 0.5 * error(&noisy), "{} vs {}", error(&laplace), error(&noisy));
         assert!(error(&taubin) < error(&noisy));
         // Shrinkage of a smooth field (the sphere's positions): Taubin keeps it closer.
         let positions: Vec<Vector3> = mesh.positions().iter().map(|p| p.coords).collect();
         let mut laplace = positions.clone();
-        smooth_vector_field(&adjacency, &mut laplace, 20, 0.5);
+        smooth_vector_field(adjacency, &mut laplace, 20, 0.5);
         let mut taubin = positions;
-        taubin_smooth_vector_field(&adjacency, &mut taubin, 20, 0.5, -0.53, None).expect("ok");
+        taubin_smooth_vector_field(adjacency, &mut taubin, 20, 0.5, -0.53, None).expect("ok");
         let mean_norm = |f: &[Vector3]| f.iter().map(|v| v.norm()).sum::<f32>() / f.len() as f32;
         assert!(mean_norm(&laplace) < 0.99);
         assert!(

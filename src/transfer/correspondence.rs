@@ -125,7 +125,7 @@ fn lookup_surface(skin: StuckSkin<'_>, steps: usize) -> Vec<Point3> {
     }
     let mut correction: Vec<Vector3> =
         skin.stuck.positions.iter().zip(skin.warped).map(|(s, w)| s - w).collect();
-    smooth_vector_field(&skin.source_mesh.vertex_adjacency(), &mut correction, steps, 0.5);
+    smooth_vector_field(skin.source_mesh.vertex_adjacency(), &mut correction, steps, 0.5);
     skin.warped.iter().zip(&correction).map(|(w, c)| w + c).collect()
 }
 

@@ -152,7 +152,7 @@ fn smoothed_targets(source_mesh: &TriMesh, stuck: &[Point3], iterations: usize) 
     }
     let mut field: Vec<Vector3> =
         stuck.iter().zip(source_mesh.positions()).map(|(s, r)| s - r).collect();
-    smooth_vector_field(&source_mesh.vertex_adjacency(), &mut field, iterations, 0.5);
+    smooth_vector_field(source_mesh.vertex_adjacency(), &mut field, iterations, 0.5);
     source_mesh.positions().iter().zip(&field).map(|(r, d)| r + d).collect()
 }
 

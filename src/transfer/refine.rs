@@ -119,7 +119,7 @@ fn judging_normals(target: &TriMesh, steps: usize) -> Vec<Vector3> {
             .collect();
     }
     let mut normals = target.vertex_normals();
-    smooth_vector_field(&target.vertex_adjacency(), &mut normals, steps, 0.5);
+    smooth_vector_field(target.vertex_adjacency(), &mut normals, steps, 0.5);
     target
         .triangles()
         .par_iter()

@@ -170,7 +170,7 @@ pub fn relax(
     }
     for round in 0..iterations {
         smooth_vector_field(
-            &adjacency,
+            adjacency,
             &mut correction,
             options.relax_smoothing_steps,
             RELAX_LAMBDA,
