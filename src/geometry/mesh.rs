@@ -1048,7 +1048,8 @@ pub(crate) mod tests {
         // Whether a cache was filled is no part of the value.
         assert_eq!(
             grid,
-            TriMesh::new(grid.positions().to_vec(), grid.triangles().to_vec()).unwrap()
+            TriMesh::new(grid.positions().to_vec(), grid.triangles().to_vec())
+                .expect("the same valid mesh")
         );
     }
 
