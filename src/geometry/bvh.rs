@@ -28,7 +28,10 @@
 //! The stack is a fixed-capacity array on the call stack (the tree depth is measured at
 //! build time), so a query never allocates. [`MeshBvh::closest_points`] also visits the
 //! queries in Morton order (and writes each answer back to its own slot), so consecutive
-//! queries reuse the same cache lines on meshes far larger than the cache.
+//! queries reuse the same cache lines on meshes far larger than the cache, and starts
+//! each search with `best` = the squared distance to the previous answer of the same
+//! task (a surface point, so an upper bound of the answer): it prunes from the first box
+//! on, which matters most for points deep under the surface (teeth, eyeballs).
 //!
 //! Invariants and determinism:
 //! - the result equals a brute-force scan over all triangles with the same tie-break
@@ -372,17 +375,33 @@ impl MeshBvh {
     #[must_use]
     pub fn closest_points(&self, mesh: &TriMesh, queries: &[Point3]) -> Vec<SurfacePoint> {
         assert_eq!(mesh.n_triangles(), self.n_triangles, "MeshBvh queried with a different mesh");
-        let answer = |stack: &mut [Pending], q: Point3| {
-            self.search(q, f32::INFINITY, stack, |_| true).unwrap_or_else(|| self.no_answer())
+        // Each task answers its run of queries in turn and bounds every search by the
+        // distance to the previous answer, a point of the surface: consecutive queries
+        // are neighbours (the caller's order, or Morton order), so the bound is nearly
+        // tight even for points deep under the surface (teeth, eyeballs), where an
+        // unbounded search opens many boxes before it finds anything. The answer is the
+        // same: the bound is at least the nearest distance, so every triangle as near as
+        // the answer is still visited and the lowest-index rule still decides ties.
+        let answer = |(stack, last): &mut (Vec<Pending>, Option<Point3>), q: Point3| {
+            let hit = match last {
+                Some(hint) => self.search_near(q, *hint, stack),
+                None => self
+                    .search(q, f32::INFINITY, stack, |_| true)
+                    .unwrap_or_else(|| self.no_answer()),
+            };
+            if hit.distance.is_finite() {
+                *last = Some(hit.point);
+            }
+            hit
         };
         let capacity = (self.depth + 2).max(STACK_CAPACITY);
-        let init = || vec![Pending::default(); capacity];
+        let init = || (vec![Pending::default(); capacity], None);
         if queries.len() < MORTON_ORDER_MIN_QUERIES {
-            return queries.par_iter().map_init(init, |stack, &q| answer(stack, q)).collect();
+            return queries.par_iter().map_init(init, |state, &q| answer(state, q)).collect();
         }
         let order = morton_order(queries);
         let sorted: Vec<SurfacePoint> =
-            order.par_iter().map_init(init, |stack, &i| answer(stack, queries[i])).collect();
+            order.par_iter().map_init(init, |state, &i| answer(state, queries[i])).collect();
         let mut out = vec![self.no_answer(); queries.len()];
         for (&i, hit) in order.iter().zip(sorted) {
             out[i] = hit;
