@@ -63,26 +63,51 @@ pub fn farthest_point_sample(points: &[Point3], n: usize) -> Vec<usize> {
             .zip(points.par_chunks(CHUNK))
             .enumerate()
             .map(|(c, (d_chunk, p_chunk))| {
-                // Distances here are never NaN (they start infinite and only take smaller
-                // values, and NaN is never smaller), so a plain strict `>` over ascending
-                // indices is the same order as `better`: larger first, lower index on ties.
-                let (mut best_d, mut best_i) = (CHOSEN, usize::MAX);
-                for (i, (d, p)) in d_chunk.iter_mut().zip(p_chunk).enumerate() {
-                    if *d == CHOSEN {
-                        continue;
-                    }
-                    *d = d.min((p - from).norm_squared());
-                    if *d > best_d {
-                        (best_d, best_i) = (*d, i);
-                    }
-                }
-                (best_i != usize::MAX).then(|| (best_d, c * CHUNK + best_i))
+                update_distances(d_chunk, p_chunk, from);
+                farthest_in(d_chunk).map(|(d, i)| (d, c * CHUNK + i))
             })
             .reduce(|| None, better)
             .map_or(0, |(_, i)| i);
     }
     chosen.push(last);
     chosen
+}
+
+/// Lowers each distance to `from`'s where that is nearer. Branch-free, so the loop
+/// vectorises: a chosen point's [`CHOSEN`] (−1) is below every squared distance, and a
+/// NaN distance (a non-finite point) is never below anything, so neither changes.
+#[inline]
+fn update_distances(dist: &mut [f32], points: &[Point3], from: Point3) {
+    for (d, p) in dist.iter_mut().zip(points) {
+        let x = (p - from).norm_squared();
+        *d = if x < *d { x } else { *d };
+    }
+}
+
+/// The largest distance of a chunk and its first index, `None` when every point in it
+/// is chosen. Distances are never NaN (they start infinite and only take smaller values),
+/// so the first index holding the maximum is the order of `better`: larger first, lower
+/// index on ties. The maximum is found over eight lanes (a vectorisable reduction), then
+/// its first index.
+#[inline]
+fn farthest_in(dist: &[f32]) -> Option<(f32, usize)> {
+    const LANES: usize = 8;
+    let mut lanes = [CHOSEN; LANES];
+    let blocks = dist.chunks_exact(LANES);
+    let rest = blocks.remainder();
+    for block in blocks {
+        for (m, &d) in lanes.iter_mut().zip(block) {
+            *m = if d > *m { d } else { *m };
+        }
+    }
+    let mut max = rest.iter().fold(CHOSEN, |m, &d| if d > m { d } else { m });
+    for m in lanes {
+        max = if m > max { m } else { max };
+    }
+    if max == CHOSEN {
+        return None;
+    }
+    dist.iter().position(|&d| d == max).map(|i| (max, i))
 }
 
 /// The better of two candidates: larger distance, then lower index. NaN distances rank
@@ -176,5 +201,39 @@ mod tests {
             gap
         };
         assert!(min_gap(&picked) > min_gap(&random));
+    }
+
+    /// The greedy rule written out point by point, for comparison.
+    fn reference(points: &[Point3], n: usize) -> Vec<usize> {
+        let centroid = points.iter().fold(Vector3d::zeros(), |a, p| a + p.coords.cast::<f64>())
+            / points.len() as f64;
+        let centroid = Point3::from(centroid.cast::<f32>());
+        let far = |d: &[f32]| argmax(d).expect("points");
+        let from_centroid: Vec<f32> =
+            points.iter().map(|p| (p - centroid).norm_squared()).collect();
+        let mut chosen = vec![far(&from_centroid)];
+        let mut dist = vec![f32::INFINITY; points.len()];
+        while chosen.len() < n {
+            let last = points[*chosen.last().expect("one")];
+            for (d, p) in dist.iter_mut().zip(points) {
+                *d = d.min((p - last).norm_squared());
+            }
+            for &c in &chosen {
+                dist[c] = CHOSEN;
+            }
+            chosen.push(far(&dist));
+        }
+        chosen
+    }
+
+    #[test]
+    fn the_chunked_search_picks_what_the_greedy_rule_picks() {
+        // More points than one chunk, on a coarse lattice so that many distances tie.
+        let mut rng = Lcg::new(7);
+        let lattice = |rng: &mut Lcg| (rng.below(40) as f32) * 0.25;
+        let points: Vec<Point3> = (0..3 * CHUNK + 123)
+            .map(|_| Point3::new(lattice(&mut rng), lattice(&mut rng), lattice(&mut rng)))
+            .collect();
+        assert_eq!(farthest_point_sample(&points, 60), reference(&points, 60));
     }
 }
