@@ -86,8 +86,8 @@ pub struct TriMesh {
     edges: Arc<OnceLock<EdgeGroups>>,
 }
 
-/// Equal positions, triangles and seams; whether the adjacency was built yet is no part
-/// of a mesh's value.
+/// Equal positions, triangles and seams; whether the topology caches were filled yet is
+/// no part of a mesh's value.
 impl PartialEq for TriMesh {
     fn eq(&self, other: &Self) -> bool {
         self.positions == other.positions

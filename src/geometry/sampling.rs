@@ -74,8 +74,9 @@ pub fn farthest_point_sample(points: &[Point3], n: usize) -> Vec<usize> {
 }
 
 /// Lowers each distance to `from`'s where that is nearer. Branch-free, so the loop
-/// vectorises: a chosen point's [`CHOSEN`] (−1) is below every squared distance, and a
-/// NaN distance (a non-finite point) is never below anything, so neither changes.
+/// vectorises: a chosen point's [`CHOSEN`] (−1) is below every squared distance, and the
+/// NaN squared distance of a non-finite point (or from one) is below nothing, so neither
+/// changes what it meets.
 #[inline]
 fn update_distances(dist: &mut [f32], points: &[Point3], from: Point3) {
     for (d, p) in dist.iter_mut().zip(points) {

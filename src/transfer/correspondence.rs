@@ -38,8 +38,8 @@
 //! lands on its own lip), decimated and oblique 0.0603 → 0.0599 (spread over the eyelid
 //! margins, whose most improved vertices move 0.1–0.2 mm nearer the truth), cropped
 //! 0.0600 → 0.0596, sparse 0.1588 → 0.1580, permuted 0.0392 → 0.0391, units 0.0500 →
-//! 0.0499; noisy 0.0605 → 0.0611; correspondence error within 0.01 mm everywhere. 1–4 steps measure alike; more measure
-//! worse on permuted (shape 0.0411 at 5, 0.0425 at 10).
+//! 0.0499; noisy 0.0605 → 0.0611; correspondence error within 0.01 mm everywhere. 1–4
+//! steps measure alike; more measure worse on permuted (shape 0.0411 at 5, 0.0425 at 10).
 
 use rayon::prelude::*;
 

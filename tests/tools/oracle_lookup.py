@@ -25,10 +25,6 @@ sys.path.insert(0, HERE)
 import make_unseen_targets as m  # noqa: E402
 
 
-def mesh_of(doc):
-    return m.face_world(doc), m.face_triangles(doc)
-
-
 def shape_rel(pred, true):
     rel = []
     for name, t in true.items():
@@ -55,11 +51,10 @@ def main(argv):
     permuted = m.Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
     target = m.Doc(truth_path)
 
-    src_pos, src_tri = mesh_of(source)
-    face = source.prim("Face")
-    deltas = morphs(source, face)
-    perm_pos, _ = mesh_of(permuted)
-    perm_src = permuted_srcpos(permuted)
+    src_pos, src_tri = m.face_world(source), m.face_triangles(source)
+    deltas = morphs(source)
+    perm_pos = m.face_world(permuted)
+    perm_src = true_source_points(permuted)
     from scipy.spatial import cKDTree
     dist, src_of = cKDTree(src_pos).query(perm_src)
     if dist.max() > 1e-7:
@@ -68,13 +63,13 @@ def main(argv):
     truth_skin = np.zeros_like(src_pos)
     truth_skin[src_of] = perm_pos
 
-    queries, tgt_tri = mesh_of(target)
+    queries, tgt_tri = m.face_world(target), m.face_triangles(target)
     tri, bary, _ = m.closest_on_mesh(queries, truth_skin, src_tri)
     corners = src_tri[tri]
     found = (src_pos[corners] * bary[:, :, None]).sum(1)
-    true_src = permuted_srcpos(target)
+    true_src = true_source_points(target)
     corr = np.linalg.norm(found - true_src, axis=1).mean() * 1000.0
-    true_deltas = morphs(target, target.prim("Face"))
+    true_deltas = morphs(target)
     pred = {n: (deltas[n][corners] * bary[:, :, None]).sum(1) for n in true_deltas}
     print("corr_mm %.3f  shape_rel %.4f (raw lookup)" % (corr, shape_rel(pred, true_deltas)))
 
@@ -91,13 +86,15 @@ def main(argv):
     return 0
 
 
-def permuted_srcpos(doc):
+def true_source_points(doc):
+    """The truth file's `_SRCPOS`: each vertex's true point on the source."""
     attrs = doc.attrs(doc.prim("Face"))
     return np.asarray(doc.arrays[attrs["_SRCPOS"]], dtype=float)[:, :3]
 
 
-def morphs(doc, prim):
+def morphs(doc):
     """The Face mesh's shape deltas by name, turned into scene space."""
+    prim = doc.prim("Face")
     linear = doc.world("Face")[:3, :3]
     extras = doc.g.meshes[doc.node("Face").mesh].extras or {}
     names = extras.get("targetNames") if isinstance(extras, dict) else None
