@@ -618,12 +618,16 @@ components:
           description: |
             The `refine` stage: one entry per refit (`iterations`: stiffness, pairs, trusted and
             rejected samples, border pairs), the folds a single stick of the landmark warp would
-            have made (`folds_straight`), and what the target offered the border pairs
-            (`target_border`: `open`, `creases` for a closed target, or `none`).
+            have made (`folds_straight`), what the target offered the border pairs
+            (`target_border`: `open`, `creases` for a closed target, or `none`), and the source
+            border vertices of the mouth opening whose pairs option `mouth_border_looseness`
+            loosens (`mouth_border_vertices`, 0 when no loop lies near the lip landmarks; each
+            refit's `mouth_border_pairs` counts those paired).
           properties:
             iterations: { type: array, items: { type: object, additionalProperties: true } }
             folds_straight: { type: integer }
             target_border: { type: string, enum: [none, open, creases] }
+            mouth_border_vertices: { type: integer }
         relax:
           type: object
           description: |

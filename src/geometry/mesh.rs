@@ -840,6 +840,15 @@ impl EdgeGroups {
     }
 }
 
+/// One connected component of a [`Border`]: an opening's rim or a cut.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BorderLoop {
+    /// Its vertices, ascending (every seam copy).
+    pub vertices: Vec<u32>,
+    /// The summed length of its edges.
+    pub length: f64,
+}
+
 /// The open border of a surface, for asking whether a closest point landed on it.
 ///
 /// A closest-point query whose answer lies on the border of a cropped surface usually means
@@ -882,6 +891,21 @@ impl Border {
     /// Empty for a closed surface; `mesh` must be the mesh the border was taken of.
     #[must_use]
     pub fn longest_loop(&self, mesh: &TriMesh) -> Vec<u32> {
+        // Ties go to the component of the lowest vertex (the loops come in that order).
+        self.loops(mesh)
+            .into_iter()
+            .rev()
+            .max_by(|a, b| a.length.total_cmp(&b.length))
+            .map(|l| l.vertices)
+            .unwrap_or_default()
+    }
+
+    /// The border's connected components (loops, for a manifold border), in the order of
+    /// their lowest vertex. A loop that crosses a seam is one loop: its vertices are
+    /// joined through their representatives, and every copy is listed. `mesh` must be
+    /// the mesh the border was taken of.
+    #[must_use]
+    pub fn loops(&self, mesh: &TriMesh) -> Vec<BorderLoop> {
         let edges: Vec<(u32, u32)> = self
             .edges()
             .into_iter()
@@ -891,8 +915,8 @@ impl Border {
                 (at(k as usize), at((k as usize + 1) % 3))
             })
             .collect();
-        // Union-find over the border vertices (their representatives: a loop that crosses
-        // a seam is one loop), by edge.
+        // Union-find over the border vertices' representatives, by edge; a root is its
+        // component's lowest vertex.
         let mut parent: Vec<u32> = (0..mesh.n_vertices() as u32).collect();
         fn root(parent: &mut [u32], mut v: u32) -> u32 {
             while parent[v as usize] != v {
@@ -905,26 +929,27 @@ impl Border {
             let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
             parent[ra.max(rb) as usize] = ra.min(rb);
         }
-        // Each component's length, at its root (its lowest vertex).
         let mut length = vec![0.0f64; mesh.n_vertices()];
         for &(a, b) in &edges {
             let d = (mesh.positions()[a as usize] - mesh.positions()[b as usize]).norm();
             length[root(&mut parent, a) as usize] += f64::from(d);
         }
-        // Ties go to the component of the lowest vertex.
-        let Some(longest) = edges
+        let mut roots: Vec<u32> = edges.iter().map(|&(a, _)| root(&mut parent, a)).collect();
+        roots.sort_unstable();
+        roots.dedup();
+        let mut loops: Vec<BorderLoop> = roots
             .iter()
-            .map(|&(a, _)| root(&mut parent, a))
-            .max_by(|&a, &b| length[a as usize].total_cmp(&length[b as usize]).then(b.cmp(&a)))
-        else {
-            return Vec::new();
-        };
-        (0..mesh.n_vertices() as u32)
-            .filter(|&v| {
-                self.vertices[v as usize]
-                    && root(&mut parent, mesh.representative(v as usize) as u32) == longest
-            })
-            .collect()
+            .map(|&r| BorderLoop { vertices: Vec::new(), length: length[r as usize] })
+            .collect();
+        for v in 0..mesh.n_vertices() as u32 {
+            if self.vertices[v as usize] {
+                let r = root(&mut parent, mesh.representative(v as usize) as u32);
+                if let Ok(k) = roots.binary_search(&r) {
+                    loops[k].vertices.push(v);
+                }
+            }
+        }
+        loops
     }
 
     /// Whether vertex `v` touches the border.
@@ -1206,6 +1231,20 @@ pub(crate) mod tests {
         assert!(longest.iter().all(|&v| v < 25));
         assert!(longest.iter().all(|&v| border.has_vertex(v as usize)));
         assert!(Border::of(&icosphere(1)).longest_loop(&icosphere(1)).is_empty());
+    }
+
+    #[test]
+    fn border_loops_are_each_sheets_outline_with_its_length() {
+        let mesh = big_and_small_sheet();
+        let loops = Border::of(&mesh).loops(&mesh);
+        assert_eq!(loops.len(), 2);
+        // In the order of their lowest vertex: the 4×4 grid (unit square, perimeter 4),
+        // then the small sheet (a fifth of it: 8 of its 9 vertices, perimeter 0.8).
+        assert_eq!(loops[0].vertices.len(), 16);
+        assert!((loops[0].length - 4.0).abs() < 1e-5, "{}", loops[0].length);
+        assert_eq!(loops[1].vertices, (25..34).filter(|&v| v != 29).collect::<Vec<u32>>());
+        assert!((loops[1].length - 0.8).abs() < 1e-5, "{}", loops[1].length);
+        assert!(Border::of(&icosphere(1)).loops(&icosphere(1)).is_empty());
     }
 
     #[test]

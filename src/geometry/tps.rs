@@ -269,11 +269,42 @@ impl Tps {
         target: &[Point3d],
         regularisation: f64,
     ) -> Result<Self, TpsError> {
+        Self::fit_weighted(source, target, regularisation, None)
+    }
+
+    /// [`Tps::fit`] with a smoothing of its own for each pair: pair `i` is fitted with
+    /// `λ_i = regularisation × looseness[i]` (`λI` becomes `diag(λ_i)`, the weighted
+    /// smoothing spline that minimises `Σ |f(p_i) − q_i|² / λ_i + bending energy`), so a
+    /// pair of looseness 0 is interpolated and one of looseness 4 pulls a quarter as hard
+    /// as one of looseness 1. `None` is looseness 1 everywhere.
+    ///
+    /// # Errors
+    /// Those of [`Tps::fit`]; [`TpsError::InvalidRegularisation`] also for a looseness
+    /// that is negative or not finite, [`TpsError::CountMismatch`] for a looseness list of
+    /// another length than `source`.
+    pub fn fit_weighted(
+        source: &[Point3d],
+        target: &[Point3d],
+        regularisation: f64,
+        looseness: Option<&[f64]>,
+    ) -> Result<Self, TpsError> {
+        if let Some(l) = looseness {
+            if l.len() != source.len() {
+                return Err(TpsError::CountMismatch { n_source: source.len(), n_target: l.len() });
+            }
+            if let Some(&value) = l.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
+                return Err(TpsError::InvalidRegularisation { value });
+            }
+        }
         let Normalised { p, q, source_centroid, source_radius, target_centroid, target_radius } =
             Normalised::of(source, target, regularisation)?;
         let n = p.len();
 
-        let solution = solve_normalised(&p, &q, regularisation).ok_or(TpsError::Singular)?;
+        let lambdas = match looseness {
+            None => Lambdas::Uniform(regularisation),
+            Some(l) => Lambdas::PerPair(l.iter().map(|x| x * regularisation).collect()),
+        };
+        let solution = solve_normalised(&p, &q, &lambdas).ok_or(TpsError::Singular)?;
 
         // Fold the normalisation back: f(x) = c_t + s_t f̂((x − c_s) / s_s).
         let scale = target_radius / source_radius;
@@ -526,10 +557,18 @@ pub fn leave_one_out_errors(source: &[Point3d], target: &[Point3d]) -> Result<Ve
 /// LU of the whole `(n + 4)²` saddle-point system, and stable without pivoting. The
 /// affine part then solves `R a = (Hᵀ (Q − (K − λI) W))₀..₄`. One step of iterative
 /// refinement on `M γ` follows.
-fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambda: f64) -> Option<MatrixXd> {
+///
+/// With per-pair smoothing `Λ = diag(λ_i)` the reduced matrix is `Zᵀ(Λ − K)Z`: `Λ` is
+/// subtracted from the kernel's diagonal before the congruence, so `B = Hᵀ(K − Λ)H` and
+/// the uniform `λ` of the formulas above is 0.
+fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambdas: &Lambdas) -> Option<MatrixXd> {
     let n = p.len();
     let r = n - 4;
-    let ReducedSystem { reflectors, b, cholesky } = ReducedSystem::of(p, lambda)?;
+    let ReducedSystem { reflectors, b, cholesky } = ReducedSystem::of(p, lambdas)?;
+    let lambda = match lambdas {
+        Lambdas::Uniform(lambda) => *lambda,
+        Lambdas::PerPair(_) => 0.0,
+    };
     let trailing = b.as_ref().submatrix(4, 4, r, r);
     let mut rhs = faer::Mat::<f64>::from_fn(n, 3, |i, k| q[i][k]);
     reflectors.apply_transpose(&mut rhs);
@@ -567,13 +606,28 @@ struct ReducedSystem {
     cholesky: Cholesky,
 }
 
+/// The smoothing of a fit: one `λ` for every pair, or `λ_i` per pair.
+enum Lambdas {
+    Uniform(f64),
+    PerPair(Vec<f64>),
+}
+
 impl ReducedSystem {
     /// `None` when the affine basis is rank deficient or `M` is not positive definite.
-    fn of(p: &[Vector3d], lambda: f64) -> Option<Self> {
+    fn of(p: &[Vector3d], lambdas: &Lambdas) -> Option<Self> {
         let r = p.len() - 4;
         let reflectors = Reflectors::of_affine_basis(p)?;
-        // B = HᵀKH, in place of K.
+        // B = HᵀKH (or Hᵀ(K − Λ)H), in place of K.
         let mut b = kernel_matrix(p);
+        let lambda = match lambdas {
+            Lambdas::Uniform(lambda) => *lambda,
+            Lambdas::PerPair(per_pair) => {
+                for (i, l) in per_pair.iter().enumerate() {
+                    b[(i, i)] -= l;
+                }
+                0.0
+            }
+        };
         reflectors.congruence_in_place(&mut b);
         let trailing = b.as_ref().submatrix(4, 4, r, r);
         let m = faer::Mat::<f64>::from_fn(r, r, |i, j| {
@@ -593,7 +647,7 @@ impl ReducedSystem {
 fn leave_one_out_normalised(p: &[Vector3d], q: &[Vector3d]) -> Option<Vec<f64>> {
     let n = p.len();
     let r = n - 4;
-    let system = ReducedSystem::of(p, 0.0)?;
+    let system = ReducedSystem::of(p, &Lambdas::Uniform(0.0))?;
     // Zᵀ: the last r rows of Hᵀ I.
     let mut h_t = faer::Mat::<f64>::identity(n, n);
     system.reflectors.apply_transpose(&mut h_t);
@@ -960,6 +1014,48 @@ mod tests {
                 assert!(misfit.norm() < 1e-9, "n {n}, λ {lambda}: misfit {misfit}");
             }
         }
+    }
+
+    /// With a smoothing per pair the interpolation rows read `f(p_i) − q_i = λ_i ŵ_i`: a
+    /// pair of looseness 0 is met exactly, a loose one is missed by more, and looseness 1
+    /// everywhere is the uniform fit.
+    #[test]
+    fn per_pair_smoothing_satisfies_its_saddle_point_system() {
+        let mut rng = Lcg::new(5);
+        let source: Vec<Point3d> = random_cloud(&mut rng, 80, 1.5);
+        let target: Vec<Point3d> = source.iter().map(|p| bend(p) * 2.0).collect();
+        let lambda = 0.05;
+        let looseness: Vec<f64> = (0..80).map(|i| [0.0, 1.0, 5.0][i % 3]).collect();
+        let tps =
+            Tps::fit_weighted(&source, &target, lambda, Some(&looseness)).expect("well-posed");
+        let (_, source_radius) = centroid_and_radius(&source);
+        let mut missed = [0.0f64; 3];
+        for (i, ((p, q), w)) in source.iter().zip(&target).zip(tps.weights()).enumerate() {
+            let w = Vector3d::new(w[0], w[1], w[2]);
+            let error = tps.apply(*p) - q;
+            let misfit = error - w * (lambda * looseness[i] * source_radius);
+            assert!(misfit.norm() < 1e-9, "pair {i}: misfit {misfit}");
+            missed[i % 3] += error.norm();
+        }
+        assert!(missed[0] < 1e-9, "looseness 0 interpolates: {missed:?}");
+        assert!(missed[2] > 2.0 * missed[1], "looser pairs are missed by more: {missed:?}");
+
+        let ones = vec![1.0; 80];
+        let uniform = Tps::fit(&source, &target, lambda).expect("well-posed");
+        let weighted =
+            Tps::fit_weighted(&source, &target, lambda, Some(&ones)).expect("well-posed");
+        let x = Point3d::new(0.3, -0.2, 0.1);
+        assert!((uniform.apply(x) - weighted.apply(x)).norm() < 1e-10);
+        assert_eq!(
+            Tps::fit_weighted(&source, &target, lambda, Some(&ones[..79])),
+            Err(TpsError::CountMismatch { n_source: 80, n_target: 79 })
+        );
+        let mut bad = ones.clone();
+        bad[7] = -1.0;
+        assert_eq!(
+            Tps::fit_weighted(&source, &target, lambda, Some(&bad)),
+            Err(TpsError::InvalidRegularisation { value: -1.0 })
+        );
     }
 
     #[test]

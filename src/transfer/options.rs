@@ -127,6 +127,12 @@ pub struct Options {
     /// pair the source's outer cut (its longest border loop, the neck) with the target's
     /// creases (faces meeting at more than 60°: the shell's rim, the cap's seam) instead.
     pub match_creases: bool,
+    /// How loosely the mouth opening's border pairs hold the refits: each is fitted with
+    /// this many times the refit's smoothing λ (1: as tightly as every other pair; 0:
+    /// interpolated). The mouth is the source border loop nearest the landmarks named
+    /// `lip_inner_*` (else `lip_outer_*`); without such landmarks no loop is loosened. The
+    /// layer warp (teeth, eyes, skeleton) is fitted on the same pairs at 1.
+    pub mouth_border_looseness: f64,
     /// A closest-point match farther than this fraction of the target's bounding-box
     /// diagonal is not trusted (Robust Skin Weights Transfer uses 0.05).
     pub match_max_distance: f32,
@@ -256,6 +262,7 @@ impl Default for Options {
             refine_symmetric: false,
             match_borders: true,
             match_creases: true,
+            mouth_border_looseness: 100.0,
             match_max_distance: 0.05,
             match_max_angle: 45.0,
             match_normal_smoothing: 2,
@@ -310,7 +317,7 @@ impl Options {
     /// # Errors
     /// The first field out of range.
     pub fn validate(&self) -> Result<(), OptionsError> {
-        use Real::{Angle, Fraction, Momentum, NonNegative, Positive, Step};
+        use Real::{Angle, Fraction, Looseness, Momentum, NonNegative, Positive, Step};
         // In field order of the checks; the first failing one is reported.
         let checks = [
             real("tps_regularisation", self.tps_regularisation, NonNegative),
@@ -321,6 +328,7 @@ impl Options {
             count("refine_centres", self.refine_centres, 10, 5000),
             real("refine_stiffness_start", self.refine_stiffness_start, NonNegative),
             real("refine_stiffness_end", self.refine_stiffness_end, NonNegative),
+            real("mouth_border_looseness", self.mouth_border_looseness, Looseness),
             real("match_max_distance", self.match_max_distance, Positive),
             real("match_max_angle", self.match_max_angle, Angle),
             count("match_normal_smoothing", self.match_normal_smoothing, 0, 100),
@@ -351,6 +359,9 @@ enum Real {
     Step,
     /// A momentum factor in [0, 0.95] (at 1 the flow would never settle).
     Momentum,
+    /// A factor on a fit's smoothing in [0, 10⁶] (beyond, the pair is as good as absent
+    /// and the system needlessly ill-conditioned).
+    Looseness,
 }
 
 impl Real {
@@ -362,6 +373,7 @@ impl Real {
             Real::Angle => v > 0.0 && v <= 180.0,
             Real::Step => v > 0.0 && v <= 1.0,
             Real::Momentum => (0.0..=0.95).contains(&v),
+            Real::Looseness => (0.0..=1e6).contains(&v),
         }
     }
 
@@ -373,6 +385,7 @@ impl Real {
             Real::Angle => "must be in (0, 180]",
             Real::Step => "must be in (0, 1]",
             Real::Momentum => "must be between 0 and 0.95",
+            Real::Looseness => "must be between 0 and 1000000",
         }
     }
 }
@@ -443,6 +456,12 @@ mod tests {
             ),
             (r#"{"relax_momentum": 0.96}"#, "relax_momentum", "0.96", "must be between 0 and 0.95"),
             (r#"{"refine_iterations": 51}"#, "refine_iterations", "51", "must be <= 50"),
+            (
+                r#"{"mouth_border_looseness": 2e6}"#,
+                "mouth_border_looseness",
+                "2000000",
+                "must be between 0 and 1000000",
+            ),
             (r#"{"max_influences": 0}"#, "max_influences", "0", "must be between 1 and 8"),
         ];
         for (json, field, value, reason) in cases {

@@ -12,7 +12,8 @@
 //!     c_i  = closest target point to W_{k−1}(r_i)                    (match)
 //!     keep i when |c_i − W_i| ≤ d_max, ∠(n_W(i), n_T(c_i)) ≤ θ_max,
 //!          and c_i is not on the target's open border               (trust)
-//!     TPS_k = TPS(r_i → c_i over trusted FPS samples ∪ landmarks, λ_k) (fit)
+//!     TPS_k = TPS(r_i → c_i over trusted FPS samples ∪ border pairs
+//!                 ∪ landmarks, λ_i = λ_k · looseness_i)                  (fit)
 //!     W_k  = TPS_k(r)
 //! ```
 //!
@@ -20,6 +21,8 @@
 //! a stiff first fit only corrects the large, smooth misfit; later fits follow finer
 //! detail once the surfaces are close and the closest points can be trusted. Each warp is
 //! fitted from the rest positions r (not composed), so errors do not accumulate.
+//! Every pair's looseness is 1 except the mouth rim's border pairs
+//! (`mouth_border_looseness`; `mouth_loop` says why).
 //!
 //! The trust test is the one of Robust Skin Weights Transfer (Abdrashitov et al. 2023): a
 //! distance bound (a fraction of the target's bounding-box diagonal) and a normal angle.
@@ -37,7 +40,7 @@ use serde::Serialize;
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::{SurfacePoint, closest_on_segment};
 use crate::geometry::math::{Point3, Point3d, Vector3, bounding_diagonal, to_f32, to_f64};
-use crate::geometry::mesh::{Border, TriMesh};
+use crate::geometry::mesh::{Border, BorderLoop, TriMesh};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::{Tps, TpsError};
@@ -184,6 +187,8 @@ pub struct Refined {
 pub struct LastRefit {
     /// Its pairs, source and target points.
     pub pairs: (Vec<Point3d>, Vec<Point3d>),
+    /// Each pair's looseness (see [`Tps::fit_weighted`]); `None`: 1 for every pair.
+    pub looseness: Option<Vec<f64>>,
     /// The TPS fitted on them, and the smoothing λ it was fitted with.
     pub tps: Tps,
     pub stiffness: f64,
@@ -217,6 +222,8 @@ pub fn refine(
     let rest_normals = source_mesh.vertex_normals();
     let samples = farthest_point_sample(rest, options.refine_centres);
     let source_border = Border::of(source_mesh);
+    let mouth = mouth_loop(source_mesh, &source_border, landmarks);
+    report.refine.mouth_border_vertices = mouth.len();
     let borders = options
         .match_borders
         .then(|| BorderMatch::new(source_mesh, &source_border, filter, options.match_creases));
@@ -246,27 +253,35 @@ pub fn refine(
 
         let mut p: Vec<Point3d> = landmarks.source.iter().map(to_f64).collect();
         let mut q: Vec<Point3d> = landmarks.target.iter().map(to_f64).collect();
+        let mut looseness: Vec<f64> = vec![1.0; p.len()];
         for ((&i, hit), verdict) in samples.iter().zip(&hits).zip(&verdicts) {
             if *verdict == Verdict::Trusted {
                 p.push(to_f64(&rest[i]));
                 q.push(to_f64(&match_target(filter, &positions[i], hit, options)));
+                looseness.push(1.0);
             }
         }
-        let mut n_border_pairs = 0;
+        let (mut n_border_pairs, mut n_mouth_pairs) = (0, 0);
         if let Some(borders) = &borders {
             for (v, point) in borders.pairs(&positions, &normals, filter) {
                 p.push(to_f64(&rest[v as usize]));
                 q.push(to_f64(&point));
+                let in_mouth = mouth.binary_search(&v).is_ok();
+                looseness.push(if in_mouth { options.mouth_border_looseness } else { 1.0 });
                 n_border_pairs += 1;
+                n_mouth_pairs += usize::from(in_mouth);
             }
         }
         let mut n_reverse_pairs = 0;
         if let Some(reverse) = &reverse {
             let warped = current.apply_all(rest);
             n_reverse_pairs = reverse.add_pairs(&warped, &mut p, &mut q);
+            looseness.resize(p.len(), 1.0);
         }
         let distance: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
-        let tps = fit_dropping_coincident(&p, &q, stiffness).map_err(TransferError::DenseTps)?;
+        let looseness = looseness.iter().any(|&x| x != 1.0).then_some(looseness);
+        let tps = fit_dropping_coincident(&p, &q, looseness.as_deref(), stiffness)
+            .map_err(TransferError::DenseTps)?;
         report.refine.iterations.push(RefineIteration {
             stiffness,
             n_pairs: tps.n_centres(),
@@ -276,15 +291,73 @@ pub fn refine(
             rejected_normal: counts.normal_mismatch,
             rejected_border: counts.on_border,
             border_pairs: n_border_pairs,
+            mouth_border_pairs: n_mouth_pairs,
             reverse_pairs: n_reverse_pairs,
             sample_distance: Summary::of(&distance),
         });
-        last = Some(((p, q), stiffness));
+        last = Some(((p, q), looseness, stiffness));
         current = tps;
     }
     let warped = current.apply_all(rest);
-    let last = last.map(|(pairs, stiffness)| LastRefit { pairs, tps: current, stiffness });
+    let last = last.map(|(pairs, looseness, stiffness)| LastRefit {
+        pairs,
+        looseness,
+        tps: current,
+        stiffness,
+    });
     Ok(Some(Refined { warped, last }))
+}
+
+/// The source border vertices (ascending) of the mouth opening: the loop, other than the
+/// outer cut (the longest), with a vertex nearest the centroid of the paired landmarks
+/// named `lip_inner_*`, or `lip_outer_*` when there are none (dev_sparse keeps only the
+/// lip corners). Empty without such landmarks or without an inner loop.
+///
+/// Why the mouth alone is loosened: its border pairs (one per rim vertex,
+/// 74 on ICT, against 150 skin samples) pin the source's inner lip rim to the target's, and
+/// where the target's lips touch (a scan, a decimation that merged the contact line, a
+/// voxel remesh) that rim is uncertain by millimetres while the lip deltas are the
+/// largest of every expression. Loosened 100×, the pairs still say where the mouth is but
+/// leave the lips to the skin samples (Options::mouth_border_looseness). The eye
+/// openings' pairs are what places the eyelids over the eyeballs: loosening them as well
+/// smoothed the shapes a little more but moved the eye joints up to 27 % (dev_sparse).
+fn mouth_loop(source_mesh: &TriMesh, border: &Border, landmarks: &LandmarkPairs) -> Vec<u32> {
+    let named = |prefix: &str| -> Vec<Point3> {
+        landmarks
+            .names
+            .iter()
+            .zip(&landmarks.source)
+            .filter(|(name, _)| name.starts_with(prefix))
+            .map(|(_, p)| *p)
+            .collect()
+    };
+    let mut lips = named("lip_inner_");
+    if lips.is_empty() {
+        lips = named("lip_outer_");
+    }
+    if lips.is_empty() {
+        return Vec::new();
+    }
+    let centre = Point3::from(lips.iter().map(|p| p.coords).sum::<Vector3>() / lips.len() as f32);
+    let mut loops = border.loops(source_mesh);
+    let Some(outer) =
+        (0..loops.len()).rev().max_by(|&a, &b| loops[a].length.total_cmp(&loops[b].length))
+    else {
+        return Vec::new();
+    };
+    loops.remove(outer);
+    let positions = source_mesh.positions();
+    let nearest = |l: &BorderLoop| {
+        l.vertices
+            .iter()
+            .map(|&v| (positions[v as usize] - centre).norm())
+            .fold(f32::INFINITY, f32::min)
+    };
+    loops
+        .into_iter()
+        .min_by(|a, b| nearest(a).total_cmp(&nearest(b)))
+        .map(|l| l.vertices)
+        .unwrap_or_default()
 }
 
 /// Warps the `active` vertices: positions by `tps`, normals by its Jacobian (J⁻ᵀn).
@@ -566,22 +639,19 @@ const DUPLICATE_REL: f64 = 1e-5;
 /// Drops every pair whose source or target point nearly repeats an earlier pair's (a
 /// forward and a reverse match that found the same spot, say). Refitting after each
 /// [`TpsError::Coincident`] would cost one dense solve per duplicate.
-fn drop_near_duplicates(p: &[Point3d], q: &[Point3d]) -> (Vec<Point3d>, Vec<Point3d>) {
+fn drop_near_duplicates(p: &[Point3d], q: &[Point3d]) -> Vec<usize> {
     let tol_p = (DUPLICATE_REL * bounding_diagonal(p)).powi(2);
     let tol_q = (DUPLICATE_REL * bounding_diagonal(q)).powi(2);
-    let mut keep_p: Vec<Point3d> = Vec::with_capacity(p.len());
-    let mut keep_q: Vec<Point3d> = Vec::with_capacity(q.len());
-    for (&a, &b) in p.iter().zip(q) {
-        let repeats = keep_p
+    let mut kept: Vec<usize> = Vec::with_capacity(p.len());
+    for (i, (&a, &b)) in p.iter().zip(q).enumerate() {
+        let repeats = kept
             .iter()
-            .zip(&keep_q)
-            .any(|(x, y)| (x - a).norm_squared() <= tol_p || (y - b).norm_squared() <= tol_q);
+            .any(|&k| (p[k] - a).norm_squared() <= tol_p || (q[k] - b).norm_squared() <= tol_q);
         if !repeats {
-            keep_p.push(a);
-            keep_q.push(b);
+            kept.push(i);
         }
     }
-    (keep_p, keep_q)
+    kept
 }
 
 /// Fits a TPS, dropping the later of two coincident centres (two samples that matched
@@ -592,15 +662,21 @@ fn drop_near_duplicates(p: &[Point3d], q: &[Point3d]) -> (Vec<Point3d>, Vec<Poin
 pub fn fit_dropping_coincident(
     p: &[Point3d],
     q: &[Point3d],
+    looseness: Option<&[f64]>,
     regularisation: f64,
 ) -> Result<Tps, TpsError> {
-    let (mut p, mut q) = drop_near_duplicates(p, q);
+    let kept = drop_near_duplicates(p, q);
+    let (mut p, mut q): (Vec<Point3d>, Vec<Point3d>) = kept.iter().map(|&i| (p[i], q[i])).unzip();
+    let mut looseness: Option<Vec<f64>> = looseness.map(|l| kept.iter().map(|&i| l[i]).collect());
     loop {
-        match Tps::fit(&p, &q, regularisation) {
+        match Tps::fit_weighted(&p, &q, regularisation, looseness.as_deref()) {
             Ok(tps) => return Ok(tps),
             Err(TpsError::Coincident { second, .. }) if p.len() > 10 => {
                 p.remove(second);
                 q.remove(second);
+                if let Some(l) = &mut looseness {
+                    l.remove(second);
+                }
             }
             Err(e) => return Err(e),
         }
@@ -793,8 +869,8 @@ mod tests {
             Point3d::new(2.0, 0.0, 0.0),
             Point3d::new(1.0, 0.0, 0.0),
         ];
-        let (p, q) = drop_near_duplicates(&p, &q);
-        assert_eq!(p.len(), 2);
-        assert_eq!(q[1], Point3d::new(1.0, 0.0, 0.0));
+        let kept = drop_near_duplicates(&p, &q);
+        assert_eq!(kept, vec![0, 2]);
+        assert_eq!(q[kept[1]], Point3d::new(1.0, 0.0, 0.0));
     }
 }

@@ -174,6 +174,8 @@ pub struct RefineIteration {
     pub rejected_border: usize,
     /// Source border vertices paired with the target's border.
     pub border_pairs: usize,
+    /// Of those, the mouth opening's, fitted `mouth_border_looseness` times as loosely.
+    pub mouth_border_pairs: usize,
     /// Target samples paired with the skin (symmetric match).
     pub reverse_pairs: usize,
     /// Distance of the warped samples to the target before this refit, target units.
@@ -190,6 +192,9 @@ pub struct RefineReport {
     /// What the target offered the border pairs: `open` (its open border), `creases` (a
     /// closed target: its sharp edges stand in for the border) or `none`.
     pub target_border: crate::transfer::refine::TargetBorder,
+    /// Source border vertices of the mouth opening (0: no loop found near the lip
+    /// landmarks); their pairs are loosened by `mouth_border_looseness`.
+    pub mouth_border_vertices: usize,
 }
 
 /// The correspondence used for attributes, weights and shapes (§5.5).

@@ -30,16 +30,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping turned
 /// by the skin the head carries, and surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.041, inner_mm: 1.77, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.76, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
         corr_mm: 1.65,
         shape_rel: 0.062,
-        inner_mm: 2.63,
-        eye_joint_mm: 1.09,
+        inner_mm: 2.56,
+        eye_joint_mm: 1.07,
     },
     Guard { name: "units", corr_mm: 1.20, shape_rel: 0.052, inner_mm: 1.27, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.50, shape_rel: 0.164, inner_mm: 3.53, eye_joint_mm: 1.18 },
+    Guard { name: "sparse", corr_mm: 6.12, shape_rel: 0.157, inner_mm: 3.38, eye_joint_mm: 1.26 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -136,6 +136,13 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         let iterations = report["refine"]["iterations"].as_array().unwrap();
         assert_eq!(iterations.len(), 10, "{}", report["refine"]);
         assert!(iterations.iter().all(|it| it["border_pairs"].as_u64().unwrap() > 0));
+        // The mouth loop is the source's (ICT's lip rim: 74 vertices), found by the lip
+        // landmarks every file names (dev_sparse: the two corners only), and loosened.
+        assert_eq!(report["refine"]["mouth_border_vertices"], 74, "{}", report["refine"]);
+        assert!(iterations.iter().all(|it| {
+            let mouth = it["mouth_border_pairs"].as_u64().unwrap();
+            mouth > 20 && mouth < it["border_pairs"].as_u64().unwrap()
+        }));
         assert!(report["refine"]["folds_straight"].is_u64());
         // The relax stage ran and evened the stuck skin out: fewer folds than the stick left.
         let relax = &report["relax"];
