@@ -857,6 +857,57 @@ mod tests {
         }
     }
 
+    /// A 9×9 sheet with two one-cell holes, an "eye" up at (2, 6) and a "mouth" down at
+    /// (6, 2), and landmarks named as the lip landmark files name them.
+    fn sheet_with_two_openings() -> TriMesh {
+        let grid = face_grid(9, 9);
+        // face_grid makes two triangles per cell, row by row.
+        let cell = |i: usize, j: usize| 2 * (j * 9 + i);
+        let (eye, mouth) = (cell(2, 6), cell(6, 2));
+        let triangles: Vec<[u32; 3]> = grid
+            .triangles()
+            .iter()
+            .enumerate()
+            .filter(|(t, _)| ![eye, eye + 1, mouth, mouth + 1].contains(t))
+            .map(|(_, tri)| *tri)
+            .collect();
+        TriMesh::new(grid.positions().to_vec(), triangles).expect("valid sheet")
+    }
+
+    fn named(names: &[&str], at: Point3) -> LandmarkPairs {
+        LandmarkPairs {
+            names: names.iter().map(|n| (*n).to_owned()).collect(),
+            source: vec![at; names.len()],
+            target: vec![at; names.len()],
+            ..LandmarkPairs::default()
+        }
+    }
+
+    #[test]
+    fn the_mouth_is_the_inner_loop_nearest_the_lip_landmarks() {
+        let sheet = sheet_with_two_openings();
+        let border = Border::of(&sheet);
+        // The mouth hole's corners: vertices (6..=7, 2..=3) of the 10×10 lattice.
+        let mouth: Vec<u32> = vec![26, 27, 36, 37];
+        let near_mouth = Point3::new(0.7, 0.2, 0.0);
+        let near_eye = Point3::new(0.3, 0.7, 0.0);
+        let lips = named(&["lip_inner_0", "lip_inner_4"], near_mouth);
+        assert_eq!(mouth_loop(&sheet, &border, &lips), mouth);
+        // The corners alone (dev_sparse keeps lip_outer_00 and _06) find it too.
+        let corners = named(&["lip_outer_00", "lip_outer_06"], near_mouth);
+        assert_eq!(mouth_loop(&sheet, &border, &corners), mouth);
+        // Inner-lip landmarks win over outer ones, wherever those are.
+        let mut both = named(&["lip_outer_00"], near_eye);
+        both.names.push("lip_inner_2".to_owned());
+        both.source.push(near_mouth);
+        both.target.push(near_mouth);
+        assert_eq!(mouth_loop(&sheet, &border, &both), mouth);
+        // No lip landmark: nothing is loosened. Never the outer cut, however near.
+        assert!(mouth_loop(&sheet, &border, &named(&["eye_r_0"], near_mouth)).is_empty());
+        let at_edge = named(&["lip_inner_0"], Point3::new(1.0, 0.0, 0.0));
+        assert_eq!(mouth_loop(&sheet, &border, &at_edge), mouth);
+    }
+
     #[test]
     fn near_duplicate_pairs_are_dropped_once() {
         let p = vec![
