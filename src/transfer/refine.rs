@@ -313,11 +313,11 @@ pub fn refine(
 /// named `lip_inner_*`, or `lip_outer_*` when there are none (dev_sparse keeps only the
 /// lip corners). Empty without such landmarks or without an inner loop.
 ///
-/// Why the mouth alone is loosened: its border pairs (one per rim vertex,
-/// 74 on ICT, against 150 skin samples) pin the source's inner lip rim to the target's, and
-/// where the target's lips touch (a scan, a decimation that merged the contact line, a
-/// voxel remesh) that rim is uncertain by millimetres while the lip deltas are the
-/// largest of every expression. Loosened 100×, the pairs still say where the mouth is but
+/// Why the mouth alone is loosened: its border pairs (one per rim vertex, 74 on ICT,
+/// against 150 skin samples) pin the source's inner lip rim to the target's, and where
+/// the target's lips touch (a scan, a decimation that merged the contact line, a voxel
+/// remesh) that rim is uncertain by millimetres while the lip deltas are the largest of
+/// every expression. Loosened 100×, the pairs still say where the mouth is but
 /// leave the lips to the skin samples (Options::mouth_border_looseness). The eye
 /// openings' pairs are what places the eyelids over the eyeballs: loosening them as well
 /// smoothed the shapes a little more but moved the eye joints up to 27 % (dev_sparse).
