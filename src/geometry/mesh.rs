@@ -849,6 +849,15 @@ pub struct BorderLoop {
     pub length: f64,
 }
 
+impl BorderLoop {
+    /// The index of the longest of `loops` (a face's outer cut), the first on ties; `None`
+    /// for none. With [`Border::loops`]' order, ties go to the loop of the lowest vertex.
+    #[must_use]
+    pub fn longest(loops: &[Self]) -> Option<usize> {
+        (0..loops.len()).rev().max_by(|&a, &b| loops[a].length.total_cmp(&loops[b].length))
+    }
+}
+
 /// The open border of a surface, for asking whether a closest point landed on it.
 ///
 /// A closest-point query whose answer lies on the border of a cropped surface usually means
@@ -891,13 +900,8 @@ impl Border {
     /// Empty for a closed surface; `mesh` must be the mesh the border was taken of.
     #[must_use]
     pub fn longest_loop(&self, mesh: &TriMesh) -> Vec<u32> {
-        // Ties go to the component of the lowest vertex (the loops come in that order).
-        self.loops(mesh)
-            .into_iter()
-            .rev()
-            .max_by(|a, b| a.length.total_cmp(&b.length))
-            .map(|l| l.vertices)
-            .unwrap_or_default()
+        let mut loops = self.loops(mesh);
+        BorderLoop::longest(&loops).map(|k| loops.swap_remove(k).vertices).unwrap_or_default()
     }
 
     /// The border's connected components (loops, for a manifold border), in the order of

@@ -565,10 +565,7 @@ fn solve_normalised(p: &[Vector3d], q: &[Vector3d], lambdas: &Lambdas) -> Option
     let n = p.len();
     let r = n - 4;
     let ReducedSystem { reflectors, b, cholesky } = ReducedSystem::of(p, lambdas)?;
-    let lambda = match lambdas {
-        Lambdas::Uniform(lambda) => *lambda,
-        Lambdas::PerPair(_) => 0.0,
-    };
+    let lambda = lambdas.beside_the_kernel();
     let trailing = b.as_ref().submatrix(4, 4, r, r);
     let mut rhs = faer::Mat::<f64>::from_fn(n, 3, |i, k| q[i][k]);
     reflectors.apply_transpose(&mut rhs);
@@ -612,6 +609,17 @@ enum Lambdas {
     PerPair(Vec<f64>),
 }
 
+impl Lambdas {
+    /// The `λ` the reduced formulas add beside `B`: the uniform one, or 0 when the
+    /// per-pair values were taken into `B = Hᵀ(K − Λ)H` itself.
+    fn beside_the_kernel(&self) -> f64 {
+        match self {
+            Self::Uniform(lambda) => *lambda,
+            Self::PerPair(_) => 0.0,
+        }
+    }
+}
+
 impl ReducedSystem {
     /// `None` when the affine basis is rank deficient or `M` is not positive definite.
     fn of(p: &[Vector3d], lambdas: &Lambdas) -> Option<Self> {
@@ -619,15 +627,12 @@ impl ReducedSystem {
         let reflectors = Reflectors::of_affine_basis(p)?;
         // B = HᵀKH (or Hᵀ(K − Λ)H), in place of K.
         let mut b = kernel_matrix(p);
-        let lambda = match lambdas {
-            Lambdas::Uniform(lambda) => *lambda,
-            Lambdas::PerPair(per_pair) => {
-                for (i, l) in per_pair.iter().enumerate() {
-                    b[(i, i)] -= l;
-                }
-                0.0
+        if let Lambdas::PerPair(per_pair) = lambdas {
+            for (i, l) in per_pair.iter().enumerate() {
+                b[(i, i)] -= l;
             }
-        };
+        }
+        let lambda = lambdas.beside_the_kernel();
         reflectors.congruence_in_place(&mut b);
         let trailing = b.as_ref().submatrix(4, 4, r, r);
         let m = faer::Mat::<f64>::from_fn(r, r, |i, j| {

@@ -97,8 +97,9 @@ pub fn fit_dense_warp(
 /// others: the refit already averages the stick's sideways jitter out, so the layers need
 /// no second sampling of the stuck skin. The teeth sit behind the lips and the eyeballs
 /// under the lids, so the mouth's border pairs, loosened for the skin
-/// (`mouth_border_looseness`), hold the layers at full strength (eye joints on dev_sparse
-/// 1.23 → 1.20 mm, inner structures within ±1 % against the loosened refit itself). When
+/// (`mouth_border_looseness`), hold the layers at full strength (with the mouth at 30:
+/// inner structures 2.535 → 2.490 mm on dev_decimated, 1.274 → 1.236 on dev_units, 3.360
+/// → 3.322 on dev_sparse against the loosened refit itself; eye joints within 3 %). When
 /// the last refit used the same smoothing and no loosened pair, its TPS and its warp of
 /// the skin (`warped`) are the answer, not fitted again.
 ///
@@ -111,7 +112,7 @@ pub fn fit_refined_warp(
     options: &Options,
     report: &mut Report,
 ) -> Result<DenseWarp, TransferError> {
-    if refit.stiffness == options.dense_regularisation && refit.looseness.is_none() {
+    if refit.stiffness == options.dense_regularisation && !refit.loosened {
         report_residual_of(&refit.tps, warped, stuck, options, report);
         return Ok(DenseWarp { tps: refit.tps.clone() });
     }

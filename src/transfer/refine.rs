@@ -187,8 +187,9 @@ pub struct Refined {
 pub struct LastRefit {
     /// Its pairs, source and target points.
     pub pairs: (Vec<Point3d>, Vec<Point3d>),
-    /// Each pair's looseness (see [`Tps::fit_weighted`]); `None`: 1 for every pair.
-    pub looseness: Option<Vec<f64>>,
+    /// Whether some pair was fitted looser than the rest ([`Tps::fit_weighted`]); then
+    /// `tps` is not what the layers fit on the same pairs.
+    pub loosened: bool,
     /// The TPS fitted on them, and the smoothing λ it was fitted with.
     pub tps: Tps,
     pub stiffness: f64,
@@ -295,13 +296,13 @@ pub fn refine(
             reverse_pairs: n_reverse_pairs,
             sample_distance: Summary::of(&distance),
         });
-        last = Some(((p, q), looseness, stiffness));
+        last = Some(((p, q), looseness.is_some(), stiffness));
         current = tps;
     }
     let warped = current.apply_all(rest);
-    let last = last.map(|(pairs, looseness, stiffness)| LastRefit {
+    let last = last.map(|(pairs, loosened, stiffness)| LastRefit {
         pairs,
-        looseness,
+        loosened,
         tps: current,
         stiffness,
     });
@@ -340,9 +341,7 @@ fn mouth_loop(source_mesh: &TriMesh, border: &Border, landmarks: &LandmarkPairs)
     }
     let centre = Point3::from(lips.iter().map(|p| p.coords).sum::<Vector3>() / lips.len() as f32);
     let mut loops = border.loops(source_mesh);
-    let Some(outer) =
-        (0..loops.len()).rev().max_by(|&a, &b| loops[a].length.total_cmp(&loops[b].length))
-    else {
+    let Some(outer) = BorderLoop::longest(&loops) else {
         return Vec::new();
     };
     loops.remove(outer);
