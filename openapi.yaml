@@ -634,7 +634,9 @@ components:
             The `relax` stage: rounds run (`iterations`, 0 when off), umbrella steps per round,
             how far the stuck skin slid along the target (`shift`, target units), folds before
             and after, the flow's heavy-ball `momentum`, and the skin vertices held at their
-            landmark's target point (`pinned`, option `relax_pin_landmarks`).
+            landmark's target point (`pinned`, option `relax_pin_landmarks`), and the skin
+            border vertices held on the target's border in the last round (`border_held`,
+            option `relax_hold_borders`).
           properties:
             iterations: { type: integer }
             smoothing_steps: { type: integer }
@@ -643,6 +645,7 @@ components:
             folds_after: { type: integer }
             momentum: { type: number }
             pinned: { type: integer }
+            border_held: { type: integer }
         shape_smoothing:
           type: object
           description: |

@@ -346,6 +346,11 @@ fn run_on_worker(
         target_mesh: &target_mesh,
         filter: options.stick_trusted_only.then_some(&filter),
         pins: &pins,
+        borders: refined
+            .as_ref()
+            .and_then(|r| r.borders.as_ref())
+            .filter(|_| options.relax_hold_borders)
+            .map(|matching| relax::BorderHold { matching, filter: &filter }),
     };
     relax::relax(&source_mesh, warped, &mut stuck, constraints, options, &mut report);
     report.warnings.extend(stick::fold_warning(&report));

@@ -168,6 +168,10 @@ pub struct Options {
     /// landmark warp gives it while `relax` slides the rest, so the flow cannot carry the
     /// given correspondence away.
     pub relax_pin_landmarks: bool,
+    /// Hold each source border vertex (the neck cut, the eye and mouth openings) that
+    /// `refine`'s border test matches to the target's border on that border while `relax`
+    /// slides the rest, so the skin's openings lie on the target's (needs `match_borders`).
+    pub relax_hold_borders: bool,
     /// Locate each target vertex on the nearest stuck source triangle that faces its way
     /// (see `facing_max_angle`), not merely the nearest one, so a vertex of one lip or
     /// eyelid is not given the other's weights and shapes.
@@ -273,6 +277,7 @@ impl Default for Options {
             relax_smoothing_steps: 5,
             relax_momentum: 0.5,
             relax_pin_landmarks: true,
+            relax_hold_borders: true,
             facing_correspondence: true,
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,

@@ -181,6 +181,9 @@ pub struct Refined {
     pub warped: Vec<Point3>,
     /// The last refit: the dense correspondence the layer structures are warped by.
     pub last: Option<LastRefit>,
+    /// The border-to-border matching the refits used (`match_borders`); `relax` holds
+    /// the skin's border on the target's with it (`relax_hold_borders`).
+    pub borders: Option<BorderMatch>,
 }
 
 /// The last refit of the refinement.
@@ -306,7 +309,7 @@ pub fn refine(
         tps: current,
         stiffness,
     });
-    Ok(Some(Refined { warped, last }))
+    Ok(Some(Refined { warped, last, borders }))
 }
 
 /// The source border vertices (ascending) of the mouth opening: the loop, other than the

@@ -47,8 +47,23 @@
 //!   far per round (β = 0.5 over 40 rounds matches 80 plain rounds to within 1 % on
 //!   the ICT targets, for half the searches).
 //!
+//! - Border hold (`relax_hold_borders`): each round, a source border vertex (the neck
+//!   cut, the eye and mouth openings) whose moved position has a trusted point on the
+//!   target's border, by `refine`'s border test ([`BorderMatch`]: within the match
+//!   distance, facing its way), is put on that point rather than on the nearest surface
+//!   point, so the skin's border slides along the target's. Without it such a vertex
+//!   fails the trust test (its nearest point is on the target's border: the test that
+//!   keeps a cropped scan's missing part off its edge) and stays where the warp put it,
+//!   up to a millimetre off the target's rim, while its neighbours slide. Measured
+//!   (shape error, off → on): dev_decimated 0.0601 → 0.0574, cropped 0.0602 → 0.0577,
+//!   units 0.0502 → 0.0494, facemask 0.0438 → 0.0430, corr 0.2–1.4 % lower on most
+//!   targets; it costs inner structures 1.5–2.6 % (the muscle sheets beside the mouth,
+//!   which follow the stuck skin), eye joints unchanged. The mouth's rim alone gives the
+//!   same figures; the neck cut alone changes nothing.
+//!
 //! The report gives how far the skin moved along the target (`shift`), the folds of
-//! the stuck skin before and after, and how many vertices were pinned.
+//! the stuck skin before and after, how many vertices were pinned and how many border
+//! vertices were held in the last round.
 
 use rayon::prelude::*;
 
@@ -58,7 +73,7 @@ use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::walk::SurfaceWalk;
-use crate::transfer::refine::{MatchFilter, Verdict, skin_normals};
+use crate::transfer::refine::{BorderMatch, MatchFilter, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
 use crate::transfer::stick::{Search, Stuck, count_folds, find_matches};
 use crate::transfer::{Options, Report};
@@ -90,6 +105,19 @@ pub struct Constraints<'a> {
     /// The stick's match filter: untrusted matches leave a vertex off the surface.
     pub filter: Option<&'a MatchFilter<'a>>,
     pub pins: &'a [Pin],
+    /// `relax_hold_borders`: the skin's border held on the target's.
+    pub borders: Option<BorderHold<'a>>,
+}
+
+/// The border hold of `relax_hold_borders`: each round, a source border vertex whose
+/// moved position has a trusted target border point (the `refine` stage's
+/// [`BorderMatch`] test: near, facing its way) is put on that point instead of on the
+/// nearest surface point, so the skin's border slides along the target's.
+#[derive(Clone, Copy)]
+pub struct BorderHold<'a> {
+    pub matching: &'a BorderMatch,
+    /// The match filter the border test takes its distance and angle bounds from.
+    pub filter: &'a MatchFilter<'a>,
 }
 
 /// The pins of `relax_pin_landmarks`: the source skin vertex nearest each source landmark
@@ -142,7 +170,7 @@ pub fn relax(
     if iterations == 0 {
         return;
     }
-    let Constraints { target_mesh, filter, pins } = constraints;
+    let Constraints { target_mesh, filter, pins, borders } = constraints;
     let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
     let adjacency = source_mesh.vertex_adjacency();
     let start = stuck.positions.clone();
@@ -153,7 +181,7 @@ pub fn relax(
     let momentum = options.relax_momentum;
     let mut moved = vec![Point3::origin(); warped.len()];
     let walk = SurfaceWalk::new(target_mesh);
-    if filter.is_some() && stuck.judged_by.len() != warped.len() {
+    if (filter.is_some() || borders.is_some()) && stuck.judged_by.len() != warped.len() {
         // A stick made without the filter: judge by the warped skin all the same.
         stuck.judged_by = skin_normals(source_mesh, warped);
     }
@@ -168,6 +196,10 @@ pub fn relax(
     for pin in pins {
         pinned_at[pin.vertex] = Some(pin.at);
     }
+    // This round's target border point of each held border vertex, by vertex.
+    let mut on_border: Vec<Option<Point3>> =
+        vec![None; if borders.is_some() { warped.len() } else { 0 }];
+    let mut held = 0;
     for round in 0..iterations {
         smooth_vector_field(
             adjacency,
@@ -185,8 +217,16 @@ pub fn relax(
             Some(f) => Search::Walk(&walk, f),
         };
         let hits = find_matches(&moved, target_mesh, &stuck.target_bvh, search);
+        if let Some(hold) = borders {
+            on_border.fill(None);
+            let pairs = hold.matching.pairs(&moved, &stuck.judged_by, hold.filter);
+            held = pairs.len();
+            for (v, point) in pairs {
+                on_border[v as usize] = Some(point);
+            }
+        }
         // One pass per vertex: the trust test, the new position (a pinned vertex at its
-        // pin) and the momentum step. Matches are judged by the warped skin's normals, as
+        // pin, a held border vertex on the target's border) and the momentum step. Matches are judged by the warped skin's normals, as
         // in `stk` (the same ones), not by the moving skin's: the warp says which way each
         // part of the face looks, and it does not drift with the smoothed correction
         // (measured neutral on the ten ICT targets, corr within ±0.3 %).
@@ -200,7 +240,12 @@ pub fn relax(
                 let hit = &hits[i];
                 let trusted =
                     filter.is_none_or(|f| f.judge(&judged_by[i], hit) == Verdict::Trusted);
-                *s = match pinned_at.get(i).copied().flatten() {
+                let held_at = pinned_at
+                    .get(i)
+                    .copied()
+                    .flatten()
+                    .or_else(|| on_border.get(i).copied().flatten());
+                *s = match held_at {
                     Some(at) => at,
                     None if trusted => hit.point,
                     None => moved[i],
@@ -221,6 +266,7 @@ pub fn relax(
         folds_after: count_folds(source_mesh.triangles(), warped, &stuck.positions).0,
         momentum,
         pinned: pins.len(),
+        border_held: held,
     };
 }
 
@@ -257,7 +303,7 @@ mod tests {
     }
 
     fn free(target: &TriMesh) -> Constraints<'_> {
-        Constraints { target_mesh: target, filter: None, pins: &[] }
+        Constraints { target_mesh: target, filter: None, pins: &[], borders: None }
     }
 
     /// A flat sheet held 0.2 above the top of a dome (z = −(x − ½)² − (y − ½)², cut from
@@ -383,6 +429,72 @@ mod tests {
                 "on the target: {:?}",
                 pin.at
             );
+        }
+    }
+
+    /// Distance of `p` from the unit square's edge, in its plane (z = 0).
+    fn off_the_square_edge(p: &Point3) -> f32 {
+        let inside = p.x.min(1.0 - p.x).min(p.y).min(1.0 - p.y).abs();
+        inside.hypot(p.z)
+    }
+
+    #[test]
+    fn held_border_vertices_slide_along_the_target_border_and_the_rest_stay_trusted() {
+        // The warp overshoots the target square by 2 % and floats 0.01 above it: the
+        // nearest target point of every skin border vertex is on the target's border,
+        // which the trust test refuses, so without the hold the rim stays in the air.
+        let source = face_grid(12, 12);
+        let warped: Vec<Point3> = source
+            .positions()
+            .iter()
+            .map(|p| {
+                Point3::new(1.02f32.mul_add(p.x - 0.5, 0.5), 1.02f32.mul_add(p.y - 0.5, 0.5), 0.01)
+            })
+            .collect();
+        let target = face_grid(12, 12);
+        let options = Options::default();
+        let filter = MatchFilter::new(&target, &options);
+        let matching =
+            BorderMatch::new(&source, &crate::geometry::mesh::Border::of(&source), &filter, false);
+        let rim: Vec<usize> = (0..source.n_vertices())
+            .filter(|&v| {
+                let p = source.positions()[v];
+                p.x.min(1.0 - p.x).min(p.y).min(1.0 - p.y) < 1e-6
+            })
+            .collect();
+        let run = |hold: bool| {
+            let mut report = Report::default();
+            let mut stuck = stick(
+                &source,
+                &warped,
+                &target,
+                MeshBvh::build(&target),
+                Some(&filter),
+                &mut report,
+            );
+            let constraints = Constraints {
+                filter: Some(&filter),
+                borders: hold.then_some(BorderHold { matching: &matching, filter: &filter }),
+                ..free(&target)
+            };
+            relax(&source, &warped, &mut stuck, constraints, &options, &mut report);
+            (stuck.positions, report.relax.border_held)
+        };
+        let (loose, none_held) = run(false);
+        let (held, n_held) = run(true);
+        assert_eq!(none_held, 0);
+        assert_eq!(n_held, rim.len(), "every rim vertex has a trusted border point");
+        for &v in &rim {
+            assert!(off_the_square_edge(&loose[v]) > 0.005, "unheld rim vertex {v} on the edge");
+            assert!(off_the_square_edge(&held[v]) < 1e-5, "held rim vertex {v} off the edge");
+        }
+        // Along the edge the held rim keeps its order and spacing: no vertex piles onto a
+        // corner.
+        let bottom: Vec<f32> = rim.iter().filter(|&&v| v <= 12).map(|&v| held[v].x).collect();
+        assert!(bottom.windows(2).all(|w| w[1] - w[0] > 0.5 / 12.0), "{bottom:?}");
+        // The interior lies on the target either way.
+        for v in (0..source.n_vertices()).filter(|v| !rim.contains(v)) {
+            assert!(held[v].z.abs() < 1e-5 && loose[v].z.abs() < 1e-5, "vertex {v} off the target");
         }
     }
 }

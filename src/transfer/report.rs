@@ -155,6 +155,9 @@ pub struct RelaxReport {
     pub momentum: f32,
     /// Skin vertices held at their landmark's target point (`relax_pin_landmarks`).
     pub pinned: usize,
+    /// Skin border vertices held on the target's border in the last round
+    /// (`relax_hold_borders`).
+    pub border_held: usize,
 }
 
 /// One refit of the `refine` stage.

@@ -30,16 +30,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping turned
 /// by the skin the head carries, and surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.76, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.79, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
-        corr_mm: 1.65,
-        shape_rel: 0.062,
-        inner_mm: 2.56,
+        corr_mm: 1.63,
+        shape_rel: 0.059,
+        inner_mm: 2.60,
         eye_joint_mm: 1.07,
     },
-    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.052, inner_mm: 1.27, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.12, shape_rel: 0.157, inner_mm: 3.38, eye_joint_mm: 1.26 },
+    Guard { name: "units", corr_mm: 1.20, shape_rel: 0.051, inner_mm: 1.27, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 6.12, shape_rel: 0.157, inner_mm: 3.45, eye_joint_mm: 1.26 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -447,12 +447,12 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
         let [_, landmarks, truth] = dev_target(name);
         [closed.clone(), landmarks, truth]
     };
-    // Measured 0.927 / 0.050 / 1.83 / 1.25 (the open target: 0.906 / 0.043 / 1.71 / 0.90;
+    // Measured 0.925 / 0.046 / 1.81 / 1.24 (the open target: 0.903 / 0.038 / 1.74 / 0.90;
     // the caps join the lips, so shape smoothing on the target blends across the mouth).
     let guard = Guard {
         name: "permuted",
         corr_mm: 0.96,
-        shape_rel: 0.052,
+        shape_rel: 0.048,
         inner_mm: 1.89,
         eye_joint_mm: 1.29,
     };

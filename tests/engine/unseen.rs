@@ -13,23 +13,24 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
-    Guard { name: "cropped", corr_mm: 1.25, shape_rel: 0.062, inner_mm: 2.56, eye_joint_mm: 1.19 },
-    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.060, inner_mm: 1.85, eye_joint_mm: 1.02 },
-    Guard { name: "oblique", corr_mm: 1.65, shape_rel: 0.062, inner_mm: 2.56, eye_joint_mm: 1.07 },
-    Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.76, eye_joint_mm: 0.94 },
-    // Measured 1.208 / 0.0407 / 1.820 / 1.237 (5 faces rewound; with the mouth's border
-    // pairs as tight as the rest 1.217 / 0.0447 / 1.920 / 1.259).
-    Guard { name: "remeshed", corr_mm: 1.25, shape_rel: 0.042, inner_mm: 1.88, eye_joint_mm: 1.28 },
-    // Measured 0.907 / 0.0386 / 1.706 / 0.899 (dev_permuted, not split: 0.906 / 0.0382);
+    Guard { name: "cropped", corr_mm: 1.23, shape_rel: 0.060, inner_mm: 2.60, eye_joint_mm: 1.19 },
+    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.060, inner_mm: 1.88, eye_joint_mm: 1.02 },
+    Guard { name: "oblique", corr_mm: 1.63, shape_rel: 0.060, inner_mm: 2.60, eye_joint_mm: 1.07 },
+    Guard { name: "dense", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.79, eye_joint_mm: 0.94 },
+    // Measured 1.209 / 0.0408 / 1.868 / 1.237 (5 faces rewound; with the mouth's border
+    // pairs as tight as the rest 1.217 / 0.0447 / 1.920 / 1.259; with the border not held
+    // in relax 1.208 / 0.0407 / 1.820 / 1.237).
+    Guard { name: "remeshed", corr_mm: 1.25, shape_rel: 0.042, inner_mm: 1.93, eye_joint_mm: 1.28 },
+    // Measured 0.903 / 0.0386 / 1.737 / 0.899 (dev_permuted, not split: 0.903 / 0.0382);
     // straight 2.336 / 0.0897 / 2.179 / 1.163.
-    Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.76, eye_joint_mm: 0.93 },
-    // Measured 0.654 / 0.0438 / 1.082 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    Guard { name: "seams", corr_mm: 0.94, shape_rel: 0.040, inner_mm: 1.79, eye_joint_mm: 0.93 },
+    // Measured 0.645 / 0.0430 / 1.085 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
     Guard { name: "facemask", corr_mm: 0.67, shape_rel: 0.045, inner_mm: 1.12, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
         corr_mm: 2.26,
         shape_rel: 0.098,
-        inner_mm: 3.38,
+        inner_mm: 3.43,
         eye_joint_mm: 1.99,
     },
 ];
