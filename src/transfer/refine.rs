@@ -487,6 +487,9 @@ pub struct BorderMatch {
     /// Source border vertices.
     vertices: Vec<u32>,
     segments: Vec<Segment>,
+    /// Each segment's bounding sphere (midpoint, half length), to skip segments that
+    /// cannot be the nearest: `relax` asks for every border vertex's point each round.
+    spheres: Vec<(Point3, f32)>,
     /// What the segments are.
     pub kind: TargetBorder,
 }
@@ -525,7 +528,7 @@ impl BorderMatch {
     ) -> Self {
         let target = filter.target;
         if source_border.is_empty() || (filter.border.is_none() && !creases) {
-            return Self { vertices: Vec::new(), segments: Vec::new(), kind: TargetBorder::None };
+            return Self::none(Vec::new());
         }
         let ends = |t: u32, k: u8| {
             let tri = target.triangles()[t as usize];
@@ -563,7 +566,7 @@ impl BorderMatch {
             ),
         };
         if segments.is_empty() {
-            return Self { vertices: Vec::new(), segments, kind: TargetBorder::None };
+            return Self::none(segments);
         }
         let vertices: Vec<u32> = match kind {
             // Only the outer cut (the neck, a mask's outline) is paired with creases: a
@@ -581,7 +584,15 @@ impl BorderMatch {
             .into_iter()
             .filter(|&v| source_mesh.representative(v as usize) == v as usize)
             .collect();
-        Self { vertices, segments, kind }
+        let spheres = segments
+            .iter()
+            .map(|(a, b, _)| (Point3::from((a.coords + b.coords) * 0.5), 0.5 * (b - a).norm()))
+            .collect();
+        Self { vertices, segments, spheres, kind }
+    }
+
+    fn none(segments: Vec<Segment>) -> Self {
+        Self { vertices: Vec::new(), segments, spheres: Vec::new(), kind: TargetBorder::None }
     }
 
     /// For each source border vertex, its trusted target border point: `(vertex, point)`.
@@ -605,8 +616,21 @@ impl BorderMatch {
                         || n.norm_squared() == 0.0
                         || normal.dot(n) >= filter.min_cos
                 };
+                // No point of a segment is further from p than |p − c| + r, none nearer
+                // than |p − c| − r: segments whose nearest possible point is beyond the
+                // best farthest one (with a margin for rounding) are skipped, which leaves
+                // the answer as it was.
+                let bound = 1.0001
+                    * self
+                        .spheres
+                        .iter()
+                        .map(|(c, r)| (p - c).norm() + r)
+                        .fold(f32::INFINITY, f32::min);
                 let mut best = (f32::INFINITY, p, false);
-                for (a, b, [n, m]) in &self.segments {
+                for ((a, b, [n, m]), (c, r)) in self.segments.iter().zip(&self.spheres) {
+                    if (p - c).norm() - r > bound {
+                        continue;
+                    }
                     let (t, d2) = closest_on_segment(&p, a, b);
                     if d2 < best.0 {
                         let on = Point3::from(a.coords * (1.0 - t) + b.coords * t);
