@@ -170,7 +170,8 @@ pub struct Options {
     pub relax_pin_landmarks: bool,
     /// Hold each source border vertex (the neck cut, the eye and mouth openings) that
     /// `refine`'s border test matches to the target's border on that border while `relax`
-    /// slides the rest, so the skin's openings lie on the target's (needs `match_borders`).
+    /// slides the rest, so the skin's openings lie on the target's (needs `match_borders`
+    /// and `refine`, whose border test it uses).
     pub relax_hold_borders: bool,
     /// Locate each target vertex on the nearest stuck source triangle that faces its way
     /// (see `facing_max_angle`), not merely the nearest one, so a vertex of one lip or
