@@ -528,7 +528,7 @@ impl BorderMatch {
     ) -> Self {
         let target = filter.target;
         if source_border.is_empty() || (filter.border.is_none() && !creases) {
-            return Self::none(Vec::new());
+            return Self::none();
         }
         let ends = |t: u32, k: u8| {
             let tri = target.triangles()[t as usize];
@@ -566,7 +566,7 @@ impl BorderMatch {
             ),
         };
         if segments.is_empty() {
-            return Self::none(segments);
+            return Self::none();
         }
         let vertices: Vec<u32> = match kind {
             // Only the outer cut (the neck, a mask's outline) is paired with creases: a
@@ -591,8 +591,14 @@ impl BorderMatch {
         Self { vertices, segments, spheres, kind }
     }
 
-    fn none(segments: Vec<Segment>) -> Self {
-        Self { vertices: Vec::new(), segments, spheres: Vec::new(), kind: TargetBorder::None }
+    /// Nothing to match: no pairs, ever.
+    fn none() -> Self {
+        Self {
+            vertices: Vec::new(),
+            segments: Vec::new(),
+            spheres: Vec::new(),
+            kind: TargetBorder::None,
+        }
     }
 
     /// For each source border vertex, its trusted target border point: `(vertex, point)`.

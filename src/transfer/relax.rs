@@ -226,10 +226,11 @@ pub fn relax(
             }
         }
         // One pass per vertex: the trust test, the new position (a pinned vertex at its
-        // pin, a held border vertex on the target's border) and the momentum step. Matches are judged by the warped skin's normals, as
-        // in `stk` (the same ones), not by the moving skin's: the warp says which way each
-        // part of the face looks, and it does not drift with the smoothed correction
-        // (measured neutral on the ten ICT targets, corr within ±0.3 %).
+        // pin, a held border vertex on the target's border) and the momentum step.
+        // Matches are judged by the warped skin's normals, as in `stk` (the same ones),
+        // not by the moving skin's: the warp says which way each part of the face looks,
+        // and it does not drift with the smoothed correction (measured neutral on the ten
+        // ICT targets, corr within ±0.3 %).
         let judged_by = &stuck.judged_by;
         stuck
             .positions
