@@ -636,7 +636,11 @@ components:
             and after, the flow's heavy-ball `momentum`, and the skin vertices held at their
             landmark's target point (`pinned`, option `relax_pin_landmarks`), and the skin
             border vertices held on the target's border in the last round (`border_held`,
-            option `relax_hold_borders`).
+            option `relax_hold_borders`), the weight of the source's own ring shape in the
+            flow (`rest_shape`, option `relax_rest_shape`), and the stuck skin's mean
+            one-ring distortion against similar copies of the source's rings before and
+            after the stage (`distortion_before`, `distortion_after`; 0 = every ring a
+            turned and scaled copy).
           properties:
             iterations: { type: integer }
             smoothing_steps: { type: integer }
@@ -646,6 +650,9 @@ components:
             momentum: { type: number }
             pinned: { type: integer }
             border_held: { type: integer }
+            rest_shape: { type: number }
+            distortion_before: { type: number }
+            distortion_after: { type: number }
         shape_smoothing:
           type: object
           description: |

@@ -11,6 +11,7 @@ pub mod math;
 pub mod mesh;
 pub mod noise;
 pub mod procrustes;
+pub mod rings;
 pub mod sampling;
 pub mod smooth;
 #[doc(hidden)]

@@ -67,7 +67,7 @@ pub fn smooth_vector_field(
     iterations: usize,
     lambda: f32,
 ) {
-    match run(adjacency, field, iterations, &[lambda], None) {
+    match run(adjacency, field, iterations, &[lambda], None, None) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
         Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
             panic!("smooth_vector_field called with a mismatched field: {e}")
@@ -104,7 +104,49 @@ pub fn smooth_vector_field_pinned(
     lambda: f32,
     pinned: Option<&[bool]>,
 ) -> Result<(), SmoothError> {
-    run(adjacency, field, iterations, &[lambda], pinned)
+    run(adjacency, field, iterations, &[lambda], pinned, None)
+}
+
+/// Umbrella steps towards the field whose umbrella offsets are `offsets`: each step maps
+/// every free vertex to `x_i + λ (mean_j x_j + g_i − x_i)`, a Jacobi iteration of the
+/// Poisson problem `x_i − mean_j x_j = g_i` (`g = 0`: [`smooth_vector_field`]). The flow
+/// keeps a field's prescribed local differences where plain smoothing flattens them.
+///
+/// # Panics
+/// If `field` or `offsets` is not one vector per vertex (a broken caller invariant).
+///
+/// ```
+/// use rigtransfer::geometry::math::Vector3;
+/// use rigtransfer::geometry::smooth::smooth_vector_field_towards;
+/// use rigtransfer::geometry::test_util::face_grid;
+/// let mesh = face_grid(3, 3);
+/// let adjacency = mesh.vertex_adjacency();
+/// // A field that already has the prescribed offsets is a fixed point.
+/// let field: Vec<Vector3> = mesh.positions().iter().map(|p| p.coords * 2.0).collect();
+/// let offsets: Vec<Vector3> = (0..field.len())
+///     .map(|i| {
+///         let ring = adjacency.neighbours(i);
+///         let mean = ring.iter().map(|&j| field[j as usize]).sum::<Vector3>() / ring.len() as f32;
+///         field[i] - mean
+///     })
+///     .collect();
+/// let mut smoothed = field.clone();
+/// smooth_vector_field_towards(&adjacency, &mut smoothed, &offsets, 10, 0.5);
+/// assert!(smoothed.iter().zip(&field).all(|(a, b)| (a - b).norm() < 1e-5));
+/// ```
+pub fn smooth_vector_field_towards(
+    adjacency: &Adjacency,
+    field: &mut [Vector3],
+    offsets: &[Vector3],
+    iterations: usize,
+    lambda: f32,
+) {
+    match run(adjacency, field, iterations, &[lambda], None, Some(offsets)) {
+        Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
+        Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
+            panic!("smooth_vector_field_towards called with a mismatched field: {e}")
+        }
+    }
 }
 
 /// Taubin's λ|μ smoothing: each iteration applies one step with `lambda` and one with
@@ -133,7 +175,7 @@ pub fn taubin_smooth_vector_field(
     mu: f32,
     pinned: Option<&[bool]>,
 ) -> Result<(), SmoothError> {
-    run(adjacency, field, iterations, &[lambda, mu], pinned)
+    run(adjacency, field, iterations, &[lambda, mu], pinned, None)
 }
 
 /// Validates, then applies `iterations` rounds of the steps in `factors`.
@@ -143,6 +185,7 @@ fn run(
     iterations: usize,
     factors: &[f32],
     pinned: Option<&[bool]>,
+    offsets: Option<&[Vector3]>,
 ) -> Result<(), SmoothError> {
     let n = adjacency.n_vertices();
     if field.len() != n {
@@ -152,6 +195,11 @@ fn run(
         && mask.len() != n
     {
         return Err(SmoothError::PinnedLength { expected: n, found: mask.len() });
+    }
+    if let Some(offsets) = offsets
+        && offsets.len() != n
+    {
+        return Err(SmoothError::FieldLength { expected: n, found: offsets.len() });
     }
     if let Some(&value) = factors.iter().find(|f| !f.is_finite()) {
         return Err(SmoothError::InvalidFactor { value });
@@ -175,9 +223,9 @@ fn run(
     for _ in 0..iterations {
         for &factor in factors {
             if in_field {
-                step(adjacency, field, &mut scratch, factor, pinned);
+                step(adjacency, field, &mut scratch, factor, pinned, offsets);
             } else {
-                step(adjacency, &scratch, field, factor, pinned);
+                step(adjacency, &scratch, field, factor, pinned, offsets);
             }
             in_field = !in_field;
         }
@@ -205,21 +253,23 @@ const SCRATCH_KEEP: usize = 4 << 20;
 /// Vertices per task of [`step`].
 const STEP_BLOCK: usize = 1024;
 
-/// One Jacobi step `next_i = x_i + factor (mean_j x_j − x_i)`.
+/// One Jacobi step `next_i = x_i + factor (mean_j x_j + g_i − x_i)`, with `g` the
+/// umbrella `offsets` (none: 0).
 fn step(
     adjacency: &Adjacency,
     current: &[Vector3],
     next: &mut [Vector3],
     factor: f32,
     pinned: Option<&[bool]>,
+    offsets: Option<&[Vector3]>,
 ) {
     // One task per block of vertices, walking the CSR offsets in step (no per-vertex
     // slicing of the adjacency).
-    let offsets = adjacency.offsets();
+    let spans_at = adjacency.offsets();
     let all = adjacency.all_neighbours();
     next.par_chunks_mut(STEP_BLOCK).enumerate().for_each(|(block, out)| {
         let first = block * STEP_BLOCK;
-        let spans = offsets[first..=first + out.len()].windows(2);
+        let spans = spans_at[first..=first + out.len()].windows(2);
         for (k, (out, span)) in out.iter_mut().zip(spans).enumerate() {
             let i = first + k;
             let x = current[i];
@@ -230,7 +280,10 @@ fn step(
             }
             let sum = neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize]);
             let mean = sum / neighbours.len() as f32;
-            *out = x + (mean - x) * factor;
+            *out = match offsets {
+                None => x + (mean - x) * factor,
+                Some(offsets) => x + (mean + offsets[i] - x) * factor,
+            };
         }
     });
 }

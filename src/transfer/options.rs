@@ -164,6 +164,12 @@ pub struct Options {
     /// last correction plus β times its last change, so the flow gets about 1/(1 − β)
     /// times as far in the same rounds; 0 = the plain flow.
     pub relax_momentum: f32,
+    /// How much of the source's own one-ring shape the `relax` flow keeps, in [0, 1]:
+    /// each ring's umbrella offset is `(1 − w)` the refined warp's plus `w` the rest
+    /// skin's carried by the ring's best similarity onto the stuck skin (as similar as
+    /// possible), so the flow also undoes the warp's local shear and stretch; 0 = the
+    /// warp's shape only.
+    pub relax_rest_shape: f32,
     /// Hold the skin vertex nearest each source landmark at the target point the
     /// landmark warp gives it while `relax` slides the rest, so the flow cannot carry the
     /// given correspondence away.
@@ -277,6 +283,7 @@ impl Default for Options {
             relax_iterations: 40,
             relax_smoothing_steps: 5,
             relax_momentum: 0.5,
+            relax_rest_shape: 0.25,
             relax_pin_landmarks: true,
             relax_hold_borders: true,
             facing_correspondence: true,
@@ -341,6 +348,7 @@ impl Options {
             count("relax_iterations", self.relax_iterations, 0, 1000),
             count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
             real("relax_momentum", self.relax_momentum, Momentum),
+            real("relax_rest_shape", self.relax_rest_shape, Fraction),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),

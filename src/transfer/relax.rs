@@ -61,17 +61,35 @@
 //!   which follow the stuck skin), eye joints unchanged. The mouth's rim alone gives the
 //!   same figures; the neck cut alone changes nothing.
 //!
+//! - Rest shape (`relax_rest_shape` = w, default ¼): smoothing c alone keeps the refined
+//!   warp's ring shape, its umbrella offsets δ(w) (vertex minus its neighbours' mean),
+//!   and a TPS fitted in space shears and stretches the skin along the surface wherever
+//!   the landmarks and border pairs pull unevenly. Each round the flow instead smooths c
+//!   towards the offsets `w (s_i R_i δ_i(rest) − δ_i(warped))`
+//!   ([`smooth_vector_field_towards`]), with `s_i R_i` the similarity that best carries
+//!   vertex i's rest one-ring onto the stuck skin's ([`crate::geometry::rings`]): the
+//!   skin's offsets tend to `(1 − w) δ(warped) + w s R δ(rest)`, a step towards as
+//!   similar as possible. Measured (off → on, shape error): dev_decimated 0.0574 →
+//!   0.0555, dev_permuted 0.0382 → 0.0371, units 0.0494 → 0.0476, facemask 0.0430 →
+//!   0.0413 (corr 0.645 → 0.625); dev_sparse's corr 5.92 → 6.00 is the one loss. More
+//!   weight over-regularises (½: corr 0.903 → 0.927 on permuted): the identities have
+//!   ring distortion of their own (0.069 on permuted's truth, more than the relaxed
+//!   skin's 0.053).
+//!
 //! The report gives how far the skin moved along the target (`shift`), the folds of
 //! the stuck skin before and after, how many vertices were pinned and how many border
-//! vertices were held in the last round.
+//! vertices were held in the last round, the rest shape's weight and the stuck skin's
+//! mean ring distortion before and after.
 
 use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::math::{Point3, Vector3};
+use crate::geometry::math::{Matrix3d, Point3, Vector3};
+use crate::geometry::mesh::Adjacency;
 use crate::geometry::mesh::TriMesh;
-use crate::geometry::smooth::smooth_vector_field;
+use crate::geometry::rings::{mean_ring_distortion, similar_rest_offsets, umbrella_offsets};
+use crate::geometry::smooth::{smooth_vector_field, smooth_vector_field_towards};
 use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::refine::{BorderMatch, MatchFilter, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
@@ -80,6 +98,11 @@ use crate::transfer::{Options, Report};
 
 /// Umbrella step of the correction smoothing.
 const RELAX_LAMBDA: f32 = 0.5;
+
+/// The rest shape's ring fits ([`RestShape`]) are renewed every this many rounds: the
+/// rings turn little from one round to the next (every round, every 2nd, 4th and 8th
+/// gave the same figures on the ICT targets to within 0.4 %; every 4th costs a quarter).
+const REST_SHAPE_EVERY: usize = 4;
 
 /// Every this many rounds, and in the last, the matches are the global nearest points
 /// (a BVH search); the rounds between walk the target from the last matches.
@@ -180,6 +203,7 @@ pub fn relax(
     let mut previous = correction.clone();
     let momentum = options.relax_momentum;
     let mut moved = vec![Point3::origin(); warped.len()];
+    let mut offsets_scratch = vec![Vector3::zeros(); warped.len()];
     let walk = SurfaceWalk::new(target_mesh);
     if (filter.is_some() || borders.is_some()) && stuck.judged_by.len() != warped.len() {
         // A stick made without the filter: judge by the warped skin all the same.
@@ -200,13 +224,29 @@ pub fn relax(
     let mut on_border: Vec<Option<Point3>> =
         vec![None; if borders.is_some() { warped.len() } else { 0 }];
     let mut held = 0;
+    let mut rest_shape = RestShape::new(source_mesh, warped, options.relax_rest_shape);
+    let distortion_before = mean_ring_distortion(adjacency, source_mesh.positions(), &start);
     for round in 0..iterations {
-        smooth_vector_field(
-            adjacency,
-            &mut correction,
-            options.relax_smoothing_steps,
-            RELAX_LAMBDA,
-        );
+        match &mut rest_shape {
+            None => smooth_vector_field(
+                adjacency,
+                &mut correction,
+                options.relax_smoothing_steps,
+                RELAX_LAMBDA,
+            ),
+            Some(shape) => {
+                if round % REST_SHAPE_EVERY == 0 {
+                    shape.offsets_at(adjacency, &stuck.positions, &mut offsets_scratch);
+                }
+                smooth_vector_field_towards(
+                    adjacency,
+                    &mut correction,
+                    &offsets_scratch,
+                    options.relax_smoothing_steps,
+                    RELAX_LAMBDA,
+                );
+            }
+        }
         for pin in pins {
             correction[pin.vertex] = pin.at - warped[pin.vertex];
         }
@@ -268,7 +308,63 @@ pub fn relax(
         momentum,
         pinned: pins.len(),
         border_held: held,
+        rest_shape: options.relax_rest_shape,
+        distortion_before,
+        distortion_after: mean_ring_distortion(
+            adjacency,
+            source_mesh.positions(),
+            &stuck.positions,
+        ),
     };
+}
+
+/// The rest skin's share of the ring shape the flow keeps (`relax_rest_shape` = w > 0):
+/// the correction c = x − warped is smoothed towards the umbrella offsets
+/// `w (s R δ(rest) − δ(warped))`, so x's offsets tend to `(1 − w) δ(warped) + w s R δ(rest)`.
+struct RestShape<'a> {
+    weight: f32,
+    rest: &'a [Point3],
+    rest_offsets: Vec<Vector3>,
+    warped_offsets: Vec<Vector3>,
+    /// Each ring's last rotation, the next round's starting guess.
+    rotations: Vec<Option<Matrix3d>>,
+}
+
+impl<'a> RestShape<'a> {
+    fn new(source_mesh: &'a TriMesh, warped: &[Point3], weight: f32) -> Option<Self> {
+        if weight <= 0.0 {
+            return None;
+        }
+        let adjacency = source_mesh.vertex_adjacency();
+        let n = warped.len();
+        let mut rest_offsets = vec![Vector3::zeros(); n];
+        umbrella_offsets(adjacency, source_mesh.positions(), &mut rest_offsets);
+        let mut warped_offsets = vec![Vector3::zeros(); n];
+        umbrella_offsets(adjacency, warped, &mut warped_offsets);
+        let rotations = vec![None; n];
+        Some(Self {
+            weight,
+            rest: source_mesh.positions(),
+            rest_offsets,
+            warped_offsets,
+            rotations,
+        })
+    }
+
+    /// The correction's offsets for skin positions `at` (rings without a unique fit keep
+    /// the warp's shape: offset 0).
+    fn offsets_at(&mut self, adjacency: &Adjacency, at: &[Point3], out: &mut [Vector3]) {
+        similar_rest_offsets(
+            adjacency,
+            self.rest,
+            &self.rest_offsets,
+            at,
+            &self.warped_offsets,
+            &mut self.rotations,
+            out,
+        );
+        out.par_iter_mut().zip(&self.warped_offsets).for_each(|(o, w)| *o = (*o - w) * self.weight);
+    }
 }
 
 #[cfg(test)]
@@ -497,5 +593,56 @@ mod tests {
         for v in (0..source.n_vertices()).filter(|v| !rim.contains(v)) {
             assert!(held[v].z.abs() < 1e-5 && loose[v].z.abs() < 1e-5, "vertex {v} off the target");
         }
+    }
+
+    /// A wavy source sheet (z = 0.05 sin 6x sin 6y, so its rings have offsets to keep)
+    /// warped with a shear along the flat target plane's x (x + 0.4 y) and flattened
+    /// onto it: the stick leaves the shear, which only the rest shape can see.
+    fn sheared_onto_a_plane() -> (TriMesh, Vec<Point3>, TriMesh, Stuck) {
+        let grid = face_grid(16, 16);
+        let wavy: Vec<Point3> = grid
+            .positions()
+            .iter()
+            .map(|p| Point3::new(p.x, p.y, 0.05 * (6.0 * p.x).sin() * (6.0 * p.y).sin()))
+            .collect();
+        let source = grid.with_positions(wavy).expect("finite");
+        let warped: Vec<Point3> = grid
+            .positions()
+            .iter()
+            .map(|p| Point3::new(0.4f32.mul_add(p.y, p.x), p.y, 0.0))
+            .collect();
+        let plane = face_grid(4, 4);
+        let wide = plane
+            .positions()
+            .iter()
+            .map(|p| Point3::new(4.0f32.mul_add(p.x, -1.5), 4.0f32.mul_add(p.y, -1.5), 0.0));
+        let target = plane.with_positions(wide.collect()).expect("finite");
+        let stuck =
+            stick(&source, &warped, &target, MeshBvh::build(&target), None, &mut Report::default());
+        (source, warped, target, stuck)
+    }
+
+    #[test]
+    fn the_rest_shape_undoes_a_shear_the_warp_put_along_the_target() {
+        let run = |weight: f32| {
+            let (source, warped, target, mut stuck) = sheared_onto_a_plane();
+            let options = Options { relax_rest_shape: weight, ..Options::default() };
+            let mut report = Report::default();
+            relax(&source, &warped, &mut stuck, free(&target), &options, &mut report);
+            assert!(stuck.positions.iter().all(|p| p.z.abs() < 1e-6), "left the plane");
+            report.relax
+        };
+        let (kept, undone) = (run(0.0), run(1.0));
+        assert_eq!(kept.rest_shape, 0.0);
+        assert!(kept.distortion_before > 0.1, "the shear measures {}", kept.distortion_before);
+        // On a plane the warp's own shape is already met: nothing moves without the rest.
+        assert!((kept.distortion_after - kept.distortion_before).abs() < 1e-6);
+        assert!(kept.shift.max < 1e-6, "moved {} without the rest shape", kept.shift.max);
+        assert!(
+            undone.distortion_after < 0.5 * undone.distortion_before,
+            "rest shape 1: distortion {} -> {}",
+            undone.distortion_before,
+            undone.distortion_after
+        );
     }
 }

@@ -158,6 +158,12 @@ pub struct RelaxReport {
     /// Skin border vertices held on the target's border in the last round
     /// (`relax_hold_borders`).
     pub border_held: usize,
+    /// The weight of the rest skin's ring shape in the flow (`relax_rest_shape`).
+    pub rest_shape: f32,
+    /// Mean relative residual of the stuck skin's one-rings against similar copies of
+    /// the source's (0: every ring a turned and scaled copy), before and after.
+    pub distortion_before: f64,
+    pub distortion_after: f64,
 }
 
 /// One refit of the `refine` stage.

@@ -1,0 +1,286 @@
+//! One-ring shape: umbrella offsets and the similarity that best carries a vertex's rest
+//! one-ring onto its deformed one (the local step of as-similar-as-possible deformation).
+//!
+//! The umbrella offset of vertex `i` is `δ_i = x_i − mean_{j ∈ N(i)} x_j`, the uniform
+//! Laplacian coordinate: what smoothing towards a shape has to keep (see
+//! [`crate::geometry::smooth::smooth_vector_field_towards`]).
+//!
+//! The ring similarity (Sorkine & Alexa 2007, "As-rigid-as-possible surface modeling",
+//! §3, with a scale per ring as in as-similar-as-possible deformation) minimises
+//!
+//! ```text
+//! E_i(s, R) = ∑_{j ∈ N(i)} |(x_j − x_i) − s R (r_j − r_i)|²
+//! ```
+//!
+//! over rotations `R` and scales `s > 0`, with `r` the rest and `x` the deformed
+//! positions: `R` is the polar rotation of `C = ∑ (x_j − x_i)(r_j − r_i)ᵀ` and
+//! `s = tr(Rᵀ C) / ∑ |r_j − r_i|²`. `s R δ_i(r)` is then the rest ring's offset carried
+//! into the deformed frame without its shear or stretch, and the relative residual
+//! `√(E_i / ∑ |s R (r_j − r_i)|²)` measures how far the deformed ring is from a similar
+//! copy of the rest ring (0 for any similarity transform of the mesh).
+
+use rayon::prelude::*;
+
+use crate::geometry::math::{Matrix3d, Point3, Vector3, Vector3d};
+use crate::geometry::mesh::Adjacency;
+use crate::geometry::smooth::polar_rotation;
+
+/// Writes the umbrella offset `x_i − mean_j x_j` of every vertex into `out` (zero for a
+/// vertex without neighbours).
+///
+/// # Panics
+/// If `positions` or `out` is not one entry per vertex of `adjacency`.
+pub fn umbrella_offsets(adjacency: &Adjacency, positions: &[Point3], out: &mut [Vector3]) {
+    assert_eq!(positions.len(), adjacency.n_vertices(), "one position per vertex");
+    assert_eq!(out.len(), adjacency.n_vertices(), "one offset per vertex");
+    out.par_iter_mut().enumerate().for_each(|(i, offset)| {
+        let ring = adjacency.neighbours(i);
+        *offset = if ring.is_empty() {
+            Vector3::zeros()
+        } else {
+            let sum =
+                ring.iter().fold(Vector3::zeros(), |acc, &j| acc + positions[j as usize].coords);
+            positions[i].coords - sum / ring.len() as f32
+        };
+    });
+}
+
+/// `∑_j (x_j − x_i)(r_j − r_i)ᵀ` and `∑_j |r_j − r_i|²` over vertex `i`'s ring.
+fn ring_cross(
+    adjacency: &Adjacency,
+    rest: &[Point3],
+    deformed: &[Point3],
+    i: usize,
+) -> (Matrix3d, f64) {
+    let mut cross = Matrix3d::zeros();
+    let mut rest_norm = 0.0;
+    let (ri, xi) = (rest[i].cast::<f64>(), deformed[i].cast::<f64>());
+    for &j in adjacency.neighbours(i) {
+        let dr: Vector3d = rest[j as usize].cast::<f64>() - ri;
+        let dx: Vector3d = deformed[j as usize].cast::<f64>() - xi;
+        cross += dx * dr.transpose();
+        rest_norm += dr.norm_squared();
+    }
+    (cross, rest_norm)
+}
+
+/// The ring's scale `tr(Rᵀ C) / ∑ |r_j − r_i|²` for rotation `R`, if positive.
+fn ring_scale(cross: &Matrix3d, rest_norm: f64, rotation: &Matrix3d) -> Option<f64> {
+    let fitted = (rotation.transpose() * cross).trace();
+    (rest_norm > 0.0 && fitted > 0.0 && fitted.is_finite()).then(|| fitted / rest_norm)
+}
+
+/// Iterations of the warm-started rotation fit per call ([`refined_rotation`]): each
+/// call continues from the last, and a flow moves the rings little per round (the
+/// iteration converges linearly, slowest on a boundary ring of two or three
+/// neighbours; measured on the ICT targets, renewed every fourth round of `relax`,
+/// the same figures as an SVD every round to within 0.6 %).
+const WARM_ITERATIONS: usize = 2;
+
+/// Rotation step (radians) below which the warm-started fit stops: far below what the
+/// f32 positions it is applied to resolve.
+const WARM_TOLERANCE: f64 = 1e-7;
+
+/// `guess` turned towards the polar rotation of `cross` (Müller et al. 2016, Eq. 7: the
+/// step `ω = ∑_c r_c × m_c / |∑_c r_c · m_c|` over the columns r_c of R and m_c of the
+/// matrix), each step applied by the Cayley map of ω/2, which is a rotation without
+/// trigonometry and agrees with exp(ω) to second order.
+fn refined_rotation(cross: &Matrix3d, guess: &Matrix3d) -> Matrix3d {
+    let mut rotation = *guess;
+    for _ in 0..WARM_ITERATIONS {
+        let (mut axis, mut along) = (Vector3d::zeros(), 0.0);
+        for c in 0..3 {
+            axis += rotation.column(c).cross(&cross.column(c));
+            along += rotation.column(c).dot(&cross.column(c));
+        }
+        let step = axis / (along.abs() + f64::EPSILON);
+        if !(step.norm() > WARM_TOLERANCE && step.iter().all(|x| x.is_finite())) {
+            break;
+        }
+        let half = step * 0.5;
+        let k = half.cross_matrix();
+        let cayley = Matrix3d::identity() + (k + k * k) * (2.0 / (1.0 + half.norm_squared()));
+        rotation = cayley * rotation;
+    }
+    rotation
+}
+
+/// The best similarity `s R` from vertex `i`'s rest ring to its deformed ring (module
+/// docs), and the ring's relative residual; `None` where the rotation is not unique (a
+/// ring collapsed to a line or a point, or a vertex without neighbours).
+#[must_use]
+pub fn ring_similarity(
+    adjacency: &Adjacency,
+    rest: &[Point3],
+    deformed: &[Point3],
+    i: usize,
+) -> Option<(f64, Matrix3d, f64)> {
+    let (cross, rest_norm) = ring_cross(adjacency, rest, deformed, i);
+    let rotation = polar_rotation(&cross)?;
+    let scale = ring_scale(&cross, rest_norm, &rotation)?;
+    let (ri, xi) = (rest[i].cast::<f64>(), deformed[i].cast::<f64>());
+    let mut residual = 0.0;
+    for &j in adjacency.neighbours(i) {
+        let dr: Vector3d = rest[j as usize].cast::<f64>() - ri;
+        let dx: Vector3d = deformed[j as usize].cast::<f64>() - xi;
+        residual += (dx - rotation * dr * scale).norm_squared();
+    }
+    let relative = (residual / (scale * scale * rest_norm)).sqrt();
+    Some((scale, rotation, relative))
+}
+
+/// Writes `s_i R_i δ_i(rest)` into `out` for every vertex, the rest ring's umbrella
+/// offset (`rest_offsets`) carried by the ring's best similarity onto `deformed`;
+/// `fallback[i]` where the ring has no unique fit.
+///
+/// `rotations` holds each ring's rotation between calls: `None` fits it afresh (polar
+/// decomposition by SVD), `Some` refines the last one by the iteration of Müller et
+/// al. 2016 ("A robust method to extract the rotational part of deformations",
+/// [`refined_rotation`]), a few cross products instead of an SVD, for a flow that calls
+/// this every round with rings that move little.
+///
+/// # Panics
+/// If any slice is not one entry per vertex of `adjacency`.
+pub fn similar_rest_offsets(
+    adjacency: &Adjacency,
+    rest: &[Point3],
+    rest_offsets: &[Vector3],
+    deformed: &[Point3],
+    fallback: &[Vector3],
+    rotations: &mut [Option<Matrix3d>],
+    out: &mut [Vector3],
+) {
+    let n = adjacency.n_vertices();
+    for len in
+        [rest.len(), rest_offsets.len(), deformed.len(), fallback.len(), rotations.len(), out.len()]
+    {
+        assert_eq!(len, n, "one entry per vertex");
+    }
+    out.par_iter_mut().zip(rotations.par_iter_mut()).enumerate().for_each(|(i, (offset, last))| {
+        let (cross, rest_norm) = ring_cross(adjacency, rest, deformed, i);
+        let rotation = match last {
+            Some(guess) => Some(refined_rotation(&cross, guess)),
+            None => polar_rotation(&cross),
+        };
+        *last = rotation;
+        *offset = rotation
+            .and_then(|r| Some((r, ring_scale(&cross, rest_norm, &r)?)))
+            .map(|(r, scale)| (r * rest_offsets[i].cast::<f64>() * scale).cast::<f32>())
+            .filter(|v| v.iter().all(|x| x.is_finite()))
+            .unwrap_or(fallback[i]);
+    });
+}
+
+/// The mean relative ring residual of `deformed` against `rest` over the vertices with a
+/// unique fit (module docs): 0 for a similarity transform of the mesh, about the shear
+/// or relative stretch where the deformation has one.
+#[must_use]
+pub fn mean_ring_distortion(adjacency: &Adjacency, rest: &[Point3], deformed: &[Point3]) -> f64 {
+    let (sum, count) = (0..adjacency.n_vertices())
+        .into_par_iter()
+        .filter_map(|i| ring_similarity(adjacency, rest, deformed, i).map(|(_, _, r)| r))
+        .map(|r| (r, 1_usize))
+        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if count == 0 { 0.0 } else { sum / count as f64 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::math::Quaternion;
+    use crate::geometry::test_util::face_grid;
+
+    fn dome() -> (crate::geometry::mesh::TriMesh, Vec<Point3>) {
+        let mesh = face_grid(6, 6);
+        let rest: Vec<Point3> = mesh
+            .positions()
+            .iter()
+            .map(|p| Point3::new(p.x, p.y, 0.3 * p.x.mul_add(p.x, p.y * p.y)))
+            .collect();
+        (mesh, rest)
+    }
+
+    #[test]
+    fn a_similarity_transform_has_no_distortion_and_carries_the_offsets_exactly() {
+        let (mesh, rest) = dome();
+        let adjacency = mesh.vertex_adjacency();
+        let turn = Quaternion::from_euler_angles(0.4, -0.7, 1.1).to_rotation_matrix();
+        let turn32 = turn.into_inner().cast::<f32>();
+        let moved: Vec<Point3> =
+            rest.iter().map(|p| Point3::from(turn32 * p.coords * 2.5 + Vector3::x())).collect();
+        assert!(mean_ring_distortion(adjacency, &rest, &moved) < 1e-5);
+        let n = rest.len();
+        let mut rest_offsets = vec![Vector3::zeros(); n];
+        umbrella_offsets(adjacency, &rest, &mut rest_offsets);
+        let mut moved_offsets = vec![Vector3::zeros(); n];
+        umbrella_offsets(adjacency, &moved, &mut moved_offsets);
+        let mut carried = vec![Vector3::zeros(); n];
+        let fallback = vec![Vector3::new(9.0, 9.0, 9.0); n];
+        let mut rotations = vec![None; n];
+        similar_rest_offsets(
+            adjacency,
+            &rest,
+            &rest_offsets,
+            &moved,
+            &fallback,
+            &mut rotations,
+            &mut carried,
+        );
+        for (c, m) in carried.iter().zip(&moved_offsets) {
+            assert!((c - m).norm() < 1e-4, "{c:?} vs {m:?}");
+        }
+        // Warm-started from a turn 0.02 rad off, as a flow's last round leaves it, the
+        // iteration comes back to the same turn over the calls (linearly: a boundary
+        // ring of two or three neighbours is the slowest).
+        let off = Quaternion::from_euler_angles(0.02, 0.0, -0.01).to_rotation_matrix() * turn;
+        let mut warm = vec![Some(off.into_inner()); n];
+        for _ in 0..10 {
+            similar_rest_offsets(
+                adjacency,
+                &rest,
+                &rest_offsets,
+                &moved,
+                &fallback,
+                &mut warm,
+                &mut carried,
+            );
+        }
+        for (c, m) in carried.iter().zip(&moved_offsets) {
+            assert!((c - m).norm() < 1e-4, "warm: {c:?} vs {m:?}");
+        }
+        let exact = turn.into_inner();
+        let off_by = |fits: &[Option<Matrix3d>]| {
+            fits.iter().map(|r| (r.expect("a fit") - exact).norm()).fold(0.0, f64::max)
+        };
+        assert!(off_by(&rotations) < 1e-5, "SVD fit {} off (f32 positions)", off_by(&rotations));
+        assert!(off_by(&warm) < 1e-3, "warm fit {} off", off_by(&warm));
+    }
+
+    #[test]
+    fn a_shear_is_measured_and_not_carried_into_the_offsets() {
+        let (mesh, rest) = dome();
+        let adjacency = mesh.vertex_adjacency();
+        let sheared: Vec<Point3> =
+            rest.iter().map(|p| Point3::new(0.4f32.mul_add(p.y, p.x), p.y, p.z)).collect();
+        let distortion = mean_ring_distortion(adjacency, &rest, &sheared);
+        assert!(distortion > 0.1, "a 0.4 shear measures {distortion}");
+        // A ring collapsed to a point has no fit and takes the fallback.
+        let collapsed = vec![Point3::origin(); rest.len()];
+        let n = rest.len();
+        let mut carried = vec![Vector3::zeros(); n];
+        let fallback = vec![Vector3::new(1.0, 2.0, 3.0); n];
+        let mut rotations = vec![None; n];
+        let x = vec![Vector3::x(); n];
+        similar_rest_offsets(
+            adjacency,
+            &rest,
+            &x,
+            &collapsed,
+            &fallback,
+            &mut rotations,
+            &mut carried,
+        );
+        assert!(carried.iter().all(|c| *c == Vector3::new(1.0, 2.0, 3.0)));
+        assert_eq!(mean_ring_distortion(adjacency, &rest, &collapsed), 0.0);
+    }
+}
