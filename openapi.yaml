@@ -631,7 +631,9 @@ components:
         relax:
           type: object
           description: |
-            The `relax` stage: rounds run (`iterations`, 0 when off), umbrella steps per round,
+            The `relax` stage: rounds run (`iterations`, 0 when off; with
+            `relax_adaptive_rounds` up to 3 × `relax_iterations` by the landmarks'
+            `landmark_spread`, their median leave-one-out error in source edges), umbrella steps per round,
             how far the stuck skin slid along the target (`shift`, target units), folds before
             and after, the flow's heavy-ball `momentum`, and the skin vertices held at their
             landmark's target point (`pinned`, option `relax_pin_landmarks`), and the skin
@@ -651,6 +653,7 @@ components:
             pinned: { type: integer }
             border_held: { type: integer }
             rest_shape: { type: number }
+            landmark_spread: { type: number }
             distortion_before: { type: number }
             distortion_after: { type: number }
         shape_smoothing:

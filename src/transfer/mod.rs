@@ -351,6 +351,11 @@ fn run_on_worker(
             .and_then(|r| r.borders.as_ref())
             .filter(|_| options.relax_hold_borders)
             .map(|matching| relax::BorderHold { matching, filter: &filter }),
+        landmark_spread: sparse::landmark_spread(
+            report.landmarks.leave_one_out.median,
+            warp.scale,
+            &source_mesh,
+        ),
     };
     relax::relax(&source_mesh, warped, &mut stuck, constraints, options, &mut report);
     report.warnings.extend(stick::fold_warning(&report));

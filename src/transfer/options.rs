@@ -170,6 +170,10 @@ pub struct Options {
     /// possible), so the flow also undoes the warp's local shear and stretch; 0 = the
     /// warp's shape only.
     pub relax_rest_shape: f32,
+    /// Run `relax` up to three times `relax_iterations` rounds when the landmarks leave
+    /// the warp uncertain (their median leave-one-out error above half a source edge,
+    /// the most from one and a half): few landmarks leave further to slide.
+    pub relax_adaptive_rounds: bool,
     /// Hold the skin vertex nearest each source landmark at the target point the
     /// landmark warp gives it while `relax` slides the rest, so the flow cannot carry the
     /// given correspondence away.
@@ -284,6 +288,7 @@ impl Default for Options {
             relax_smoothing_steps: 5,
             relax_momentum: 0.5,
             relax_rest_shape: 0.25,
+            relax_adaptive_rounds: true,
             relax_pin_landmarks: true,
             relax_hold_borders: true,
             facing_correspondence: true,

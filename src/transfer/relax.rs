@@ -76,6 +76,10 @@
 //!   ring distortion of their own (0.069 on permuted's truth, more than the relaxed
 //!   skin's 0.053).
 //!
+//! - Adaptive rounds (`relax_adaptive_rounds`): the flow runs up to three times
+//!   `relax_iterations` rounds when the landmarks leave the warp uncertain (see
+//!   [`rounds`]): dev_sparse corr 6.00 → 5.68, caricature12 2.21 → 1.91.
+//!
 //! The report gives how far the skin moved along the target (`shift`), the folds of
 //! the stuck skin before and after, how many vertices were pinned and how many border
 //! vertices were held in the last round, the rest shape's weight and the stuck skin's
@@ -130,6 +134,36 @@ pub struct Constraints<'a> {
     pub pins: &'a [Pin],
     /// `relax_hold_borders`: the skin's border held on the target's.
     pub borders: Option<BorderHold<'a>>,
+    /// The landmarks' median leave-one-out error in source edge lengths
+    /// ([`crate::transfer::sparse::landmark_spread`]): how uncertain the warp the flow
+    /// starts from is, which sets its length ([`rounds`]).
+    pub landmark_spread: f64,
+}
+
+/// Landmark spread (source edges) above which `relax_adaptive_rounds` runs the flow
+/// longer, and at which it runs it [`LONGEST_ROUNDS`] times as long: the ICT files with
+/// 68 landmarks measure 0.2–0.25, twelve landmarks on a caricature 1.7, ten 3.6.
+const SPREAD_LONGER_FROM: f64 = 0.5;
+const SPREAD_LONGEST_AT: f64 = 1.5;
+const LONGEST_ROUNDS: f64 = 3.0;
+
+/// The rounds `relax` runs: `relax_iterations`, and with `relax_adaptive_rounds` up to
+/// [`LONGEST_ROUNDS`] times as many, rising linearly with the landmark spread from
+/// [`SPREAD_LONGER_FROM`] to [`SPREAD_LONGEST_AT`]. Few or uncertain landmarks leave the
+/// warp off by centimetres where they are missing, and the flow has further to slide
+/// (dev_sparse corr 6.00 / 5.75 / 5.68 / 5.64 mm at 40 / 80 / 120 / 200 rounds,
+/// caricature12 2.21 / 2.01 / 1.91 / 1.90); a well-landmarked face is where 40 rounds
+/// leave it best (80 rounds: shape 0.0555 → 0.0562 on dev_decimated, 0.0413 → 0.0423 on
+/// facemask).
+#[must_use]
+pub fn rounds(options: &Options, landmark_spread: f64) -> usize {
+    let base = options.relax_iterations;
+    if !options.relax_adaptive_rounds || !landmark_spread.is_finite() {
+        return base;
+    }
+    let ramp = ((landmark_spread - SPREAD_LONGER_FROM) / (SPREAD_LONGEST_AT - SPREAD_LONGER_FROM))
+        .clamp(0.0, 1.0);
+    (base as f64 * (LONGEST_ROUNDS - 1.0).mul_add(ramp, 1.0)).round() as usize
 }
 
 /// The border hold of `relax_hold_borders`: each round, a source border vertex whose
@@ -189,11 +223,11 @@ pub fn relax(
     options: &Options,
     report: &mut Report,
 ) {
-    let iterations = options.relax_iterations;
+    let iterations = rounds(options, constraints.landmark_spread);
     if iterations == 0 {
         return;
     }
-    let Constraints { target_mesh, filter, pins, borders } = constraints;
+    let Constraints { target_mesh, filter, pins, borders, landmark_spread } = constraints;
     let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
     let adjacency = source_mesh.vertex_adjacency();
     let start = stuck.positions.clone();
@@ -309,6 +343,7 @@ pub fn relax(
         pinned: pins.len(),
         border_held: held,
         rest_shape: options.relax_rest_shape,
+        landmark_spread,
         distortion_before,
         distortion_after: mean_ring_distortion(
             adjacency,
@@ -400,7 +435,13 @@ mod tests {
     }
 
     fn free(target: &TriMesh) -> Constraints<'_> {
-        Constraints { target_mesh: target, filter: None, pins: &[], borders: None }
+        Constraints {
+            target_mesh: target,
+            filter: None,
+            pins: &[],
+            borders: None,
+            landmark_spread: 0.0,
+        }
     }
 
     /// A flat sheet held 0.2 above the top of a dome (z = −(x − ½)² − (y − ½)², cut from
@@ -453,6 +494,25 @@ mod tests {
         assert!(off < 1e-5, "relaxed skin is {off} off the target");
         assert_eq!(report.relax.iterations, options.relax_iterations);
         assert!(report.relax.shift.mean > 0.0);
+    }
+
+    #[test]
+    fn uncertain_landmarks_lengthen_the_flow_up_to_three_times() {
+        let options = Options::default();
+        assert_eq!(options.relax_iterations, 40);
+        // 68 clean landmarks, 2 mm of noise on them, twelve on a caricature, ten.
+        let at = |spread: f64| rounds(&options, spread);
+        assert_eq!((at(0.2), at(0.5), at(1.0), at(1.7), at(3.6)), (40, 40, 80, 120, 120));
+        assert_eq!(at(f64::NAN), 40);
+        let fixed = Options { relax_adaptive_rounds: false, ..Options::default() };
+        assert_eq!(rounds(&fixed, 3.6), 40);
+        let off = Options { relax_iterations: 0, ..Options::default() };
+        assert_eq!(rounds(&off, 3.6), 0);
+        // The report gives the rounds run.
+        let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
+        let constraints = Constraints { landmark_spread: 1.0, ..free(&target) };
+        relax(&source, &warped, &mut stuck, constraints, &options, &mut report);
+        assert_eq!((report.relax.iterations, report.relax.landmark_spread), (80, 1.0));
     }
 
     #[test]

@@ -158,6 +158,9 @@ pub struct RelaxReport {
     /// Skin border vertices held on the target's border in the last round
     /// (`relax_hold_borders`).
     pub border_held: usize,
+    /// The landmarks' median leave-one-out error in source edges, which sets the rounds
+    /// with `relax_adaptive_rounds`.
+    pub landmark_spread: f64,
     /// The weight of the rest skin's ring shape in the flow (`relax_rest_shape`).
     pub rest_shape: f32,
     /// Mean relative residual of the stuck skin's one-rings against similar copies of

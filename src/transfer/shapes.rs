@@ -52,7 +52,7 @@ use crate::transfer::correspondence::Correspondence;
 use crate::transfer::layers::DenseWarp;
 use crate::transfer::options::{ShapeMapping, ShapeScale};
 use crate::transfer::report::{ShapeReport, ShapeSmoothingReport};
-use crate::transfer::sparse::SparseWarp;
+use crate::transfer::sparse::{SparseWarp, landmark_spread};
 use crate::transfer::{Options, Report};
 
 /// The two warps a shape delta may be mapped by: the landmark TPS (Eq. 5) and the dense
@@ -268,7 +268,7 @@ fn smoothing_plan(
     let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
     let step = if adaptive {
         plan.target_noise = f64::from(surface_noise(target_mesh));
-        plan.landmark_spread = if h_source > 0.0 { landmark_error / h_source } else { 0.0 };
+        plan.landmark_spread = landmark_spread(landmark_error, scale, source_mesh);
         let amount = adaptive_amount(plan.target_noise, plan.landmark_spread);
         plan.steps = (amount / max_step).ceil() as usize;
         if plan.steps > 0 { amount / plan.steps as f64 } else { 0.0 }

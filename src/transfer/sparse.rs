@@ -362,6 +362,17 @@ impl SparseWarp {
     }
 }
 
+/// The landmarks' median leave-one-out error (`landmark_error`, target units) in edge
+/// lengths of the source skin scaled by the landmark warp (`warp_scale`, ∛|det A|): how
+/// far, in the skin's own sampling, the landmarks leave the warp uncertain (0.2–0.25 on
+/// the ICT files with 68 landmarks, 1.7 with twelve on a caricature, 3.6 with ten);
+/// 0 when the source has no edges.
+#[must_use]
+pub fn landmark_spread(landmark_error: f64, warp_scale: f64, source_mesh: &TriMesh) -> f64 {
+    let h_source = f64::from(source_mesh.mean_edge_length()) * warp_scale;
+    if h_source > 0.0 && landmark_error.is_finite() { landmark_error / h_source } else { 0.0 }
+}
+
 /// Target units per source unit by the units the two landmark files declare; `None`
 /// unless both declare one.
 #[must_use]

@@ -39,7 +39,7 @@ const GUARDS: [Guard; 4] = [
         eye_joint_mm: 1.07,
     },
     Guard { name: "units", corr_mm: 1.20, shape_rel: 0.049, inner_mm: 1.25, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 6.20, shape_rel: 0.158, inner_mm: 3.39, eye_joint_mm: 1.26 },
+    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.150, inner_mm: 3.31, eye_joint_mm: 1.26 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -123,7 +123,7 @@ pub(crate) fn check_guards_on(
 #[test]
 fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
     let reports = check_guards(&GUARDS, None);
-    for report in &reports {
+    for (report, guard) in reports.iter().zip(&GUARDS) {
         // Clean landmark files lose none to the outlier screen, which measured them all.
         let landmarks = &report["landmarks"];
         assert_eq!(landmarks["outliers"], serde_json::json!([]), "{landmarks}");
@@ -145,8 +145,13 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         }));
         assert!(report["refine"]["folds_straight"].is_u64());
         // The relax stage ran and evened the stuck skin out: fewer folds than the stick left.
+        // Ten landmarks (dev_sparse) leave the warp uncertain: three times the rounds.
         let relax = &report["relax"];
-        assert_eq!(relax["iterations"], 40, "{relax}");
+        let rounds = if guard.name == "sparse" { 120 } else { 40 };
+        assert_eq!(relax["iterations"], rounds, "{relax}");
+        // The rest shape undid part of the ring distortion the stick left.
+        let distortion = |key: &str| relax[key].as_f64().unwrap();
+        assert!(distortion("distortion_after") < distortion("distortion_before"), "{relax}");
         // Every landmark's skin vertex was held (the ICT landmarks lie on distinct vertices).
         let landmarks = report["landmarks"]["used"].as_array().unwrap().len();
         assert_eq!(relax["pinned"].as_u64().unwrap() as usize, landmarks, "{relax}");

@@ -29,9 +29,9 @@ const GUARDS: [Guard; 8] = [
     Guard { name: "facemask", corr_mm: 0.65, shape_rel: 0.043, inner_mm: 1.09, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
-        corr_mm: 2.26,
-        shape_rel: 0.096,
-        inner_mm: 3.42,
+        corr_mm: 1.98,
+        shape_rel: 0.090,
+        inner_mm: 3.33,
         eye_joint_mm: 1.99,
     },
 ];
@@ -85,6 +85,10 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             ),
             _ => assert_eq!(steps, 0, "{}: {smoothing}", guard.name),
         }
+        // The same spread lengthens the relax flow on the caricature alone.
+        let relax = &report["relax"];
+        let rounds = if guard.name == "caricature12" { 120 } else { 40 };
+        assert_eq!(relax["iterations"], rounds, "{}: {relax}", guard.name);
         // Noise, crops and a dozen landmarks are no reason to drop any.
         assert_eq!(report["landmarks"]["outliers"], serde_json::json!([]), "{}", guard.name);
         assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", guard.name);
