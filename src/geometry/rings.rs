@@ -214,19 +214,22 @@ mod tests {
         umbrella_offsets(adjacency, &rest, &mut rest_offsets);
         let mut moved_offsets = vec![Vector3::zeros(); n];
         umbrella_offsets(adjacency, &moved, &mut moved_offsets);
-        let mut carried = vec![Vector3::zeros(); n];
         let fallback = vec![Vector3::new(9.0, 9.0, 9.0); n];
+        let carry = |rotations: &mut [Option<Matrix3d>]| {
+            let mut carried = vec![Vector3::zeros(); n];
+            similar_rest_offsets(
+                adjacency,
+                &rest,
+                &rest_offsets,
+                &moved,
+                &fallback,
+                rotations,
+                &mut carried,
+            );
+            carried
+        };
         let mut rotations = vec![None; n];
-        similar_rest_offsets(
-            adjacency,
-            &rest,
-            &rest_offsets,
-            &moved,
-            &fallback,
-            &mut rotations,
-            &mut carried,
-        );
-        for (c, m) in carried.iter().zip(&moved_offsets) {
+        for (c, m) in carry(&mut rotations).iter().zip(&moved_offsets) {
             assert!((c - m).norm() < 1e-4, "{c:?} vs {m:?}");
         }
         // Warm-started from a turn 0.02 rad off, as a flow's last round leaves it, the
@@ -234,16 +237,9 @@ mod tests {
         // ring of two or three neighbours is the slowest).
         let off = Quaternion::from_euler_angles(0.02, 0.0, -0.01).to_rotation_matrix() * turn;
         let mut warm = vec![Some(off.into_inner()); n];
+        let mut carried = Vec::new();
         for _ in 0..10 {
-            similar_rest_offsets(
-                adjacency,
-                &rest,
-                &rest_offsets,
-                &moved,
-                &fallback,
-                &mut warm,
-                &mut carried,
-            );
+            carried = carry(&mut warm);
         }
         for (c, m) in carried.iter().zip(&moved_offsets) {
             assert!((c - m).norm() < 1e-4, "warm: {c:?} vs {m:?}");
