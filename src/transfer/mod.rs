@@ -331,6 +331,10 @@ fn run_on_worker(
     );
 
     clock.enter(Stage::Relax)?;
+    // How uncertain the landmarks leave the warp (measured by the `landmark_outliers`
+    // screen on the pairs the warps used): it sets relax's rounds and the shapes' filter.
+    let landmark_spread =
+        sparse::landmark_spread(report.landmarks.leave_one_out.median, warp.scale, &source_mesh);
     let pins = if options.relax_pin_landmarks && options.relax_iterations > 0 {
         relax::landmark_pins(
             &source_mesh,
@@ -351,11 +355,7 @@ fn run_on_worker(
             .and_then(|r| r.borders.as_ref())
             .filter(|_| options.relax_hold_borders)
             .map(|matching| relax::BorderHold { matching, filter: &filter }),
-        landmark_spread: sparse::landmark_spread(
-            report.landmarks.leave_one_out.median,
-            warp.scale,
-            &source_mesh,
-        ),
+        landmark_spread,
     };
     relax::relax(&source_mesh, warped, &mut stuck, constraints, options, &mut report);
     report.warnings.extend(stick::fold_warning(&report));
@@ -407,14 +407,7 @@ fn run_on_worker(
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        shapes::Warps {
-            sparse: &warp,
-            dense: &dense,
-            turn: &turn,
-            delta: &delta,
-            // Measured by the `landmark_outliers` screen on the pairs the warps used.
-            landmark_error: report.landmarks.leave_one_out.median,
-        },
+        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn, delta: &delta, landmark_spread },
         &source_mesh,
         &target_mesh,
         options,

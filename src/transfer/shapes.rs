@@ -52,7 +52,7 @@ use crate::transfer::correspondence::Correspondence;
 use crate::transfer::layers::DenseWarp;
 use crate::transfer::options::{ShapeMapping, ShapeScale};
 use crate::transfer::report::{ShapeReport, ShapeSmoothingReport};
-use crate::transfer::sparse::{SparseWarp, landmark_spread};
+use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report};
 
 /// The two warps a shape delta may be mapped by: the landmark TPS (Eq. 5) and the dense
@@ -65,8 +65,9 @@ pub struct Warps<'a> {
     pub turn: &'a nalgebra::Matrix3<f64>,
     /// The one map of every delta ([`DeltaMap::of`]).
     pub delta: &'a DeltaMap,
-    /// The landmarks' median leave-one-out error, target units (0 when not screened).
-    pub landmark_error: f64,
+    /// The landmarks' median leave-one-out error in source edges
+    /// ([`crate::transfer::sparse::landmark_spread`]; 0 when not screened).
+    pub landmark_spread: f64,
 }
 
 /// How a displacement of the source maps into the target as a whole: `s R` (the
@@ -104,13 +105,13 @@ impl DeltaMap {
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    Warps { sparse: warp, dense, turn, delta, landmark_error }: Warps<'_>,
+    Warps { sparse: warp, dense, turn, delta, landmark_spread }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
 ) -> Vec<Shape> {
-    let smoothing = smoothing_plan(options, warp.scale, landmark_error, source_mesh, target_mesh);
+    let smoothing = smoothing_plan(options, warp.scale, landmark_spread, source_mesh, target_mesh);
     report.shape_smoothing = smoothing.clone();
     let adjacency = (smoothing.steps > 0).then(|| target_mesh.vertex_adjacency());
     let (steps, lambda) = (smoothing.steps, smoothing.lambda as f32);
@@ -254,7 +255,7 @@ const MIN_AMOUNT: f64 = 0.05;
 fn smoothing_plan(
     options: &Options,
     scale: f64,
-    landmark_error: f64,
+    landmark_spread: f64,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
 ) -> ShapeSmoothingReport {
@@ -268,7 +269,7 @@ fn smoothing_plan(
     let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
     let step = if adaptive {
         plan.target_noise = f64::from(surface_noise(target_mesh));
-        plan.landmark_spread = landmark_spread(landmark_error, scale, source_mesh);
+        plan.landmark_spread = landmark_spread;
         let amount = adaptive_amount(plan.target_noise, plan.landmark_spread);
         plan.steps = (amount / max_step).ceil() as usize;
         if plan.steps > 0 { amount / plan.steps as f64 } else { 0.0 }
