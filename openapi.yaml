@@ -638,7 +638,10 @@ components:
             and after, the flow's heavy-ball `momentum`, and the skin vertices held at their
             landmark's target point (`pinned`, option `relax_pin_landmarks`), and the skin
             border vertices held on the target's border in the last round (`border_held`,
-            option `relax_hold_borders`), the weight of the source's own ring shape in the
+            option `relax_hold_borders`), the rings around each pin over which each round
+            smooths the correction less and the skin vertices within them (`pin_falloff`,
+            0 without pins, and `near_pins`, option `relax_pin_falloff`), the weight of
+            the source's own ring shape in the
             flow (`rest_shape`, option `relax_rest_shape`), and the stuck skin's mean
             one-ring distortion against similar copies of the source's rings before and
             after the stage (`distortion_before`, `distortion_after`; 0 = every ring a
@@ -653,6 +656,8 @@ components:
             pinned: { type: integer }
             border_held: { type: integer }
             rest_shape: { type: number }
+            pin_falloff: { type: integer }
+            near_pins: { type: integer }
             landmark_spread: { type: number }
             distortion_before: { type: number }
             distortion_after: { type: number }

@@ -163,6 +163,45 @@ impl Adjacency {
     pub fn n_edges(&self) -> usize {
         self.neighbours.len() / 2
     }
+
+    /// Every vertex at most `limit` edges from one of `sources`, with that edge count
+    /// (a breadth-first search from all sources at once), nearest first; sources count 0.
+    /// Out-of-range sources are skipped.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(4, 4); // 5 × 5 vertices, row-major, diagonals included
+    /// let near = grid.vertex_adjacency().hops_within(&[12], 1);
+    /// assert_eq!(near[0], (12, 0));
+    /// assert!(near[1..].iter().all(|&(_, hops)| hops == 1));
+    /// ```
+    #[must_use]
+    pub fn hops_within(&self, sources: &[usize], limit: u32) -> Vec<(u32, u32)> {
+        let n = self.n_vertices();
+        let mut hops = vec![u32::MAX; n];
+        let mut found: Vec<(u32, u32)> = Vec::new();
+        for &s in sources.iter().filter(|&&s| s < n) {
+            if hops[s] == u32::MAX {
+                hops[s] = 0;
+                found.push((s as u32, 0));
+            }
+        }
+        // `found` is the queue: its entries are in order of hops.
+        let mut next = 0;
+        while let Some(&(v, h)) = found.get(next) {
+            next += 1;
+            if h == limit {
+                continue;
+            }
+            for &j in self.neighbours(v as usize) {
+                if hops[j as usize] == u32::MAX {
+                    hops[j as usize] = h + 1;
+                    found.push((j, h + 1));
+                }
+            }
+        }
+        found
+    }
 }
 
 /// Checks one position against the coordinate invariants.
@@ -999,6 +1038,33 @@ pub(crate) mod tests {
     fn right_triangle() -> TriMesh {
         TriMesh::new(vec![p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0), p(0.0, 1.0, 0.0)], vec![[0, 1, 2]])
             .expect("valid triangle")
+    }
+
+    #[test]
+    fn hops_within_are_breadth_first_edge_counts_up_to_the_limit() {
+        let grid = face_grid(8, 8);
+        let adjacency = grid.vertex_adjacency();
+        // Two sources, one given twice, and one out of range.
+        let near = adjacency.hops_within(&[0, 80, 0, 1000], 3);
+        let mut hops = vec![None; grid.n_vertices()];
+        for &(v, h) in &near {
+            assert!(hops[v as usize].replace(h).is_none(), "vertex {v} listed twice");
+        }
+        assert_eq!((hops[0], hops[80]), (Some(0), Some(0)));
+        assert!(near.windows(2).all(|w| w[0].1 <= w[1].1), "nearest first");
+        for v in 0..grid.n_vertices() {
+            let best_neighbour =
+                adjacency.neighbours(v).iter().filter_map(|&j| hops[j as usize]).min();
+            match hops[v] {
+                Some(0) => assert!(v == 0 || v == 80),
+                Some(h) => assert_eq!(best_neighbour, Some(h - 1), "vertex {v}"),
+                // Beyond the limit: every listed neighbour is at the limit.
+                None => assert!(best_neighbour.is_none_or(|b| b == 3), "vertex {v}"),
+            }
+        }
+        // Corner 0 reaches (3, 0) along the bottom row in three edges, not (4, 0).
+        assert_eq!((hops[3], hops[4]), (Some(3), None));
+        assert_eq!(adjacency.hops_within(&[5], 0), [(5, 0)]);
     }
 
     #[test]

@@ -178,6 +178,12 @@ pub struct Options {
     /// landmark warp gives it while `relax` slides the rest, so the flow cannot carry the
     /// given correspondence away.
     pub relax_pin_landmarks: bool,
+    /// Rings of skin around each landmark pin over which `relax` smooths the correction
+    /// less: half as much at the pin, rising linearly to full strength this many rings
+    /// out, so the stuck skin keeps more of the projection's detail where the given
+    /// correspondence holds it; 0 = the same smoothing everywhere (needs
+    /// `relax_pin_landmarks`).
+    pub relax_pin_falloff: usize,
     /// Hold each source border vertex (the neck cut, the eye and mouth openings) that
     /// `refine`'s border test matches to the target's border on that border while `relax`
     /// slides the rest, so the skin's openings lie on the target's (needs `match_borders`
@@ -289,6 +295,7 @@ impl Default for Options {
             relax_momentum: 0.5,
             relax_rest_shape: 0.25,
             relax_adaptive_rounds: true,
+            relax_pin_falloff: 8,
             relax_pin_landmarks: true,
             relax_hold_borders: true,
             facing_correspondence: true,
@@ -354,6 +361,7 @@ impl Options {
             count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
             real("relax_momentum", self.relax_momentum, Momentum),
             real("relax_rest_shape", self.relax_rest_shape, Fraction),
+            count("relax_pin_falloff", self.relax_pin_falloff, 0, 100),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),

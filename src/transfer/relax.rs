@@ -76,14 +76,28 @@
 //!   ring distortion of their own (0.069 on permuted's truth, more than the relaxed
 //!   skin's 0.053).
 //!
+//! - Pin falloff (`relax_pin_falloff` = R rings, default 8): within R rings of a pin
+//!   (counted over the source skin) each round keeps part of the correction from before
+//!   its smoothing, `c_i ← c_i + a_h (smoothed_i − c_i)` with `a_h` rising linearly from
+//!   ½ at the pin to 1 at ring R ([`PinFalloff`]). It is a per-vertex step of the flow,
+//!   not a new energy: where the target is smooth the fixed points are the same, and
+//!   the 40 rounds, which stop well short of them (see [`rounds`]), go less far around
+//!   the pins, where the given correspondence already holds the skin and the stick's
+//!   foot points are nearest right. Measured (off → on, corr / shape): cropped 1.185 /
+//!   0.0551 → 1.174 / 0.0545, facemask 0.625 / 0.0413 → 0.621 / 0.0408, decimated
+//!   1.549 / 0.0555 → 1.545 / 0.0549, units 1.154 / 0.0476 → 1.152 / 0.0470, sparse
+//!   shape 0.1452 → 0.1425; permuted, dense, seams, remeshed and caricature12 lose up
+//!   to 0.001 mm and 0.0003 (a ¼ share at the pin or 16 rings doubles both the gains
+//!   and those losses).
+//!
 //! - Adaptive rounds (`relax_adaptive_rounds`): the flow runs up to three times
 //!   `relax_iterations` rounds when the landmarks leave the warp uncertain (see
 //!   [`rounds`]): dev_sparse corr 6.00 → 5.68, caricature12 2.21 → 1.91.
 //!
 //! The report gives how far the skin moved along the target (`shift`), the folds of
 //! the stuck skin before and after, how many vertices were pinned and how many border
-//! vertices were held in the last round, the rest shape's weight and the stuck skin's
-//! mean ring distortion before and after.
+//! vertices were held in the last round, the pin falloff and the vertices within it, the
+//! rest shape's weight and the stuck skin's mean ring distortion before and after.
 
 use rayon::prelude::*;
 
@@ -259,8 +273,10 @@ pub fn relax(
         vec![None; if borders.is_some() { warped.len() } else { 0 }];
     let mut held = 0;
     let mut rest_shape = RestShape::new(source_mesh, warped, options.relax_rest_shape);
+    let mut near_pins = PinFalloff::new(adjacency, pins, options.relax_pin_falloff);
     let distortion_before = mean_ring_distortion(adjacency, source_mesh.positions(), &start);
     for round in 0..iterations {
+        near_pins.remember(&correction);
         match &mut rest_shape {
             None => smooth_vector_field(
                 adjacency,
@@ -281,6 +297,7 @@ pub fn relax(
                 );
             }
         }
+        near_pins.damp(&mut correction);
         for pin in pins {
             correction[pin.vertex] = pin.at - warped[pin.vertex];
         }
@@ -343,6 +360,8 @@ pub fn relax(
         pinned: pins.len(),
         border_held: held,
         rest_shape: options.relax_rest_shape,
+        pin_falloff: if pins.is_empty() { 0 } else { options.relax_pin_falloff },
+        near_pins: near_pins.near.len(),
         landmark_spread,
         distortion_before,
         distortion_after: mean_ring_distortion(
@@ -351,6 +370,54 @@ pub fn relax(
             &stuck.positions,
         ),
     };
+}
+
+/// Share of a round's smoothing that a pinned vertex's correction takes
+/// (`relax_pin_falloff`); it rises linearly to all of it at the falloff's last ring.
+const SMOOTHING_AT_PIN: f32 = 0.5;
+
+/// The smoothing falloff around the landmark pins (`relax_pin_falloff` = R rings): a
+/// vertex h < R rings from the nearest pin keeps `1 − a_h` of its correction from before
+/// each round's smoothing, `a_h = SMOOTHING_AT_PIN + (1 − SMOOTHING_AT_PIN) h / R`.
+struct PinFalloff {
+    /// Each vertex within the falloff and its share `a_h` of the smoothing.
+    near: Vec<(u32, f32)>,
+    /// Their corrections before this round's smoothing.
+    before: Vec<Vector3>,
+}
+
+impl PinFalloff {
+    fn new(adjacency: &Adjacency, pins: &[Pin], rings: usize) -> Self {
+        let Some(last_ring) = rings.checked_sub(1).filter(|_| !pins.is_empty()) else {
+            return Self { near: Vec::new(), before: Vec::new() };
+        };
+        let sources: Vec<usize> = pins.iter().map(|p| p.vertex).collect();
+        let limit = u32::try_from(last_ring).unwrap_or(u32::MAX);
+        let near: Vec<(u32, f32)> = adjacency
+            .hops_within(&sources, limit)
+            .into_iter()
+            .map(|(v, h)| {
+                let ramp = h as f32 / rings as f32;
+                (v, (1.0 - SMOOTHING_AT_PIN).mul_add(ramp, SMOOTHING_AT_PIN))
+            })
+            .collect();
+        let before = vec![Vector3::zeros(); near.len()];
+        Self { near, before }
+    }
+
+    fn remember(&mut self, correction: &[Vector3]) {
+        for (b, &(v, _)) in self.before.iter_mut().zip(&self.near) {
+            *b = correction[v as usize];
+        }
+    }
+
+    /// Takes back `1 − a_h` of each near vertex's smoothing.
+    fn damp(&self, correction: &mut [Vector3]) {
+        for (b, &(v, share)) in self.before.iter().zip(&self.near) {
+            let c = &mut correction[v as usize];
+            *c = b + (*c - b) * share;
+        }
+    }
 }
 
 /// The rest skin's share of the ring shape the flow keeps (`relax_rest_shape` = w > 0):
@@ -561,6 +628,38 @@ mod tests {
         let next = vertex + 1;
         let (pinned_x, free_x) = (stuck.positions[next].x, free_run[next].x);
         assert!(pinned_x < free_x - 0.02, "neighbour at x = {pinned_x}, {free_x} without the pin");
+    }
+
+    #[test]
+    fn the_pin_falloff_keeps_more_of_the_stick_around_a_pin() {
+        // Row 4, column 11 (x = 11/24), pinned where the stick put it, beside the ridge
+        // the stick piles its neighbours onto.
+        let vertex = 4 * 25 + 11;
+        let run = |rings: usize| {
+            let (source, warped, target, mut stuck, mut report) = stuck_over_a_ridge();
+            let stuck_at = stuck.positions.clone();
+            let pins = [Pin { vertex, at: stuck_at[vertex] }];
+            // A short flow: the falloff slows it near the pins (its fixed points are the
+            // same where the target is flat), and 40 rounds settle this small sheet.
+            let options =
+                Options { relax_pin_falloff: rings, relax_iterations: 2, ..Options::default() };
+            let constraints = Constraints { pins: &pins, ..free(&target) };
+            relax(&source, &warped, &mut stuck, constraints, &options, &mut report);
+            let near = source.vertex_adjacency().hops_within(&[vertex], 2);
+            let shift = near
+                .iter()
+                .map(|&(v, _)| (stuck.positions[v as usize] - stuck_at[v as usize]).norm())
+                .sum::<f32>()
+                / near.len() as f32;
+            (shift, report.relax)
+        };
+        let (even, even_report) = run(0);
+        let (damped, damped_report) = run(8);
+        assert_eq!((even_report.pin_falloff, even_report.near_pins), (0, 0));
+        let within = stuck_over_a_ridge().0.vertex_adjacency().hops_within(&[vertex], 7).len();
+        assert_eq!((damped_report.pin_falloff, damped_report.near_pins), (8, within));
+        assert!(even > 0.005, "the flow moves the pin's neighbours: {even}");
+        assert!(damped < 0.8 * even, "two rings round the pin moved {damped}, {even} without");
     }
 
     #[test]

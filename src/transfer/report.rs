@@ -163,6 +163,10 @@ pub struct RelaxReport {
     pub landmark_spread: f64,
     /// The weight of the rest skin's ring shape in the flow (`relax_rest_shape`).
     pub rest_shape: f32,
+    /// Rings around each pin over which the correction is smoothed less
+    /// (`relax_pin_falloff`; 0 without pins), and the skin vertices within them.
+    pub pin_falloff: usize,
+    pub near_pins: usize,
     /// Mean relative residual of the stuck skin's one-rings against similar copies of
     /// the source's (0: every ring a turned and scaled copy), before and after.
     pub distortion_before: f64,

@@ -155,6 +155,11 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
         // Every landmark's skin vertex was held (the ICT landmarks lie on distinct vertices).
         let landmarks = report["landmarks"]["used"].as_array().unwrap().len();
         assert_eq!(relax["pinned"].as_u64().unwrap() as usize, landmarks, "{relax}");
+        // The smoothing falloff covers the pins' neighbourhoods, not the whole skin (11,248
+        // vertices; 68 landmarks cover about half of it).
+        assert_eq!(relax["pin_falloff"], 8, "{relax}");
+        let near_pins = relax["near_pins"].as_u64().unwrap() as usize;
+        assert!(near_pins > 10 * landmarks && near_pins < 11_248 * 2 / 3, "{relax}");
         assert!(relax["shift"]["mean"].as_f64().unwrap() > 0.0, "{relax}");
         assert!(
             relax["folds_after"].as_u64().unwrap() < relax["folds_before"].as_u64().unwrap(),
