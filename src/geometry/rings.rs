@@ -45,29 +45,44 @@ pub fn umbrella_offsets(adjacency: &Adjacency, positions: &[Point3], out: &mut [
     });
 }
 
-/// `∑_j (x_j − x_i)(r_j − r_i)ᵀ` and `∑_j |r_j − r_i|²` over vertex `i`'s ring.
-fn ring_cross(
-    adjacency: &Adjacency,
-    rest: &[Point3],
-    deformed: &[Point3],
-    i: usize,
-) -> (Matrix3d, f64) {
-    let mut cross = Matrix3d::zeros();
-    let mut rest_norm = 0.0;
+/// One ring's sums over its edges `dr = r_j − r_i`, `dx = x_j − x_i`: everything its fit
+/// and residual need, in one pass.
+struct RingSums {
+    /// `C = ∑ dx drᵀ`.
+    cross: Matrix3d,
+    /// `∑ |dr|²`.
+    rest_norm: f64,
+    /// `∑ |dx|²`.
+    deformed_norm: f64,
+}
+
+/// [`RingSums`] of vertex `i`'s ring.
+fn ring_sums(adjacency: &Adjacency, rest: &[Point3], deformed: &[Point3], i: usize) -> RingSums {
+    let mut sums = RingSums { cross: Matrix3d::zeros(), rest_norm: 0.0, deformed_norm: 0.0 };
     let (ri, xi) = (rest[i].cast::<f64>(), deformed[i].cast::<f64>());
     for &j in adjacency.neighbours(i) {
         let dr: Vector3d = rest[j as usize].cast::<f64>() - ri;
         let dx: Vector3d = deformed[j as usize].cast::<f64>() - xi;
-        cross += dx * dr.transpose();
-        rest_norm += dr.norm_squared();
+        sums.cross += dx * dr.transpose();
+        sums.rest_norm += dr.norm_squared();
+        sums.deformed_norm += dx.norm_squared();
     }
-    (cross, rest_norm)
+    sums
 }
 
 /// The ring's scale `tr(Rᵀ C) / ∑ |r_j − r_i|²` for rotation `R`, if positive.
-fn ring_scale(cross: &Matrix3d, rest_norm: f64, rotation: &Matrix3d) -> Option<f64> {
-    let fitted = (rotation.transpose() * cross).trace();
+fn ring_scale(sums: &RingSums, rotation: &Matrix3d) -> Option<f64> {
+    let fitted = (rotation.transpose() * sums.cross).trace();
+    let rest_norm = sums.rest_norm;
     (rest_norm > 0.0 && fitted > 0.0 && fitted.is_finite()).then(|| fitted / rest_norm)
+}
+
+/// The relative residual `√(E / (s² ∑ |dr|²))` of the fit `s R`, from the sums: with `s`
+/// the best scale for `R`, `E = ∑ |dx − s R dr|² = ∑ |dx|² − s² ∑ |dr|²`. The subtraction
+/// costs f64 about three of its sixteen digits on a ring within 3 % of similar, far
+/// below what the f32 positions resolve.
+fn relative_residual(sums: &RingSums, scale: f64) -> f64 {
+    (sums.deformed_norm / (scale * scale * sums.rest_norm) - 1.0).max(0.0).sqrt()
 }
 
 /// Iterations of the warm-started rotation fit per call ([`refined_rotation`]): each
@@ -115,18 +130,10 @@ pub fn ring_similarity(
     deformed: &[Point3],
     i: usize,
 ) -> Option<(f64, Matrix3d, f64)> {
-    let (cross, rest_norm) = ring_cross(adjacency, rest, deformed, i);
-    let rotation = polar_rotation(&cross)?;
-    let scale = ring_scale(&cross, rest_norm, &rotation)?;
-    let (ri, xi) = (rest[i].cast::<f64>(), deformed[i].cast::<f64>());
-    let mut residual = 0.0;
-    for &j in adjacency.neighbours(i) {
-        let dr: Vector3d = rest[j as usize].cast::<f64>() - ri;
-        let dx: Vector3d = deformed[j as usize].cast::<f64>() - xi;
-        residual += (dx - rotation * dr * scale).norm_squared();
-    }
-    let relative = (residual / (scale * scale * rest_norm)).sqrt();
-    Some((scale, rotation, relative))
+    let sums = ring_sums(adjacency, rest, deformed, i);
+    let rotation = polar_rotation(&sums.cross)?;
+    let scale = ring_scale(&sums, &rotation)?;
+    Some((scale, rotation, relative_residual(&sums, scale)))
 }
 
 /// Writes `s_i R_i δ_i(rest)` into `out` for every vertex, the rest ring's umbrella
@@ -139,8 +146,13 @@ pub fn ring_similarity(
 /// [`refined_rotation`]), a few cross products instead of an SVD, for a flow that calls
 /// this every round with rings that move little.
 ///
+/// Returns the mean relative residual of the fits made (as [`mean_ring_distortion`], which
+/// it equals when every rotation was fitted afresh), so a caller that fits the rings
+/// anyway need not measure them again.
+///
 /// # Panics
 /// If any slice is not one entry per vertex of `adjacency`.
+#[must_use = "the mean ring distortion of the fits; `let _ =` where it is not needed"]
 pub fn similar_rest_offsets(
     adjacency: &Adjacency,
     rest: &[Point3],
@@ -149,26 +161,37 @@ pub fn similar_rest_offsets(
     fallback: &[Vector3],
     rotations: &mut [Option<Matrix3d>],
     out: &mut [Vector3],
-) {
+) -> f64 {
     let n = adjacency.n_vertices();
     for len in
         [rest.len(), rest_offsets.len(), deformed.len(), fallback.len(), rotations.len(), out.len()]
     {
         assert_eq!(len, n, "one entry per vertex");
     }
-    out.par_iter_mut().zip(rotations.par_iter_mut()).enumerate().for_each(|(i, (offset, last))| {
-        let (cross, rest_norm) = ring_cross(adjacency, rest, deformed, i);
-        let rotation = match last {
-            Some(guess) => Some(refined_rotation(&cross, guess)),
-            None => polar_rotation(&cross),
-        };
-        *last = rotation;
-        *offset = rotation
-            .and_then(|r| Some((r, ring_scale(&cross, rest_norm, &r)?)))
-            .map(|(r, scale)| (r * rest_offsets[i].cast::<f64>() * scale).cast::<f32>())
-            .filter(|v| v.iter().all(|x| x.is_finite()))
-            .unwrap_or(fallback[i]);
-    });
+    let fits = out.par_iter_mut().zip(rotations.par_iter_mut()).enumerate().filter_map(
+        |(i, (offset, last))| {
+            let sums = ring_sums(adjacency, rest, deformed, i);
+            let rotation = match last {
+                Some(guess) => Some(refined_rotation(&sums.cross, guess)),
+                None => polar_rotation(&sums.cross),
+            };
+            *last = rotation;
+            let fit = rotation.and_then(|r| Some((r, ring_scale(&sums, &r)?)));
+            *offset = fit
+                .map(|(r, scale)| (r * rest_offsets[i].cast::<f64>() * scale).cast::<f32>())
+                .filter(|v| v.iter().all(|x| x.is_finite()))
+                .unwrap_or(fallback[i]);
+            fit.map(|(_, scale)| relative_residual(&sums, scale))
+        },
+    );
+    mean_of(fits)
+}
+
+/// The mean of `values` (0 for none), summed in parallel.
+fn mean_of(values: impl ParallelIterator<Item = f64>) -> f64 {
+    let (sum, count) =
+        values.map(|r| (r, 1_usize)).reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if count == 0 { 0.0 } else { sum / count as f64 }
 }
 
 /// The mean relative ring residual of `deformed` against `rest` over the vertices with a
@@ -176,12 +199,11 @@ pub fn similar_rest_offsets(
 /// or relative stretch where the deformation has one.
 #[must_use]
 pub fn mean_ring_distortion(adjacency: &Adjacency, rest: &[Point3], deformed: &[Point3]) -> f64 {
-    let (sum, count) = (0..adjacency.n_vertices())
-        .into_par_iter()
-        .filter_map(|i| ring_similarity(adjacency, rest, deformed, i).map(|(_, _, r)| r))
-        .map(|r| (r, 1_usize))
-        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    if count == 0 { 0.0 } else { sum / count as f64 }
+    mean_of(
+        (0..adjacency.n_vertices())
+            .into_par_iter()
+            .filter_map(|i| ring_similarity(adjacency, rest, deformed, i).map(|(_, _, r)| r)),
+    )
 }
 
 #[cfg(test)]
@@ -217,7 +239,7 @@ mod tests {
         let fallback = vec![Vector3::new(9.0, 9.0, 9.0); n];
         let carry = |rotations: &mut [Option<Matrix3d>]| {
             let mut carried = vec![Vector3::zeros(); n];
-            similar_rest_offsets(
+            let _ = similar_rest_offsets(
                 adjacency,
                 &rest,
                 &rest_offsets,
@@ -260,14 +282,41 @@ mod tests {
             rest.iter().map(|p| Point3::new(0.4f32.mul_add(p.y, p.x), p.y, p.z)).collect();
         let distortion = mean_ring_distortion(adjacency, &rest, &sheared);
         assert!(distortion > 0.1, "a 0.4 shear measures {distortion}");
-        // A ring collapsed to a point has no fit and takes the fallback.
-        let collapsed = vec![Point3::origin(); rest.len()];
+        // The residual from the ring's sums is the residual summed edge by edge.
+        for i in [0, 10, 24] {
+            let (scale, rotation, relative) =
+                ring_similarity(adjacency, &rest, &sheared, i).expect("a fit");
+            let edges = adjacency.neighbours(i).iter().map(|&j| {
+                let dr = (rest[j as usize] - rest[i]).cast::<f64>();
+                let dx = (sheared[j as usize] - sheared[i]).cast::<f64>();
+                (
+                    (dx - rotation * dr * scale).norm_squared(),
+                    (rotation * dr * scale).norm_squared(),
+                )
+            });
+            let (residual, fitted) = edges.fold((0.0, 0.0), |a, e| (a.0 + e.0, a.1 + e.1));
+            assert!((relative - (residual / fitted).sqrt()).abs() < 1e-9, "vertex {i}");
+        }
         let n = rest.len();
         let mut carried = vec![Vector3::zeros(); n];
         let fallback = vec![Vector3::new(1.0, 2.0, 3.0); n];
-        let mut rotations = vec![None; n];
         let x = vec![Vector3::x(); n];
-        similar_rest_offsets(
+        // Fitting afresh measures what `mean_ring_distortion` measures.
+        let mut fresh = vec![None; n];
+        let fitted = similar_rest_offsets(
+            adjacency,
+            &rest,
+            &x,
+            &sheared,
+            &fallback,
+            &mut fresh,
+            &mut carried,
+        );
+        assert!((fitted - distortion).abs() < 1e-12, "{fitted} vs {distortion}");
+        // A ring collapsed to a point has no fit and takes the fallback.
+        let collapsed = vec![Point3::origin(); rest.len()];
+        let mut rotations = vec![None; n];
+        let none_fitted = similar_rest_offsets(
             adjacency,
             &rest,
             &x,
@@ -277,6 +326,7 @@ mod tests {
             &mut carried,
         );
         assert!(carried.iter().all(|c| *c == Vector3::new(1.0, 2.0, 3.0)));
+        assert_eq!(none_fitted, 0.0);
         assert_eq!(mean_ring_distortion(adjacency, &rest, &collapsed), 0.0);
     }
 }

@@ -274,7 +274,9 @@ pub fn relax(
     let mut held = 0;
     let mut rest_shape = RestShape::new(source_mesh, warped, options.relax_rest_shape);
     let mut near_pins = PinFalloff::new(adjacency, pins, options.relax_pin_falloff);
-    let distortion_before = mean_ring_distortion(adjacency, source_mesh.positions(), &start);
+    // Round 0 fits every ring of the stuck skin by SVD, which is what the distortion
+    // measure does: its mean is the figure (without the rest shape, measured here).
+    let mut distortion_before = None;
     for round in 0..iterations {
         near_pins.remember(&correction);
         match &mut rest_shape {
@@ -286,7 +288,9 @@ pub fn relax(
             ),
             Some(shape) => {
                 if round % REST_SHAPE_EVERY == 0 {
-                    shape.offsets_at(adjacency, &stuck.positions, &mut offsets_scratch);
+                    let fitted =
+                        shape.offsets_at(adjacency, &stuck.positions, &mut offsets_scratch);
+                    distortion_before.get_or_insert(fitted);
                 }
                 smooth_vector_field_towards(
                     adjacency,
@@ -363,7 +367,8 @@ pub fn relax(
         pin_falloff: if pins.is_empty() { 0 } else { options.relax_pin_falloff },
         near_pins: near_pins.near.len(),
         landmark_spread,
-        distortion_before,
+        distortion_before: distortion_before
+            .unwrap_or_else(|| mean_ring_distortion(adjacency, source_mesh.positions(), &start)),
         distortion_after: mean_ring_distortion(
             adjacency,
             source_mesh.positions(),
@@ -454,9 +459,9 @@ impl<'a> RestShape<'a> {
     }
 
     /// The correction's offsets for skin positions `at` (rings without a unique fit keep
-    /// the warp's shape: offset 0).
-    fn offsets_at(&mut self, adjacency: &Adjacency, at: &[Point3], out: &mut [Vector3]) {
-        similar_rest_offsets(
+    /// the warp's shape: offset 0), and the mean ring distortion of the fits.
+    fn offsets_at(&mut self, adjacency: &Adjacency, at: &[Point3], out: &mut [Vector3]) -> f64 {
+        let distortion = similar_rest_offsets(
             adjacency,
             self.rest,
             &self.rest_offsets,
@@ -466,6 +471,7 @@ impl<'a> RestShape<'a> {
             out,
         );
         out.par_iter_mut().zip(&self.warped_offsets).for_each(|(o, w)| *o = (*o - w) * self.weight);
+        distortion
     }
 }
 
