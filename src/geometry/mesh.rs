@@ -467,6 +467,34 @@ impl TriMesh {
         self.copies.as_ref().map_or(v, |c| c[v] as usize)
     }
 
+    /// [`Adjacency::hops_within`] over the surface: copies of one surface point (seams)
+    /// are that point, so a source's copies are sources and every copy of a point reached
+    /// is listed with its edge count; nearest first.
+    #[must_use]
+    pub fn hops_within(&self, sources: &[usize], limit: u32) -> Vec<(u32, u32)> {
+        let adjacency = self.vertex_adjacency();
+        let Some(copies) = &self.copies else {
+            return adjacency.hops_within(sources, limit);
+        };
+        let n = copies.len();
+        let points: Vec<usize> =
+            sources.iter().filter(|&&s| s < n).map(|&s| copies[s] as usize).collect();
+        // The adjacency lists representatives only, so the search reaches those; each
+        // copy then takes its representative's count.
+        let reached = adjacency.hops_within(&points, limit);
+        let mut hops = vec![u32::MAX; n];
+        for &(v, h) in &reached {
+            hops[v as usize] = h;
+        }
+        let mut found = reached;
+        found.extend((0..n).filter_map(|v| {
+            let r = copies[v] as usize;
+            (r != v && hops[r] != u32::MAX).then(|| (v as u32, hops[r]))
+        }));
+        found.sort_by_key(|&(_, h)| h);
+        found
+    }
+
     /// Whether some vertices are copies of others (the mesh was split along seams).
     #[must_use]
     pub fn has_seams(&self) -> bool {
@@ -1230,6 +1258,33 @@ pub(crate) mod tests {
         }
         assert_eq!(split.mean_edge_length(), whole.mean_edge_length());
         assert!(split.crease_edges(0.5).is_empty());
+    }
+
+    #[test]
+    fn hops_over_a_seam_count_its_copies_as_one_point() {
+        let (whole, split, original) = grid_split_down_the_middle();
+        // From a vertex left of the seam, and from a copy on it (vertex 3 of the bottom
+        // row is on x = ½; its copy is one of the appended vertices).
+        let copy = (whole.n_vertices()..split.n_vertices())
+            .find(|&v| original[v] == 3)
+            .expect("the bottom row's seam vertex has a copy");
+        for sources in [[1usize], [copy]] {
+            let on_whole: Vec<usize> = sources.iter().map(|&s| original[s]).collect();
+            let expected = whole.hops_within(&on_whole, 2);
+            let mut by_vertex = vec![None; whole.n_vertices()];
+            for &(v, h) in &expected {
+                by_vertex[v as usize] = Some(h);
+            }
+            let found = split.hops_within(&sources, 2);
+            assert_eq!(
+                found.len(),
+                (0..split.n_vertices()).filter(|&v| by_vertex[original[v]].is_some()).count()
+            );
+            for &(v, h) in &found {
+                assert_eq!(Some(h), by_vertex[original[v as usize]], "vertex {v}");
+            }
+            assert!(found.windows(2).all(|w| w[0].1 <= w[1].1), "nearest first");
+        }
     }
 
     #[test]

@@ -79,7 +79,9 @@
 //! - Pin falloff (`relax_pin_falloff` = R rings, default 8): within R rings of a pin
 //!   (counted over the source skin) each round keeps part of the correction from before
 //!   its smoothing, `c_i ← c_i + a_h (smoothed_i − c_i)` with `a_h` rising linearly from
-//!   ½ at the pin to 1 at ring R ([`PinFalloff`]). It is a per-vertex step of the flow,
+//!   ½ at the pin to 1 at ring R ([`PinFalloff`]; rings over the surface, so a seam's
+//!   copies are damped alike, as every copy of a pinned vertex is pinned: copies share
+//!   their neighbours and stay equal only if treated alike). It is a per-vertex step of the flow,
 //!   not a new energy: where the target is smooth the fixed points are the same, and
 //!   the 40 rounds, which stop well short of them (see [`rounds`]), go less far around
 //!   the pins, where the given correspondence already holds the skin and the stick's
@@ -194,7 +196,8 @@ pub struct BorderHold<'a> {
 /// The pins of `relax_pin_landmarks`: the source skin vertex nearest each source landmark
 /// (`landmarks`), held at the target point nearest to where the landmark warp put that
 /// vertex (`landmark_warped`, per skin vertex). A vertex nearest two landmarks is pinned
-/// once, by the first.
+/// once, by the first. On a seam every copy of the vertex is pinned to the same point
+/// (copies share their neighbours, so one held alone would part from the others).
 #[must_use]
 pub fn landmark_pins(
     source_mesh: &TriMesh,
@@ -208,12 +211,26 @@ pub fn landmark_pins(
     let nearest: Vec<Option<usize>> =
         landmarks.par_iter().map(|l| nearest_vertex(source_mesh.positions(), l)).collect();
     let mut pins: Vec<Pin> = Vec::with_capacity(landmarks.len());
-    for vertex in nearest.into_iter().flatten() {
+    for vertex in nearest.into_iter().flatten().map(|v| source_mesh.representative(v)) {
         if pins.iter().any(|p| p.vertex == vertex) {
             continue;
         }
         let at = target_bvh.closest(target_mesh, landmark_warped[vertex]).point;
         pins.push(Pin { vertex, at });
+    }
+    if source_mesh.has_seams() {
+        let mut held_at: Vec<Option<Point3>> = vec![None; source_mesh.n_vertices()];
+        for pin in &pins {
+            held_at[pin.vertex] = Some(pin.at);
+        }
+        let copies: Vec<Pin> = (0..source_mesh.n_vertices())
+            .filter_map(|v| {
+                let r = source_mesh.representative(v);
+                let at = held_at[r].filter(|_| r != v)?;
+                Some(Pin { vertex: v, at })
+            })
+            .collect();
+        pins.extend(copies);
     }
     pins
 }
@@ -273,7 +290,7 @@ pub fn relax(
         vec![None; if borders.is_some() { warped.len() } else { 0 }];
     let mut held = 0;
     let mut rest_shape = RestShape::new(source_mesh, warped, options.relax_rest_shape);
-    let mut near_pins = PinFalloff::new(adjacency, pins, options.relax_pin_falloff);
+    let mut near_pins = PinFalloff::new(source_mesh, pins, options.relax_pin_falloff);
     // Round 0 fits every ring of the stuck skin by SVD, which is what the distortion
     // measure does: its mean is the figure (without the rest shape, measured here).
     let mut distortion_before = None;
@@ -392,13 +409,15 @@ struct PinFalloff {
 }
 
 impl PinFalloff {
-    fn new(adjacency: &Adjacency, pins: &[Pin], rings: usize) -> Self {
+    fn new(source_mesh: &TriMesh, pins: &[Pin], rings: usize) -> Self {
         let Some(last_ring) = rings.checked_sub(1).filter(|_| !pins.is_empty()) else {
             return Self { near: Vec::new(), before: Vec::new() };
         };
         let sources: Vec<usize> = pins.iter().map(|p| p.vertex).collect();
         let limit = u32::try_from(last_ring).unwrap_or(u32::MAX);
-        let near: Vec<(u32, f32)> = adjacency
+        // Over the surface: a seam's copies keep equal corrections (they share their
+        // neighbours) only if they are damped alike.
+        let near: Vec<(u32, f32)> = source_mesh
             .hops_within(&sources, limit)
             .into_iter()
             .map(|(v, h)| {
@@ -691,6 +710,33 @@ mod tests {
                 "on the target: {:?}",
                 pin.at
             );
+        }
+    }
+
+    #[test]
+    fn a_seam_stays_closed_around_a_pin_on_it() {
+        // The source skin split down x = ½ as an exporter splits a UV seam, floating over a
+        // tent whose ridge (x = 0.4) the stick piles the seam's neighbours onto.
+        let (_, split, _) = crate::geometry::mesh::tests::grid_split_down_the_middle();
+        let warped: Vec<Point3> =
+            split.positions().iter().map(|p| Point3::new(p.x, p.y, 0.05)).collect();
+        let flat = face_grid(24, 16);
+        let tent: Vec<Point3> =
+            flat.positions().iter().map(|p| Point3::new(p.x, p.y, -(p.x - 0.4).abs())).collect();
+        let target = flat.with_positions(tent).expect("finite");
+        let bvh = MeshBvh::build(&target);
+        // A landmark on the seam's middle vertex (x = ½, y = ½): it and its copy are held.
+        let pins = landmark_pins(&split, &[Point3::new(0.5, 0.5, 0.0)], &warped, &target, &bvh);
+        assert_eq!(pins.len(), 2, "{pins:?}");
+        assert_eq!(split.representative(pins[0].vertex), split.representative(pins[1].vertex));
+        let mut report = Report::default();
+        let mut stuck = stick(&split, &warped, &target, bvh, None, &mut report);
+        let constraints = Constraints { pins: &pins, ..free(&target) };
+        relax(&split, &warped, &mut stuck, constraints, &Options::default(), &mut report);
+        assert!(report.relax.near_pins > 10 && report.relax.shift.max > 0.01, "{:?}", report.relax);
+        for v in 0..split.n_vertices() {
+            let r = split.representative(v);
+            assert_eq!(stuck.positions[v], stuck.positions[r], "vertex {v} parted from {r}");
         }
     }
 
