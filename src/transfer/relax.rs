@@ -81,16 +81,16 @@
 //!   its smoothing, `c_i ← c_i + a_h (smoothed_i − c_i)` with `a_h` rising linearly from
 //!   ½ at the pin to 1 at ring R ([`PinFalloff`]; rings over the surface, so a seam's
 //!   copies are damped alike, as every copy of a pinned vertex is pinned: copies share
-//!   their neighbours and stay equal only if treated alike). It is a per-vertex step of the flow,
-//!   not a new energy: where the target is smooth the fixed points are the same, and
-//!   the 40 rounds, which stop well short of them (see [`rounds`]), go less far around
-//!   the pins, where the given correspondence already holds the skin and the stick's
-//!   foot points are nearest right. Measured (off → on, corr / shape): cropped 1.185 /
-//!   0.0551 → 1.174 / 0.0545, facemask 0.625 / 0.0413 → 0.621 / 0.0408, decimated
-//!   1.549 / 0.0555 → 1.545 / 0.0549, units 1.154 / 0.0476 → 1.152 / 0.0470, sparse
-//!   shape 0.1452 → 0.1425; permuted, dense, seams, remeshed and caricature12 lose up
-//!   to 0.001 mm and 0.0003 (a ¼ share at the pin or 16 rings doubles both the gains
-//!   and those losses).
+//!   their neighbours and stay equal only if treated alike). It is a per-vertex step of
+//!   the flow, not a new energy: where the target is smooth the fixed points are the
+//!   same, and the 40 rounds, which stop well short of them (see [`rounds`]), go less far
+//!   around the pins, where the given correspondence already holds the skin and the
+//!   stick's foot points are nearest right. Measured (off → on, corr / shape): cropped
+//!   1.185 / 0.0551 → 1.174 / 0.0545, facemask 0.625 / 0.0413 → 0.621 / 0.0408, decimated
+//!   1.549 / 0.0555 → 1.545 / 0.0549, units 1.154 / 0.0476 → 1.152 / 0.0470, sparse shape
+//!   0.1452 → 0.1425; permuted, dense, seams, remeshed and caricature12 lose up to 0.001
+//!   mm and 0.0003 (a ¼ share at the pin or 16 rings doubles both the gains and those
+//!   losses).
 //!
 //! - Adaptive rounds (`relax_adaptive_rounds`): the flow runs up to three times
 //!   `relax_iterations` rounds when the landmarks leave the warp uncertain (see
