@@ -661,6 +661,19 @@ components:
             landmark_spread: { type: number }
             distortion_before: { type: number }
             distortion_after: { type: number }
+        layers:
+          type: object
+          description: |
+            The dense warp that carries the inner structures and the skeleton (§5.4):
+            its `n_centres`, `regularisation` and `residual` against the stuck skin (target
+            units), and whether where the influence objects sit under the source skin came
+            from an earlier transfer of the same rig (`placement_reused`: the worker kept the
+            parsed rig with what transfers computed from it alone; always false from the CLI).
+          properties:
+            n_centres: { type: integer }
+            regularisation: { type: number }
+            residual: { type: object, additionalProperties: true }
+            placement_reused: { type: boolean }
         shape_smoothing:
           type: object
           description: |

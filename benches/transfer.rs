@@ -16,14 +16,19 @@
 #![expect(clippy::unwrap_used, reason = "a benchmark fails loudly")]
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use rigtransfer::geometry::math::Point3;
 use rigtransfer::gltf_io::{self, Limits};
+use rigtransfer::rig::Rig;
 use rigtransfer::rig::landmarks::Landmarks;
-use rigtransfer::transfer::{self, Hooks, Input, Options};
+use rigtransfer::transfer::{self, Hooks, Input, Options, SourceWork};
 
 const TARGETS: [&str; 4] = ["permuted", "decimated", "units", "sparse"];
+
+/// Rows of the development table: each target, then permuted with the source kept.
+const KEPT_ROWS: [&str; 1] = ["permuted_kept"];
 
 fn data_dir() -> PathBuf {
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ict");
@@ -37,6 +42,7 @@ fn data_dir() -> PathBuf {
 /// The target bytes of a benchmark row: `dev_NAME`, or `scale_K` (dev_decimated
 /// subdivided K times).
 fn target_bytes(dir: &Path, name: &str) -> Vec<u8> {
+    let name = row(name).0;
     if let Some(level) = name.strip_prefix("scale_") {
         let level: usize = level.parse().unwrap();
         let bytes = std::fs::read(dir.join("target_dev_decimated.glb")).unwrap();
@@ -126,23 +132,46 @@ fn target_glb(positions: &[Point3], triangles: &[[u32; 3]]) -> Vec<u8> {
     glb
 }
 
+/// A row's target and whether it keeps the source: `NAME_kept` runs onto `NAME` with the
+/// source rig parsed once and its [`SourceWork`] kept from run to run, as a service
+/// worker does for a studio's repeated rig (its read column is the target's alone).
+fn row(name: &str) -> (&str, bool) {
+    name.strip_suffix("_kept").map_or((name, false), |base| (base, true))
+}
+
+/// The source rig and its work, kept for the `_kept` rows.
+static KEPT: OnceLock<(Rig, SourceWork)> = OnceLock::new();
+
+fn read_source(dir: &Path) -> Rig {
+    let source_bytes = std::fs::read(dir.join("source_rig.glb")).unwrap();
+    gltf_io::read_rig(&source_bytes, None, &Limits::default()).unwrap().0
+}
+
 /// One end-to-end run from the target's bytes; returns (stage, ms) pairs.
 fn run_once(dir: &Path, name: &str, target_bytes: &[u8]) -> Vec<(String, f64)> {
+    let (base, keep) = row(name);
     let t0 = Instant::now();
     let limits = Limits::default();
-    let source_bytes = std::fs::read(dir.join("source_rig.glb")).unwrap();
-    let (source, _) = gltf_io::read_rig(&source_bytes, None, &limits).unwrap();
+    let read;
+    let (source, source_work) = if keep {
+        let (rig, work) = KEPT.get_or_init(|| (read_source(dir), SourceWork::default()));
+        (rig, Some(work))
+    } else {
+        read = read_source(dir);
+        (&read, None)
+    };
     let source_lm =
         Landmarks::from_json(&std::fs::read(dir.join("source_landmarks.json")).unwrap()).unwrap();
     let (target, _) = gltf_io::read_target(target_bytes, None, &limits).unwrap();
     let target_lm =
-        Landmarks::from_json(&std::fs::read(landmarks_file(dir, name)).unwrap()).unwrap();
+        Landmarks::from_json(&std::fs::read(landmarks_file(dir, base)).unwrap()).unwrap();
     let read_ms = t0.elapsed().as_secs_f64() * 1e3;
     let input = Input {
-        source: &source,
+        source,
         source_landmarks: &source_lm,
         target: &target,
         target_landmarks: &target_lm,
+        source_work,
     };
     let out = transfer::run(input, &Options::default(), Hooks::default()).unwrap();
     let t1 = Instant::now();
@@ -181,6 +210,8 @@ fn main() {
         .iter()
         .filter(|t| dir.join(format!("target_dev_{t}.glb")).exists())
         .map(|t| (*t).to_owned())
+        .chain(KEPT_ROWS.iter().map(|t| (*t).to_owned()))
+        .filter(|t| dir.join(format!("target_dev_{}.glb", row(t).0)).exists())
         .collect();
     println!("Development targets (median of {runs} runs)\n");
     table(&dir, &targets, runs);
@@ -203,6 +234,10 @@ fn table(dir: &Path, rows: &[String], runs: usize) {
         let n_vertices =
             gltf_io::read_target(&bytes, None, &Limits::default()).unwrap().0.positions.len();
         let runs = if n_vertices > 100_000 { 1 } else { runs };
+        if row(name).1 {
+            // The first run fills what the kept rows reuse.
+            run_once(dir, name, &bytes);
+        }
         let mut samples: Vec<Vec<(String, f64)>> =
             (0..runs).map(|_| run_once(dir, name, &bytes)).collect();
         drop(bytes);

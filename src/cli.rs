@@ -216,6 +216,7 @@ pub fn run_transfer(args: &TransferArgs) -> anyhow::Result<()> {
         source_landmarks: &source_landmarks,
         target: &target,
         target_landmarks: &target_landmarks,
+        source_work: None,
     };
     let hooks = Hooks { progress: Some(&on_stage), cancel: None };
     let out = transfer::run(input, &options, hooks).map_err(|e| match e {

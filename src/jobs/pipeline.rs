@@ -15,11 +15,14 @@ use crate::rig::Rig;
 use crate::rig::landmarks::Landmarks;
 use crate::transfer::{self, Hooks, Input, Options, Stage};
 
-/// A source rig as read from its file, with the reader's warnings.
+/// A source rig as read from its file, with the reader's warnings and what transfers of
+/// it computed from it alone (filled by the first, reused by the jobs that find this rig
+/// in the worker's [`crate::jobs::source_cache`]).
 #[derive(Debug)]
 pub struct ParsedSource {
     pub rig: Rig,
     pub warnings: Vec<String>,
+    pub work: transfer::SourceWork,
 }
 
 /// The source of a job: its file, or the rig a previous job read from the same file
@@ -97,7 +100,7 @@ pub fn transfer(
         Source::Bytes(bytes) => {
             let (rig, warnings) = gltf_io::read_rig(bytes, options.skin_mesh.as_deref(), limits)
                 .map_err(|e| permanent("invalid_source", format!("part source: {e}")))?;
-            (Arc::new(ParsedSource { rig, warnings }), false)
+            (Arc::new(ParsedSource { rig, warnings, work: transfer::SourceWork::default() }), false)
         }
     };
     let source = &parsed.rig;
@@ -119,6 +122,7 @@ pub fn transfer(
         source_landmarks: &source_landmarks,
         target: &target,
         target_landmarks: &target_landmarks,
+        source_work: Some(&parsed.work),
     };
     let hooks = Hooks { progress: Some(&on_stage), cancel: Some(cancel) };
     let out = transfer::run(input, &options, hooks).map_err(|e| match e {

@@ -204,11 +204,24 @@ pub struct SkinPair<'a> {
 /// Where the influence objects sit under the source skin: each object's vertices (all
 /// primitives), their nearest skin points and their mean depth. It depends on the source
 /// rig alone, so [`crate::transfer::run`] computes it while `refine` runs on the other
-/// core (refine's TPS factorisations run on one thread).
+/// core (refine's TPS factorisations run on one thread), and keeps it in the
+/// [`crate::transfer::SourceWork`] it is given, for the next transfer of the rig.
 pub struct Placement {
     before: Vec<Vec<Point3>>,
     hits: Vec<Vec<SurfacePoint>>,
     depths: Vec<f32>,
+}
+
+impl Placement {
+    /// Whether this placement can be of `source`'s influence objects: as many, each with
+    /// as many vertices (a guard against a cache handing over another rig's).
+    #[must_use]
+    pub fn fits(&self, source: &Rig) -> bool {
+        self.before.len() == source.influences.len()
+            && self.before.iter().zip(&source.influences).all(|(b, object)| {
+                b.len() == object.primitives.iter().map(|p| p.positions.len()).sum::<usize>()
+            })
+    }
 }
 
 /// Finds the [`Placement`] of every influence object of `source` under its skin.

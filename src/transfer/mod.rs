@@ -154,6 +154,58 @@ pub struct Input<'a> {
     pub source_landmarks: &'a Landmarks,
     pub target: &'a SurfaceMesh,
     pub target_landmarks: &'a Landmarks,
+    /// What earlier transfers of the same `source` computed from it alone, to reuse and
+    /// to fill (see [`SourceWork`]); `None` computes it afresh.
+    pub source_work: Option<&'a SourceWork>,
+}
+
+/// What a transfer computes from the source rig alone, kept beside a parsed rig so that
+/// the next transfer of the same rig skips it: a rig is made once and used many times,
+/// and the service's workers keep the rigs they parsed ([`crate::jobs::source_cache`]).
+/// Today that is where the influence objects sit under the source skin
+/// ([`layers::Placement`]): nearest-point queries from some 12k teeth, eyeball and muscle
+/// vertices up to centimetres under the skin of the ICT rig, a slow kind of query
+/// (about 30 ms on two cores, run beside `refine`). The first transfer fills it; later
+/// ones read it (the report's `layers.placement_reused`).
+///
+/// A `SourceWork` belongs to the rig it was first used with. One given with another rig
+/// (different influence objects or vertex counts) is ignored and the work done afresh.
+#[derive(Default)]
+pub struct SourceWork {
+    placement: std::sync::OnceLock<layers::Placement>,
+}
+
+impl std::fmt::Debug for SourceWork {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SourceWork")
+            .field("placed", &self.placement.get().is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+impl SourceWork {
+    /// Whether a transfer has filled this in.
+    #[must_use]
+    pub fn is_filled(&self) -> bool {
+        self.placement.get().is_some()
+    }
+
+    /// The kept placement, or `place()`'s, kept. `place` runs outside the cell's lock: it
+    /// searches in parallel, and a rayon thread waiting inside a lock can pick up another
+    /// job's task that wants the same lock. Two jobs that start together may then both
+    /// place the objects; the first to finish is kept (they are equal).
+    fn placement_or(&self, place: impl FnOnce() -> layers::Placement) -> &layers::Placement {
+        self.placement.get().unwrap_or_else(|| {
+            let placed = place();
+            self.placement.get_or_init(|| placed)
+        })
+    }
+
+    /// Whether this can serve `rig`: empty, or filled from a rig with the same influence
+    /// objects.
+    fn serves(&self, rig: &Rig) -> bool {
+        self.placement.get().is_none_or(|p| p.fits(rig))
+    }
 }
 
 /// What a transfer produces.
@@ -290,8 +342,12 @@ fn run_on_worker(
     let filter = refine::MatchFilter::new(&target_mesh, options);
     // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the
-    // source skin (the layers stage's slow deep queries), and what the paper's single
-    // stick of the landmark warp would have folded (for the report's before/after).
+    // source skin (the layers stage's slow deep queries; kept in `SourceWork` for the
+    // next transfer of this rig), and what the paper's single stick of the landmark warp
+    // would have folded (for the report's before/after).
+    let fresh = SourceWork::default();
+    let source_work = input.source_work.filter(|w| w.serves(input.source)).unwrap_or(&fresh);
+    report.layers.placement_reused = source_work.is_filled();
     let (refined, (folds_straight, placement)) = rayon::join(
         || {
             refine::refine(
@@ -310,7 +366,9 @@ fn run_on_worker(
                 let stuck: Vec<_> = straight.iter().map(|h| h.point).collect();
                 stick::count_folds(source_mesh.triangles(), &warp.warped, &stuck).0
             });
-            (folds_straight, layers::place_influences(input.source, &source_mesh))
+            let placement =
+                source_work.placement_or(|| layers::place_influences(input.source, &source_mesh));
+            (folds_straight, placement)
         },
     );
     let refined = refined?;
@@ -375,7 +433,7 @@ fn run_on_worker(
     };
     let layers = layers::warp_influences(
         input.source,
-        &placement,
+        placement,
         &dense,
         &layers::SkinPair {
             source_mesh: &source_mesh,

@@ -238,6 +238,10 @@ pub struct LayerReport {
     pub regularisation: f64,
     /// |dense TPS(source vertex) − stuck vertex| over all skin vertices, target units.
     pub residual: Summary,
+    /// Whether where the influence objects sit under the source skin came from an earlier
+    /// transfer of the same rig ([`crate::transfer::SourceWork`]) instead of being
+    /// searched again.
+    pub placement_reused: bool,
 }
 
 /// The paper's Fig. 15 figure for one influence object: the distance of each of its

@@ -357,7 +357,7 @@ async fn an_upload_cut_off_half_way_leaves_nothing_behind_and_no_job() {
 }
 
 #[tokio::test]
-async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_give_the_same_result() {
+async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_placement_and_give_the_same_result() {
     let app = spawn_app().await;
     let mut runs = Vec::new();
     // The third job reads the source with another option that changes reading
@@ -380,7 +380,14 @@ async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_give_the_same_result()
     let cached: Vec<bool> =
         runs.iter().map(|(r, _)| r["source_from_cache"].as_bool().unwrap()).collect();
     assert_eq!(cached, [false, true, false]);
+    let placed_before: Vec<bool> =
+        runs.iter().map(|(r, _)| r["layers"]["placement_reused"].as_bool().unwrap()).collect();
+    assert_eq!(placed_before, [false, true, false], "the second job skips placing the layers");
     assert_eq!(runs[0].1, runs[1].1, "the reused rig gives the same GLB, byte for byte");
+    assert_eq!(
+        runs[0].0["influence_objects"], runs[1].0["influence_objects"],
+        "and the same Fig. 15 distances"
+    );
     assert_eq!(runs[0].0["warnings"], runs[1].0["warnings"], "and the same source warnings");
     let metrics = app.http.get(app.url("/metrics")).send().await.unwrap().text().await.unwrap();
     assert!(

@@ -7,7 +7,7 @@ use rigtransfer::gltf_io::{self, Limits};
 use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
 use rigtransfer::rig::{Channel, Clip, Interpolation, Property, Rig, SurfaceMesh};
 use rigtransfer::transfer::options::{ShapeMapping, ShapeScale, ShapeTurn};
-use rigtransfer::transfer::{self, Hooks, Input, Options};
+use rigtransfer::transfer::{self, Hooks, Input, Options, SourceWork};
 
 use crate::helpers::ict;
 
@@ -38,8 +38,46 @@ fn run_with(
     target_lm: &Landmarks,
     options: &Options,
 ) -> transfer::Output {
-    let input = Input { source: rig, source_landmarks: lm, target, target_landmarks: target_lm };
+    run_keeping(rig, lm, (target, target_lm), options, None)
+}
+
+fn run_keeping(
+    rig: &Rig,
+    lm: &Landmarks,
+    (target, target_lm): (&SurfaceMesh, &Landmarks),
+    options: &Options,
+    source_work: Option<&SourceWork>,
+) -> transfer::Output {
+    let input = Input {
+        source: rig,
+        source_landmarks: lm,
+        target,
+        target_landmarks: target_lm,
+        source_work,
+    };
     transfer::run(input, options, Hooks::default()).unwrap()
+}
+
+#[test]
+fn a_second_transfer_of_a_rig_reuses_what_the_first_found_and_gives_the_same_rig() {
+    let (rig, lm) = source();
+    let (target, target_lm) = larger_in_declared_centimetres(&rig, &lm);
+    let work = SourceWork::default();
+    let once = |rig: &Rig| run_keeping(rig, &lm, (&target, &target_lm), &options(), Some(&work));
+    let first = once(&rig);
+    assert!(!first.report.layers.placement_reused);
+    assert!(work.is_filled());
+    let second = once(&rig);
+    assert!(second.report.layers.placement_reused);
+    assert_eq!(second.rig.influences, first.rig.influences);
+    assert_eq!(second.report.influence_objects, first.report.influence_objects);
+    assert_eq!(second.rig.skin.surface.positions, first.rig.skin.surface.positions);
+    // Handed another rig (one influence object fewer), the kept work is not used.
+    let mut fewer = rig.clone();
+    fewer.influences.pop();
+    let other = once(&fewer);
+    assert!(!other.report.layers.placement_reused);
+    assert_eq!(other.rig.influences[..], first.rig.influences[..rig.influences.len() - 1]);
 }
 
 #[test]
