@@ -143,7 +143,7 @@ pub fn ring_similarity(
 /// `rotations` holds each ring's rotation between calls: `None` fits it afresh (polar
 /// decomposition by SVD), `Some` refines the last one by the iteration of Müller et
 /// al. 2016 ("A robust method to extract the rotational part of deformations",
-/// [`refined_rotation`]), a few cross products instead of an SVD, for a flow that calls
+/// `refined_rotation`), a few cross products instead of an SVD, for a flow that calls
 /// this every round with rings that move little.
 ///
 /// Returns the mean relative residual of the fits made (as [`mean_ring_distortion`], which

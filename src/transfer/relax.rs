@@ -79,7 +79,7 @@
 //! - Pin falloff (`relax_pin_falloff` = R rings, default 8): within R rings of a pin
 //!   (counted over the source skin) each round keeps part of the correction from before
 //!   its smoothing, `c_i ← c_i + a_h (smoothed_i − c_i)` with `a_h` rising linearly from
-//!   ½ at the pin to 1 at ring R ([`PinFalloff`]; rings over the surface, so a seam's
+//!   ½ at the pin to 1 at ring R (`PinFalloff`; rings over the surface, so a seam's
 //!   copies are damped alike, as every copy of a pinned vertex is pinned: copies share
 //!   their neighbours and stay equal only if treated alike). It is a per-vertex step of
 //!   the flow, not a new energy: where the target is smooth the fixed points are the
@@ -164,9 +164,9 @@ const SPREAD_LONGEST_AT: f64 = 1.5;
 const LONGEST_ROUNDS: f64 = 3.0;
 
 /// The rounds `relax` runs: `relax_iterations`, and with `relax_adaptive_rounds` up to
-/// [`LONGEST_ROUNDS`] times as many, rising linearly with the landmark spread from
-/// [`SPREAD_LONGER_FROM`] to [`SPREAD_LONGEST_AT`]. Few or uncertain landmarks leave the
-/// warp off by centimetres where they are missing, and the flow has further to slide
+/// `LONGEST_ROUNDS` (3) times as many, rising linearly with the landmark spread from
+/// `SPREAD_LONGER_FROM` (0.5) to `SPREAD_LONGEST_AT` (1.5). Few or uncertain landmarks
+/// leave the warp off by centimetres where they are missing, and the flow has further to slide
 /// (dev_sparse corr 6.00 / 5.75 / 5.68 / 5.64 mm at 40 / 80 / 120 / 200 rounds,
 /// caricature12 2.21 / 2.01 / 1.91 / 1.90); a well-landmarked face is where 40 rounds
 /// leave it best (80 rounds: shape 0.0555 → 0.0562 on dev_decimated, 0.0413 → 0.0423 on

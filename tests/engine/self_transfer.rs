@@ -384,8 +384,8 @@ fn a_sliding_joint_slides_as_far_as_the_expressions_move_the_skin_not_with_the_f
 
 /// `surface` split along UV seams as an exporter writes a textured asset: each vertex
 /// where the four islands (left/right of the midline, above/below a ring at
-/// `ring_height`, 5 cm up the head) meet is one copy per island, copies appended. Answers the split surface and
-/// each of its vertices' original.
+/// `ring_height`, 5 cm up the head) meet is one copy per island, copies appended. Answers
+/// the split surface and each of its vertices' original.
 fn split_along_seams(surface: &SurfaceMesh, ring_height: f32) -> (SurfaceMesh, Vec<usize>) {
     let p = &surface.positions;
     let island = |t: &[u32; 3]| {
