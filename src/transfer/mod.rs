@@ -169,7 +169,8 @@ pub struct Input<'a> {
 /// ones read it (the report's `layers.placement_reused`).
 ///
 /// A `SourceWork` belongs to the rig it was first used with. One given with another rig
-/// (different influence objects or vertex counts) is ignored and the work done afresh.
+/// (another skin or other influence objects, by a hash of their positions and
+/// triangles) is ignored and the work done afresh.
 #[derive(Default)]
 pub struct SourceWork {
     placement: std::sync::OnceLock<layers::Placement>,
@@ -201,10 +202,10 @@ impl SourceWork {
         })
     }
 
-    /// Whether this can serve `rig`: empty, or filled from a rig with the same influence
-    /// objects.
-    fn serves(&self, rig: &Rig) -> bool {
-        self.placement.get().is_none_or(|p| p.fits(rig))
+    /// Whether this can serve `rig` with its skin `mesh`: empty, or filled from the same
+    /// skin and influence objects.
+    fn serves(&self, rig: &Rig, mesh: &TriMesh) -> bool {
+        self.placement.get().is_none_or(|p| p.fits(rig, mesh))
     }
 }
 
@@ -346,7 +347,8 @@ fn run_on_worker(
     // next transfer of this rig), and what the paper's single stick of the landmark warp
     // would have folded (for the report's before/after).
     let fresh = SourceWork::default();
-    let source_work = input.source_work.filter(|w| w.serves(input.source)).unwrap_or(&fresh);
+    let source_work =
+        input.source_work.filter(|w| w.serves(input.source, &source_mesh)).unwrap_or(&fresh);
     report.layers.placement_reused = source_work.is_filled();
     let (refined, (folds_straight, placement)) = rayon::join(
         || {

@@ -72,12 +72,16 @@ fn a_second_transfer_of_a_rig_reuses_what_the_first_found_and_gives_the_same_rig
     assert_eq!(second.rig.influences, first.rig.influences);
     assert_eq!(second.report.influence_objects, first.report.influence_objects);
     assert_eq!(second.rig.skin.surface.positions, first.rig.skin.surface.positions);
-    // Handed another rig (one influence object fewer), the kept work is not used.
+    // Handed another rig (one influence object fewer, or the skin moved a little), the
+    // kept work is not used.
     let mut fewer = rig.clone();
     fewer.influences.pop();
     let other = once(&fewer);
     assert!(!other.report.layers.placement_reused);
     assert_eq!(other.rig.influences[..], first.rig.influences[..rig.influences.len() - 1]);
+    let mut moved = rig.clone();
+    moved.skin.surface.positions[0].x += 1e-4;
+    assert!(!once(&moved).report.layers.placement_reused);
 }
 
 #[test]
