@@ -642,7 +642,9 @@ components:
             smooths the correction less and the skin vertices within them (`pin_falloff`,
             0 without pins, and `near_pins`, option `relax_pin_falloff`), the weight of
             the source's own ring shape in the
-            flow (`rest_shape`, option `relax_rest_shape`), and the stuck skin's mean
+            flow (`rest_shape`, option `relax_rest_shape`), the neighbour weights of the
+            flow's smoothing and ring offsets (`laplacian`: `uniform`, `cotangent` or
+            `mean_value`, option `skin_laplacian`; null when the stage was off), and the stuck skin's mean
             one-ring distortion against similar copies of the source's rings before and
             after the stage (`distortion_before`, `distortion_after`; 0 = every ring a
             turned and scaled copy).
@@ -656,6 +658,9 @@ components:
             pinned: { type: integer }
             border_held: { type: integer }
             rest_shape: { type: number }
+            laplacian:
+              type: [string, "null"]
+              enum: [uniform, cotangent, mean_value, null]
             pin_falloff: { type: integer }
             near_pins: { type: integer }
             landmark_spread: { type: number }

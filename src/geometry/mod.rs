@@ -7,6 +7,7 @@
 pub mod bvh;
 pub mod closest;
 pub mod interp;
+pub mod laplacian;
 pub mod math;
 pub mod mesh;
 pub mod noise;

@@ -26,21 +26,39 @@ use crate::geometry::mesh::Adjacency;
 use crate::geometry::smooth::polar_rotation;
 
 /// Writes the umbrella offset `x_i − mean_j x_j` of every vertex into `out` (zero for a
-/// vertex without neighbours).
+/// vertex without neighbours); with `weights` (aligned with the adjacency's rows, each
+/// summing to 1) the mean is the weighted one, `x_i − ∑_j w_ij x_j`.
 ///
 /// # Panics
-/// If `positions` or `out` is not one entry per vertex of `adjacency`.
-pub fn umbrella_offsets(adjacency: &Adjacency, positions: &[Point3], out: &mut [Vector3]) {
+/// If `positions`, `out` or `weights` does not match `adjacency`.
+pub fn umbrella_offsets(
+    adjacency: &Adjacency,
+    weights: Option<&[f32]>,
+    positions: &[Point3],
+    out: &mut [Vector3],
+) {
     assert_eq!(positions.len(), adjacency.n_vertices(), "one position per vertex");
     assert_eq!(out.len(), adjacency.n_vertices(), "one offset per vertex");
+    if let Some(weights) = weights {
+        assert_eq!(weights.len(), adjacency.all_neighbours().len(), "one weight per edge");
+    }
+    let offsets = adjacency.offsets();
     out.par_iter_mut().enumerate().for_each(|(i, offset)| {
         let ring = adjacency.neighbours(i);
         *offset = if ring.is_empty() {
             Vector3::zeros()
         } else {
-            let sum =
-                ring.iter().fold(Vector3::zeros(), |acc, &j| acc + positions[j as usize].coords);
-            positions[i].coords - sum / ring.len() as f32
+            let mean = match weights {
+                None => {
+                    ring.iter().fold(Vector3::zeros(), |acc, &j| acc + positions[j as usize].coords)
+                        / ring.len() as f32
+                }
+                Some(weights) => ring
+                    .iter()
+                    .zip(&weights[offsets[i] as usize..offsets[i + 1] as usize])
+                    .fold(Vector3::zeros(), |acc, (&j, &w)| acc + positions[j as usize].coords * w),
+            };
+            positions[i].coords - mean
         };
     });
 }
@@ -233,9 +251,9 @@ mod tests {
         assert!(mean_ring_distortion(adjacency, &rest, &moved) < 1e-5);
         let n = rest.len();
         let mut rest_offsets = vec![Vector3::zeros(); n];
-        umbrella_offsets(adjacency, &rest, &mut rest_offsets);
+        umbrella_offsets(adjacency, None, &rest, &mut rest_offsets);
         let mut moved_offsets = vec![Vector3::zeros(); n];
-        umbrella_offsets(adjacency, &moved, &mut moved_offsets);
+        umbrella_offsets(adjacency, None, &moved, &mut moved_offsets);
         let fallback = vec![Vector3::new(9.0, 9.0, 9.0); n];
         let carry = |rotations: &mut [Option<Matrix3d>]| {
             let mut carried = vec![Vector3::zeros(); n];

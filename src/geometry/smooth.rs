@@ -67,7 +67,24 @@ pub fn smooth_vector_field(
     iterations: usize,
     lambda: f32,
 ) {
-    match run(adjacency, field, iterations, &[lambda], None, None) {
+    smooth_vector_field_weighted(adjacency, None, field, iterations, lambda);
+}
+
+/// [`smooth_vector_field`] with the neighbours averaged by `weights` (one per entry of
+/// `adjacency.all_neighbours()`, each row summing to 1, see
+/// [`crate::geometry::laplacian`]); `None` is the umbrella operator's equal weights.
+///
+/// # Panics
+/// If `field` or `weights` does not match the adjacency (a broken caller invariant).
+pub fn smooth_vector_field_weighted(
+    adjacency: &Adjacency,
+    weights: Option<&[f32]>,
+    field: &mut [Vector3],
+    iterations: usize,
+    lambda: f32,
+) {
+    let steps = Steps { factors: &[lambda], pinned: None, offsets: None, weights };
+    match run(adjacency, field, iterations, &steps) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
         Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
             panic!("smooth_vector_field called with a mismatched field: {e}")
@@ -104,7 +121,12 @@ pub fn smooth_vector_field_pinned(
     lambda: f32,
     pinned: Option<&[bool]>,
 ) -> Result<(), SmoothError> {
-    run(adjacency, field, iterations, &[lambda], pinned, None)
+    run(
+        adjacency,
+        field,
+        iterations,
+        &Steps { factors: &[lambda], pinned, offsets: None, weights: None },
+    )
 }
 
 /// Umbrella steps towards the field whose umbrella offsets are `offsets`: each step maps
@@ -131,17 +153,19 @@ pub fn smooth_vector_field_pinned(
 ///     })
 ///     .collect();
 /// let mut smoothed = field.clone();
-/// smooth_vector_field_towards(&adjacency, &mut smoothed, &offsets, 10, 0.5);
+/// smooth_vector_field_towards(&adjacency, None, &mut smoothed, &offsets, 10, 0.5);
 /// assert!(smoothed.iter().zip(&field).all(|(a, b)| (a - b).norm() < 1e-5));
 /// ```
 pub fn smooth_vector_field_towards(
     adjacency: &Adjacency,
+    weights: Option<&[f32]>,
     field: &mut [Vector3],
     offsets: &[Vector3],
     iterations: usize,
     lambda: f32,
 ) {
-    match run(adjacency, field, iterations, &[lambda], None, Some(offsets)) {
+    let steps = Steps { factors: &[lambda], pinned: None, offsets: Some(offsets), weights };
+    match run(adjacency, field, iterations, &steps) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
         Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
             panic!("smooth_vector_field_towards called with a mismatched field: {e}")
@@ -175,18 +199,33 @@ pub fn taubin_smooth_vector_field(
     mu: f32,
     pinned: Option<&[bool]>,
 ) -> Result<(), SmoothError> {
-    run(adjacency, field, iterations, &[lambda, mu], pinned, None)
+    run(
+        adjacency,
+        field,
+        iterations,
+        &Steps { factors: &[lambda, mu], pinned, offsets: None, weights: None },
+    )
 }
 
-/// Validates, then applies `iterations` rounds of the steps in `factors`.
+/// What every step of one smoothing call uses.
+struct Steps<'a> {
+    /// One step per factor, in turn.
+    factors: &'a [f32],
+    pinned: Option<&'a [bool]>,
+    /// The umbrella offsets the steps smooth towards (none: 0).
+    offsets: Option<&'a [Vector3]>,
+    /// The neighbours' weights, aligned with the adjacency's rows (none: equal).
+    weights: Option<&'a [f32]>,
+}
+
+/// Validates, then applies `iterations` rounds of the steps in `steps.factors`.
 fn run(
     adjacency: &Adjacency,
     field: &mut [Vector3],
     iterations: usize,
-    factors: &[f32],
-    pinned: Option<&[bool]>,
-    offsets: Option<&[Vector3]>,
+    steps: &Steps<'_>,
 ) -> Result<(), SmoothError> {
+    let Steps { factors, pinned, offsets, weights } = *steps;
     let n = adjacency.n_vertices();
     if field.len() != n {
         return Err(SmoothError::FieldLength { expected: n, found: field.len() });
@@ -200,6 +239,14 @@ fn run(
         && offsets.len() != n
     {
         return Err(SmoothError::FieldLength { expected: n, found: offsets.len() });
+    }
+    if let Some(weights) = weights
+        && weights.len() != adjacency.all_neighbours().len()
+    {
+        return Err(SmoothError::FieldLength {
+            expected: adjacency.all_neighbours().len(),
+            found: weights.len(),
+        });
     }
     if let Some(&value) = factors.iter().find(|f| !f.is_finite()) {
         return Err(SmoothError::InvalidFactor { value });
@@ -223,9 +270,9 @@ fn run(
     for _ in 0..iterations {
         for &factor in factors {
             if in_field {
-                step(adjacency, field, &mut scratch, factor, pinned, offsets);
+                step(adjacency, field, &mut scratch, factor, steps);
             } else {
-                step(adjacency, &scratch, field, factor, pinned, offsets);
+                step(adjacency, &scratch, field, factor, steps);
             }
             in_field = !in_field;
         }
@@ -260,8 +307,7 @@ fn step(
     current: &[Vector3],
     next: &mut [Vector3],
     factor: f32,
-    pinned: Option<&[bool]>,
-    offsets: Option<&[Vector3]>,
+    &Steps { pinned, offsets, weights, .. }: &Steps<'_>,
 ) {
     // One task per block of vertices, walking the CSR offsets in step (no per-vertex
     // slicing of the adjacency).
@@ -278,8 +324,16 @@ fn step(
                 *out = x;
                 continue;
             }
-            let sum = neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize]);
-            let mean = sum / neighbours.len() as f32;
+            let mean = match weights {
+                None => {
+                    neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize])
+                        / neighbours.len() as f32
+                }
+                Some(weights) => neighbours
+                    .iter()
+                    .zip(&weights[span[0] as usize..span[1] as usize])
+                    .fold(Vector3::zeros(), |acc, (&j, &w)| acc + current[j as usize] * w),
+            };
             *out = match offsets {
                 None => x + (mean - x) * factor,
                 Some(offsets) => x + (mean + offsets[i] - x) * factor,
@@ -475,5 +529,43 @@ mod tests {
         let mut nan = Matrix3d::identity();
         nan[(1, 2)] = f64::NAN;
         assert!(polar_rotation(&nan).is_none());
+    }
+
+    /// On a flat grid whose spacing grows along x, a field linear in position is a fixed
+    /// point of mean-value smoothing; the equal-weight umbrella drifts it.
+    #[test]
+    fn weighted_smoothing_keeps_a_linear_field_on_an_uneven_mesh() {
+        use crate::geometry::laplacian::{LaplacianWeights, laplacian_weights};
+        let grid = face_grid(6, 6);
+        let uneven: Vec<crate::geometry::math::Point3> = grid
+            .positions()
+            .iter()
+            .map(|p| crate::geometry::math::Point3::new(p.x * p.x, p.y, 0.0))
+            .collect();
+        let grid = grid.with_positions(uneven).expect("same topology");
+        let adjacency = grid.vertex_adjacency();
+        let linear: Vec<Vector3> =
+            grid.positions().iter().map(|p| Vector3::new(2.0 * p.x + p.y, 0.0, p.x)).collect();
+        // The border is pinned, as boundary values.
+        let border: Vec<bool> = grid
+            .positions()
+            .iter()
+            .map(|p| p.x == 0.0 || p.x == 1.0 || p.y == 0.0 || p.y == 1.0)
+            .collect();
+        let drift = |weights: Option<&[f32]>| {
+            let mut field = linear.clone();
+            for _ in 0..20 {
+                smooth_vector_field_weighted(adjacency, weights, &mut field, 1, 0.5);
+                for (f, (l, &b)) in field.iter_mut().zip(linear.iter().zip(&border)) {
+                    if b {
+                        *f = *l;
+                    }
+                }
+            }
+            field.iter().zip(&linear).map(|(a, b)| (a - b).norm()).fold(0.0f32, f32::max)
+        };
+        let weights = laplacian_weights(&grid, LaplacianWeights::MeanValue).expect("weighted");
+        assert!(drift(Some(&weights)) < 1e-5);
+        assert!(drift(None) > 1e-2);
     }
 }

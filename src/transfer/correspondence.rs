@@ -45,9 +45,11 @@ use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
+use crate::geometry::laplacian::laplacian_weights;
 use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::{MeshError, TriMesh};
-use crate::geometry::smooth::smooth_vector_field;
+use crate::geometry::smooth::smooth_vector_field_weighted;
+use crate::transfer::options::SkinLaplacian;
 use crate::transfer::report::Summary;
 use crate::transfer::stick::Stuck;
 use crate::transfer::{Options, Report};
@@ -88,7 +90,8 @@ pub fn locate(
     report: &mut Report,
 ) -> Result<Correspondence, MeshError> {
     let source_mesh = skin.source_mesh;
-    let lookup = lookup_surface(skin, options.correspondence_smoothing_steps);
+    let lookup =
+        lookup_surface(skin, options.correspondence_smoothing_steps, options.skin_laplacian);
     let offsets: Vec<f64> =
         lookup.iter().zip(&skin.stuck.positions).map(|(l, s)| f64::from((l - s).norm())).collect();
     report.correspondence.lookup_offset = Summary::of(&offsets);
@@ -111,6 +114,17 @@ pub fn locate(
         report.correspondence.refaced = refaced;
         report.correspondence.facing_kept = kept;
     }
+    // Copies of one target point (a UV seam) are one point: they take its representative's
+    // match, not their own search's, whose tie between two source triangles at an edge may
+    // fall either way and give the copies weights that differ in the last bits.
+    if target_mesh.has_seams() {
+        for v in 0..hits.len() {
+            let r = target_mesh.representative(v);
+            if r != v {
+                hits[v] = hits[r];
+            }
+        }
+    }
     let d: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
     report.correspondence.n_target_vertices = hits.len();
     report.correspondence.distance = Summary::of(&d);
@@ -118,14 +132,22 @@ pub fn locate(
 }
 
 /// The surface target vertices are located on (module docs): the warped skin plus its
-/// stick correction after `steps` umbrella steps of ½ (the stuck skin for 0).
-fn lookup_surface(skin: StuckSkin<'_>, steps: usize) -> Vec<Point3> {
+/// stick correction after `steps` umbrella steps of ½ with the `weights` Laplacian (the
+/// stuck skin for 0).
+fn lookup_surface(skin: StuckSkin<'_>, steps: usize, weights: SkinLaplacian) -> Vec<Point3> {
     if steps == 0 {
         return skin.stuck.positions.clone();
     }
     let mut correction: Vec<Vector3> =
         skin.stuck.positions.iter().zip(skin.warped).map(|(s, w)| s - w).collect();
-    smooth_vector_field(skin.source_mesh.vertex_adjacency(), &mut correction, steps, 0.5);
+    let weights = laplacian_weights(skin.source_mesh, weights.weights());
+    smooth_vector_field_weighted(
+        skin.source_mesh.vertex_adjacency(),
+        weights.as_deref(),
+        &mut correction,
+        steps,
+        0.5,
+    );
     skin.warped.iter().zip(&correction).map(|(w, c)| w + c).collect()
 }
 
@@ -230,8 +252,8 @@ mod tests {
             hits: Vec::new(),
         };
         let view = StuckSkin { source_mesh: &skin, stuck: &stuck, warped: skin.positions() };
-        assert_eq!(lookup_surface(view, 0), stuck.positions);
-        let lookup = lookup_surface(view, 2);
+        assert_eq!(lookup_surface(view, 0, SkinLaplacian::Uniform), stuck.positions);
+        let lookup = lookup_surface(view, 2, SkinLaplacian::Uniform);
         let drag = |p: &[Point3]| p[dragged].x - skin.positions()[dragged].x;
         assert!(drag(&lookup) < 0.5 * drag(&stuck.positions), "{}", drag(&lookup));
         // The shared correction is kept wherever the drag does not reach (two rings).

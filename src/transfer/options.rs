@@ -40,6 +40,33 @@ pub enum ShapeScale {
     Landmarks,
 }
 
+/// The weights the smoothing of the stick's correction over the source skin averages a
+/// vertex's neighbours with (`relax`'s flow and ring offsets, `correspondence_smoothing`;
+/// see [`crate::geometry::laplacian`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SkinLaplacian {
+    /// Equal weights (the umbrella operator over the skin's graph).
+    Uniform,
+    /// Cotangent weights (the discrete Laplace–Beltrami operator), clamped at 0.
+    Cotangent,
+    /// Floater's mean-value weights.
+    MeanValue,
+}
+
+impl SkinLaplacian {
+    /// The geometry core's name for the same weights.
+    #[must_use]
+    pub const fn weights(self) -> crate::geometry::laplacian::LaplacianWeights {
+        use crate::geometry::laplacian::LaplacianWeights;
+        match self {
+            Self::Uniform => LaplacianWeights::Uniform,
+            Self::Cotangent => LaplacianWeights::Cotangent,
+            Self::MeanValue => LaplacianWeights::MeanValue,
+        }
+    }
+}
+
 /// Which turn (rotation from source to target scene) shape deltas get (§6.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -170,6 +197,10 @@ pub struct Options {
     /// possible), so the flow also undoes the warp's local shear and stretch; 0 = the
     /// warp's shape only.
     pub relax_rest_shape: f32,
+    /// The neighbour weights of the correction's smoothing over the source skin (see
+    /// [`SkinLaplacian`]): the skin's edges are 2 mm on the lips and 10 mm on the scalp,
+    /// and equal weights make what the smoothing keeps depend on that tessellation.
+    pub skin_laplacian: SkinLaplacian,
     /// Run `relax` up to three times `relax_iterations` rounds when the landmarks leave
     /// the warp uncertain (their median leave-one-out error above half a source edge,
     /// the most from one and a half): few landmarks leave further to slide.
@@ -294,6 +325,7 @@ impl Default for Options {
             relax_smoothing_steps: 5,
             relax_momentum: 0.5,
             relax_rest_shape: 0.25,
+            skin_laplacian: SkinLaplacian::MeanValue,
             relax_adaptive_rounds: true,
             relax_pin_falloff: 8,
             relax_pin_landmarks: true,

@@ -96,20 +96,31 @@
 //!   `relax_iterations` rounds when the landmarks leave the warp uncertain (see
 //!   [`rounds`]): dev_sparse corr 6.00 → 5.68, caricature12 2.21 → 1.91.
 //!
+//! - Mean-value weights (`skin_laplacian`): every umbrella step and ring offset averages
+//!   a vertex's neighbours by the weights of [`crate::geometry::laplacian`] instead of
+//!   equally. The skin's edges run from 2 mm (lips, lids) to 10 mm (scalp), and with
+//!   equal weights a correction linear in position is no fixed point where a ring's
+//!   centroid is not its vertex, so what the flow keeps was the tessellation's as much as
+//!   the surface's. Measured (uniform → mean value, shape): dev_decimated 0.0549 →
+//!   0.0531, cropped 0.0545 → 0.0528, permuted 0.0374 → 0.0367 (corr 0.899 → 0.887),
+//!   lower on all twelve ICT targets; corr within +0.2 % where it is not lower.
+//!
 //! The report gives how far the skin moved along the target (`shift`), the folds of
 //! the stuck skin before and after, how many vertices were pinned and how many border
 //! vertices were held in the last round, the pin falloff and the vertices within it, the
-//! rest shape's weight and the stuck skin's mean ring distortion before and after.
+//! rest shape's weight, the weights used and the stuck skin's mean ring distortion
+//! before and after.
 
 use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
+use crate::geometry::laplacian::laplacian_weights;
 use crate::geometry::math::{Matrix3d, Point3, Vector3};
 use crate::geometry::mesh::Adjacency;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::rings::{mean_ring_distortion, similar_rest_offsets, umbrella_offsets};
-use crate::geometry::smooth::{smooth_vector_field, smooth_vector_field_towards};
+use crate::geometry::smooth::{smooth_vector_field_towards, smooth_vector_field_weighted};
 use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::refine::{BorderMatch, MatchFilter, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
@@ -261,6 +272,8 @@ pub fn relax(
     let Constraints { target_mesh, filter, pins, borders, landmark_spread } = constraints;
     let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
     let adjacency = source_mesh.vertex_adjacency();
+    let weights = laplacian_weights(source_mesh, options.skin_laplacian.weights());
+    let weights = weights.as_deref();
     let start = stuck.positions.clone();
     let mut correction: Vec<Vector3> =
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
@@ -289,7 +302,7 @@ pub fn relax(
     let mut on_border: Vec<Option<Point3>> =
         vec![None; if borders.is_some() { warped.len() } else { 0 }];
     let mut held = 0;
-    let mut rest_shape = RestShape::new(source_mesh, warped, options.relax_rest_shape);
+    let mut rest_shape = RestShape::new(source_mesh, weights, warped, options.relax_rest_shape);
     let mut near_pins = PinFalloff::new(source_mesh, pins, options.relax_pin_falloff);
     // Round 0 fits every ring of the stuck skin by SVD, which is what the distortion
     // measure does: its mean is the figure (without the rest shape, measured here).
@@ -297,8 +310,9 @@ pub fn relax(
     for round in 0..iterations {
         near_pins.remember(&correction);
         match &mut rest_shape {
-            None => smooth_vector_field(
+            None => smooth_vector_field_weighted(
                 adjacency,
+                weights,
                 &mut correction,
                 options.relax_smoothing_steps,
                 RELAX_LAMBDA,
@@ -311,6 +325,7 @@ pub fn relax(
                 }
                 smooth_vector_field_towards(
                     adjacency,
+                    weights,
                     &mut correction,
                     &offsets_scratch,
                     options.relax_smoothing_steps,
@@ -381,6 +396,7 @@ pub fn relax(
         pinned: pins.len(),
         border_held: held,
         rest_shape: options.relax_rest_shape,
+        laplacian: Some(options.skin_laplacian),
         pin_falloff: if pins.is_empty() { 0 } else { options.relax_pin_falloff },
         near_pins: near_pins.near.len(),
         landmark_spread,
@@ -457,16 +473,21 @@ struct RestShape<'a> {
 }
 
 impl<'a> RestShape<'a> {
-    fn new(source_mesh: &'a TriMesh, warped: &[Point3], weight: f32) -> Option<Self> {
+    fn new(
+        source_mesh: &'a TriMesh,
+        weights: Option<&[f32]>,
+        warped: &[Point3],
+        weight: f32,
+    ) -> Option<Self> {
         if weight <= 0.0 {
             return None;
         }
         let adjacency = source_mesh.vertex_adjacency();
         let n = warped.len();
         let mut rest_offsets = vec![Vector3::zeros(); n];
-        umbrella_offsets(adjacency, source_mesh.positions(), &mut rest_offsets);
+        umbrella_offsets(adjacency, weights, source_mesh.positions(), &mut rest_offsets);
         let mut warped_offsets = vec![Vector3::zeros(); n];
-        umbrella_offsets(adjacency, warped, &mut warped_offsets);
+        umbrella_offsets(adjacency, weights, warped, &mut warped_offsets);
         let rotations = vec![None; n];
         Some(Self {
             weight,

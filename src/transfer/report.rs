@@ -163,6 +163,9 @@ pub struct RelaxReport {
     pub landmark_spread: f64,
     /// The weight of the rest skin's ring shape in the flow (`relax_rest_shape`).
     pub rest_shape: f32,
+    /// The neighbour weights of the flow's smoothing and ring offsets (`skin_laplacian`;
+    /// `None` when the stage was off).
+    pub laplacian: Option<crate::transfer::options::SkinLaplacian>,
     /// Rings around each pin over which the correction is smoothed less
     /// (`relax_pin_falloff`; 0 without pins), and the skin vertices within them.
     pub pin_falloff: usize,
