@@ -13,7 +13,9 @@
 //! high-frequency noise; `λ = 1` replaces each value by its neighbours' mean. Taubin's
 //! λ|μ filter alternates a shrinking step `λ > 0` with an inflating step `μ < −λ`
 //! (typically `λ = 0.5, μ = −0.53`) to smooth without shrinking the field's low
-//! frequencies. Pinned vertices and isolated vertices keep their value.
+//! frequencies. Pinned vertices and isolated vertices keep their value. The `_weighted`
+//! and `_towards` forms take neighbour weights `w_ij` (each row summing to 1, see
+//! [`crate::geometry::laplacian`]) and use `∑_j w_ij x_j` for the mean.
 //!
 //! Polar rotation (Higham 1986, "Computing the polar decomposition"): for `M = U Σ Vᵀ`,
 //! the rotation nearest to `M` in the Frobenius norm is `R = U D Vᵀ` with
@@ -32,6 +34,8 @@ pub enum SmoothError {
     FieldLength { expected: usize, found: usize },
     #[error("the pinned mask has {found} entries but the adjacency has {expected} vertices")]
     PinnedLength { expected: usize, found: usize },
+    #[error("there are {found} neighbour weights but the adjacency has {expected} entries")]
+    WeightsLength { expected: usize, found: usize },
     #[error("vertex {vertex_idx} has a non-finite field value")]
     NonFinite { vertex_idx: usize },
     #[error("the smoothing factor must be finite, got {value}")]
@@ -86,7 +90,11 @@ pub fn smooth_vector_field_weighted(
     let steps = Steps { factors: &[lambda], pinned: None, offsets: None, weights };
     match run(adjacency, field, iterations, &steps) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
-        Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
+        Err(
+            e @ (SmoothError::FieldLength { .. }
+            | SmoothError::PinnedLength { .. }
+            | SmoothError::WeightsLength { .. }),
+        ) => {
             panic!("smooth_vector_field called with a mismatched field: {e}")
         }
     }
@@ -167,7 +175,11 @@ pub fn smooth_vector_field_towards(
     let steps = Steps { factors: &[lambda], pinned: None, offsets: Some(offsets), weights };
     match run(adjacency, field, iterations, &steps) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
-        Err(e @ (SmoothError::FieldLength { .. } | SmoothError::PinnedLength { .. })) => {
+        Err(
+            e @ (SmoothError::FieldLength { .. }
+            | SmoothError::PinnedLength { .. }
+            | SmoothError::WeightsLength { .. }),
+        ) => {
             panic!("smooth_vector_field_towards called with a mismatched field: {e}")
         }
     }
@@ -243,7 +255,7 @@ fn run(
     if let Some(weights) = weights
         && weights.len() != adjacency.all_neighbours().len()
     {
-        return Err(SmoothError::FieldLength {
+        return Err(SmoothError::WeightsLength {
             expected: adjacency.all_neighbours().len(),
             found: weights.len(),
         });
