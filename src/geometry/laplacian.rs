@@ -98,6 +98,27 @@ pub fn laplacian_weights(mesh: &TriMesh, kind: LaplacianWeights) -> Option<Vec<f
     Some(normalised)
 }
 
+/// The mean of `value` over one vertex's ring `neighbours`: equal weights for `None`,
+/// else the row's `weights` (aligned with `neighbours`, summing to 1). The ring must not
+/// be empty.
+#[inline]
+pub fn ring_mean(
+    neighbours: &[u32],
+    weights: Option<&[f32]>,
+    value: impl Fn(usize) -> Vector3,
+) -> Vector3 {
+    match weights {
+        None => {
+            neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + value(j as usize))
+                / neighbours.len() as f32
+        }
+        Some(weights) => neighbours
+            .iter()
+            .zip(weights)
+            .fold(Vector3::zeros(), |acc, (&j, &w)| acc + value(j as usize) * w),
+    }
+}
+
 /// `cot` of the angle at `a` in triangle (a, b, c); `None` when degenerate.
 fn cotangent(a: &Point3, b: &Point3, c: &Point3) -> Option<f64> {
     let (u, v): (Vector3, Vector3) = (b - a, c - a);

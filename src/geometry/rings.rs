@@ -21,6 +21,7 @@
 
 use rayon::prelude::*;
 
+use crate::geometry::laplacian::ring_mean;
 use crate::geometry::math::{Matrix3d, Point3, Vector3, Vector3d};
 use crate::geometry::mesh::Adjacency;
 use crate::geometry::smooth::polar_rotation;
@@ -48,17 +49,8 @@ pub fn umbrella_offsets(
         *offset = if ring.is_empty() {
             Vector3::zeros()
         } else {
-            let mean = match weights {
-                None => {
-                    ring.iter().fold(Vector3::zeros(), |acc, &j| acc + positions[j as usize].coords)
-                        / ring.len() as f32
-                }
-                Some(weights) => ring
-                    .iter()
-                    .zip(&weights[offsets[i] as usize..offsets[i + 1] as usize])
-                    .fold(Vector3::zeros(), |acc, (&j, &w)| acc + positions[j as usize].coords * w),
-            };
-            positions[i].coords - mean
+            let row = weights.map(|w| &w[offsets[i] as usize..offsets[i + 1] as usize]);
+            positions[i].coords - ring_mean(ring, row, |j| positions[j].coords)
         };
     });
 }

@@ -24,6 +24,7 @@
 
 use rayon::prelude::*;
 
+use crate::geometry::laplacian::ring_mean;
 use crate::geometry::math::{Matrix3d, RANK_REL, Vector3};
 use crate::geometry::mesh::Adjacency;
 
@@ -336,16 +337,8 @@ fn step(
                 *out = x;
                 continue;
             }
-            let mean = match weights {
-                None => {
-                    neighbours.iter().fold(Vector3::zeros(), |acc, &j| acc + current[j as usize])
-                        / neighbours.len() as f32
-                }
-                Some(weights) => neighbours
-                    .iter()
-                    .zip(&weights[span[0] as usize..span[1] as usize])
-                    .fold(Vector3::zeros(), |acc, (&j, &w)| acc + current[j as usize] * w),
-            };
+            let row = weights.map(|w| &w[span[0] as usize..span[1] as usize]);
+            let mean = ring_mean(neighbours, row, |j| current[j]);
             *out = match offsets {
                 None => x + (mean - x) * factor,
                 Some(offsets) => x + (mean + offsets[i] - x) * factor,

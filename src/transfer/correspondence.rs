@@ -45,11 +45,9 @@ use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::laplacian::laplacian_weights;
 use crate::geometry::math::{Point3, Vector3};
 use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::smooth::smooth_vector_field_weighted;
-use crate::transfer::options::SkinLaplacian;
 use crate::transfer::report::Summary;
 use crate::transfer::stick::Stuck;
 use crate::transfer::{Options, Report};
@@ -77,6 +75,9 @@ pub struct StuckSkin<'a> {
     pub stuck: &'a Stuck,
     /// The warped skin before the stick: it orients the stuck triangles for the facing test.
     pub warped: &'a [Point3],
+    /// The source skin's Laplacian weights (`skin_laplacian`) for the lookup surface's
+    /// smoothing; `None`: equal weights.
+    pub weights: Option<&'a [f32]>,
 }
 
 /// Locates every target vertex on the stuck source surface.
@@ -90,8 +91,7 @@ pub fn locate(
     report: &mut Report,
 ) -> Result<Correspondence, MeshError> {
     let source_mesh = skin.source_mesh;
-    let lookup =
-        lookup_surface(skin, options.correspondence_smoothing_steps, options.skin_laplacian);
+    let lookup = lookup_surface(skin, options.correspondence_smoothing_steps);
     let offsets: Vec<f64> =
         lookup.iter().zip(&skin.stuck.positions).map(|(l, s)| f64::from((l - s).norm())).collect();
     report.correspondence.lookup_offset = Summary::of(&offsets);
@@ -132,18 +132,17 @@ pub fn locate(
 }
 
 /// The surface target vertices are located on (module docs): the warped skin plus its
-/// stick correction after `steps` umbrella steps of ½ with the `weights` Laplacian (the
-/// stuck skin for 0).
-fn lookup_surface(skin: StuckSkin<'_>, steps: usize, weights: SkinLaplacian) -> Vec<Point3> {
+/// stick correction after `steps` umbrella steps of ½ with the skin's weights (the stuck
+/// skin for 0).
+fn lookup_surface(skin: StuckSkin<'_>, steps: usize) -> Vec<Point3> {
     if steps == 0 {
         return skin.stuck.positions.clone();
     }
     let mut correction: Vec<Vector3> =
         skin.stuck.positions.iter().zip(skin.warped).map(|(s, w)| s - w).collect();
-    let weights = laplacian_weights(skin.source_mesh, weights.weights());
     smooth_vector_field_weighted(
         skin.source_mesh.vertex_adjacency(),
-        weights.as_deref(),
+        skin.weights,
         &mut correction,
         steps,
         0.5,
@@ -218,7 +217,12 @@ mod tests {
             judged_by: Vec::new(),
             hits: Vec::new(),
         };
-        let skin = StuckSkin { source_mesh: &source, stuck: &stuck, warped: source.positions() };
+        let skin = StuckSkin {
+            source_mesh: &source,
+            stuck: &stuck,
+            warped: source.positions(),
+            weights: None,
+        };
         let options = Options { facing_max_distance: 0.5, ..options.clone() };
         let mut report = Report::default();
         let corr = locate(skin, &target, &options, &mut report).expect("finite");
@@ -251,9 +255,14 @@ mod tests {
             judged_by: Vec::new(),
             hits: Vec::new(),
         };
-        let view = StuckSkin { source_mesh: &skin, stuck: &stuck, warped: skin.positions() };
-        assert_eq!(lookup_surface(view, 0, SkinLaplacian::Uniform), stuck.positions);
-        let lookup = lookup_surface(view, 2, SkinLaplacian::Uniform);
+        let view = StuckSkin {
+            source_mesh: &skin,
+            stuck: &stuck,
+            warped: skin.positions(),
+            weights: None,
+        };
+        assert_eq!(lookup_surface(view, 0), stuck.positions);
+        let lookup = lookup_surface(view, 2);
         let drag = |p: &[Point3]| p[dragged].x - skin.positions()[dragged].x;
         assert!(drag(&lookup) < 0.5 * drag(&stuck.positions), "{}", drag(&lookup));
         // The shared correction is kept wherever the drag does not reach (two rings).

@@ -210,39 +210,6 @@ pub struct Placement {
     before: Vec<Vec<Point3>>,
     hits: Vec<Vec<SurfacePoint>>,
     depths: Vec<f32>,
-    /// The [`fingerprint`] of the skin and objects this was found for.
-    of: u64,
-}
-
-impl Placement {
-    /// Whether this is the placement of `source`'s influence objects under
-    /// `source_mesh`: a guard against a cache handing over another rig's, whose skin
-    /// triangles the hits would index.
-    #[must_use]
-    pub fn fits(&self, source: &Rig, source_mesh: &TriMesh) -> bool {
-        self.of == fingerprint(source, source_mesh)
-    }
-}
-
-/// A hash of the skin's positions and triangles and of the influence objects' positions:
-/// everything a [`Placement`] is a function of (about 0.5 ms for the ICT rig).
-fn fingerprint(source: &Rig, source_mesh: &TriMesh) -> u64 {
-    use std::hash::{Hash, Hasher};
-    let mut hasher = std::collections::hash_map::DefaultHasher::new();
-    let points = |hasher: &mut std::collections::hash_map::DefaultHasher, points: &[Point3]| {
-        points.len().hash(hasher);
-        for p in points {
-            p.coords.iter().for_each(|x| x.to_bits().hash(hasher));
-        }
-    };
-    points(&mut hasher, source_mesh.positions());
-    source_mesh.triangles().hash(&mut hasher);
-    for object in &source.influences {
-        for primitive in &object.primitives {
-            points(&mut hasher, &primitive.positions);
-        }
-    }
-    hasher.finish()
 }
 
 /// Finds the [`Placement`] of every influence object of `source` under its skin.
@@ -261,7 +228,7 @@ pub fn place_influences(source: &Rig, source_mesh: &TriMesh) -> Placement {
         .iter()
         .map(|h| h.iter().map(|h| h.distance).sum::<f32>() / h.len().max(1) as f32)
         .collect();
-    Placement { before, hits, depths, of: fingerprint(source, source_mesh) }
+    Placement { before, hits, depths }
 }
 
 /// Carries every influence object of `source`, placed under the skin as `placement`
@@ -278,7 +245,7 @@ pub fn warp_influences(
     report: &mut Report,
 ) -> Layers {
     let (target_bvh, target_mesh) = target;
-    let Placement { before, hits, depths, .. } = placement;
+    let Placement { before, hits, depths } = placement;
     let source_mesh = skin.source_mesh;
     let frames = SkinFrames::of(skin);
     let surface_depth = options.surface_layer_depth * source_mesh.diagonal();

@@ -52,6 +52,8 @@ pub use options::Options;
 pub use report::Report;
 
 use crate::geometry::bvh::MeshBvh;
+use crate::geometry::laplacian::laplacian_weights;
+use crate::geometry::math::Point3;
 use crate::geometry::mesh::{MeshError, TriMesh};
 pub use crate::geometry::tps::Side;
 use crate::geometry::tps::TpsError;
@@ -173,6 +175,8 @@ pub struct Input<'a> {
 /// triangles) is ignored and the work done afresh.
 #[derive(Default)]
 pub struct SourceWork {
+    /// The [`fingerprint`] of the rig the first transfer that used this was given.
+    of: std::sync::OnceLock<u64>,
     placement: std::sync::OnceLock<layers::Placement>,
 }
 
@@ -202,11 +206,35 @@ impl SourceWork {
         })
     }
 
-    /// Whether this can serve `rig` with its skin `mesh`: empty, or filled from the same
-    /// skin and influence objects.
+    /// Whether this can serve `rig` with its skin `mesh`: it becomes theirs if it is
+    /// no rig's yet, and serves only the skin and influence objects it became (a guard
+    /// against a cache handing over another rig's work, whose hits index other skin
+    /// triangles).
     fn serves(&self, rig: &Rig, mesh: &TriMesh) -> bool {
-        self.placement.get().is_none_or(|p| p.fits(rig, mesh))
+        let of = fingerprint(rig, mesh);
+        *self.of.get_or_init(|| of) == of
     }
+}
+
+/// A hash of the skin's positions and triangles and of the influence objects' positions:
+/// everything [`SourceWork`] keeps is a function of them (about 0.5 ms for the ICT rig).
+fn fingerprint(source: &Rig, source_mesh: &TriMesh) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    let points = |hasher: &mut std::collections::hash_map::DefaultHasher, points: &[Point3]| {
+        points.len().hash(hasher);
+        for p in points {
+            p.coords.iter().for_each(|x| x.to_bits().hash(hasher));
+        }
+    };
+    points(&mut hasher, source_mesh.positions());
+    source_mesh.triangles().hash(&mut hasher);
+    for object in &source.influences {
+        for primitive in &object.primitives {
+            points(&mut hasher, &primitive.positions);
+        }
+    }
+    hasher.finish()
 }
 
 /// What a transfer produces.
@@ -264,7 +292,7 @@ impl<'a> Clock<'a> {
 /// vote finds it wound inside out (see [`orientation`]).
 fn oriented_target(
     source_mesh: &TriMesh,
-    warped: &[crate::geometry::math::Point3],
+    warped: &[Point3],
     target_mesh: TriMesh,
     options: &Options,
     report: &mut Report,
@@ -406,8 +434,13 @@ fn run_on_worker(
     } else {
         Vec::new()
     };
+    // The skin's Laplacian weights (`skin_laplacian`), for relax and the lookup surface.
+    let skin_weights = (options.relax_iterations > 0 || options.correspondence_smoothing_steps > 0)
+        .then(|| laplacian_weights(&source_mesh, options.skin_laplacian.weights()))
+        .flatten();
     let constraints = relax::Constraints {
         target_mesh: &target_mesh,
+        skin_weights: skin_weights.as_deref(),
         filter: options.stick_trusted_only.then_some(&filter),
         pins: &pins,
         borders: refined
@@ -421,7 +454,12 @@ fn run_on_worker(
     report.warnings.extend(stick::fold_warning(&report));
 
     clock.enter(Stage::Correspondence)?;
-    let skin = correspondence::StuckSkin { source_mesh: &source_mesh, stuck: &stuck, warped };
+    let skin = correspondence::StuckSkin {
+        source_mesh: &source_mesh,
+        stuck: &stuck,
+        warped,
+        weights: skin_weights.as_deref(),
+    };
     let corr = correspondence::locate(skin, &target_mesh, options, &mut report)
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 

@@ -115,13 +115,13 @@ use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::laplacian::laplacian_weights;
 use crate::geometry::math::{Matrix3d, Point3, Vector3};
 use crate::geometry::mesh::Adjacency;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::rings::{mean_ring_distortion, similar_rest_offsets, umbrella_offsets};
 use crate::geometry::smooth::{smooth_vector_field_towards, smooth_vector_field_weighted};
 use crate::geometry::walk::SurfaceWalk;
+use crate::transfer::options::SkinLaplacian;
 use crate::transfer::refine::{BorderMatch, MatchFilter, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
 use crate::transfer::stick::{Search, Stuck, count_folds, find_matches};
@@ -156,6 +156,9 @@ pub struct Pin {
 #[derive(Clone, Copy)]
 pub struct Constraints<'a> {
     pub target_mesh: &'a TriMesh,
+    /// The source skin's Laplacian weights (`skin_laplacian`,
+    /// [`crate::geometry::laplacian`]); `None`: equal weights.
+    pub skin_weights: Option<&'a [f32]>,
     /// The stick's match filter: untrusted matches leave a vertex off the surface.
     pub filter: Option<&'a MatchFilter<'a>>,
     pub pins: &'a [Pin],
@@ -269,11 +272,10 @@ pub fn relax(
     if iterations == 0 {
         return;
     }
-    let Constraints { target_mesh, filter, pins, borders, landmark_spread } = constraints;
+    let Constraints { target_mesh, skin_weights: weights, filter, pins, borders, landmark_spread } =
+        constraints;
     let folds_before = count_folds(source_mesh.triangles(), warped, &stuck.positions).0;
     let adjacency = source_mesh.vertex_adjacency();
-    let weights = laplacian_weights(source_mesh, options.skin_laplacian.weights());
-    let weights = weights.as_deref();
     let start = stuck.positions.clone();
     let mut correction: Vec<Vector3> =
         stuck.positions.iter().zip(warped).map(|(s, w)| s - w).collect();
@@ -396,7 +398,11 @@ pub fn relax(
         pinned: pins.len(),
         border_held: held,
         rest_shape: options.relax_rest_shape,
-        laplacian: Some(options.skin_laplacian),
+        laplacian: Some(if weights.is_some() {
+            options.skin_laplacian
+        } else {
+            SkinLaplacian::Uniform
+        }),
         pin_falloff: if pins.is_empty() { 0 } else { options.relax_pin_falloff },
         near_pins: near_pins.near.len(),
         landmark_spread,
@@ -550,6 +556,7 @@ mod tests {
     fn free(target: &TriMesh) -> Constraints<'_> {
         Constraints {
             target_mesh: target,
+            skin_weights: None,
             filter: None,
             pins: &[],
             borders: None,
