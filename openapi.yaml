@@ -679,6 +679,29 @@ components:
             regularisation: { type: number }
             residual: { type: object, additionalProperties: true }
             placement_reused: { type: boolean }
+        influence_objects:
+          type: array
+          description: |
+            Each influence object (inner structure, muscle sheet) as carried: its `mapping`
+            (`surface`, `rigid` or `warp`), the Fig. 15 distances to the skin on both sides
+            (`source_summary`, `target_summary` and per vertex), `depth_change_mean`, the share
+            of its vertices within `surface_layer_depth` of the source skin (`skin_contact`),
+            and for a rigid layer its `rigid_scale`: the `scale` (target units per source unit)
+            and where it came `from` (`warp`: the dense warp's fit over the object; `skin`: the
+            skin correspondence around it, option `rigid_layer_scale`); null otherwise.
+          items:
+            type: object
+            properties:
+              name: { type: string }
+              mapping: { type: string, enum: [warp, surface, rigid] }
+              n_vertices: { type: integer }
+              depth_change_mean: { type: number }
+              skin_contact: { type: number, minimum: 0, maximum: 1 }
+              rigid_scale:
+                type: [object, 'null']
+                properties:
+                  scale: { type: number }
+                  from: { type: string, enum: [warp, skin] }
         shape_smoothing:
           type: object
           description: |

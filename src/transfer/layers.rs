@@ -19,7 +19,11 @@
 //!   and follows the dense correspondence vertex by vertex, not the TPS's smooth average
 //!   of it.
 //! - **rigid** (deeper, `rigid_layers`: teeth, eyeballs, tongue): the similarity
-//!   x ↦ s R x + t that best fits the dense warp over the object's vertices (Umeyama). Bone-
+//!   x ↦ s R x + t that best fits the dense warp over the object's vertices (Umeyama),
+//!   with, for an object the skin does not wrap (`rigid_layer_scale: auto`: under a
+//!   quarter of its vertices within the surface depth), the scale s of the skin
+//!   correspondence's own similarity within three of the object's RMS radii: 20 mm deep
+//!   behind the lips the TPS extrapolates from soft tissue and shrank the teeth. Bone-
 //!   parented inner structures move rigidly in every pose of the rig, so the transfer keeps
 //!   their shape as well; the nodes that carry them follow the same similarity (see
 //!   [`crate::transfer::skeleton`]), so an eye joint stays at its eyeball's centre and the
@@ -45,6 +49,7 @@ use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::Tps;
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{InfluenceObject, NodeId, Primitive, Rig};
+use crate::transfer::options::RigidLayerScale;
 use crate::transfer::refine::{LastRefit, fit_dropping_coincident};
 use crate::transfer::report::{InfluenceReport, Summary};
 use crate::transfer::sparse::SparseWarp;
@@ -174,6 +179,23 @@ pub enum LayerMapping {
     Rigid,
 }
 
+/// Where a rigid layer's scale came from (`rigid_layer_scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleFrom {
+    /// The dense warp's fit over the object's vertices.
+    Warp,
+    /// The skin correspondence's similarity around the object.
+    Skin,
+}
+
+/// A rigid layer's scale (target units per source unit) and where it came from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RigidScale {
+    pub scale: f64,
+    pub from: ScaleFrom,
+}
+
 /// The carried influence objects, and the similarity of each rigid one (by its node).
 #[derive(Debug, Clone)]
 pub struct Layers {
@@ -253,17 +275,25 @@ pub fn warp_influences(
     let deep: Vec<bool> = depths.iter().map(|&d| options.rigid_layers && !shallow(d)).collect();
     let vertices: Vec<&[Point3]> = before.iter().map(Vec::as_slice).collect();
     let pivots = pivots(source, &vertices, &deep);
+    let contacts: Vec<f64> = hits.iter().map(|h| skin_contact(h, surface_depth)).collect();
     let mut rigid = Vec::new();
+    let mut scales = vec![None; source.influences.len()];
     let carried: Vec<(LayerMapping, Vec<Primitive>)> = source
         .influences
         .iter()
         .enumerate()
         .map(|(k, object)| {
-            let similarity = deep[k].then(|| rigid_fit(&before[k], dense, pivots[k])).flatten();
+            let similarity = deep[k]
+                .then(|| {
+                    let fit = rigid_fit(&before[k], dense, pivots[k])?;
+                    Some(scaled_fit(fit, &before[k], pivots[k], contacts[k], skin, options))
+                })
+                .flatten();
             if options.surface_layers && shallow(depths[k]) {
                 (LayerMapping::Surface, carry_on_skin(&object.primitives, &hits[k], &frames))
-            } else if let Some(sim) = similarity {
+            } else if let Some((sim, from)) = similarity {
                 rigid.push((object.node, sim));
+                scales[k] = Some(RigidScale { scale: sim.scale, from });
                 (
                     LayerMapping::Rigid,
                     object.primitives.iter().map(|p| move_rigidly(p, &sim)).collect(),
@@ -288,14 +318,18 @@ pub fn warp_influences(
         .iter()
         .zip(carried)
         .zip(hits.iter().zip(&target_hits))
-        .map(|((object, (mapping, primitives)), (hits, target_hits))| {
-            report.influence_objects.push(influence_report(
+        .enumerate()
+        .map(|(k, ((object, (mapping, primitives)), (hits, target_hits)))| {
+            let mut entry = influence_report(
                 &object.mesh_name,
                 mapping,
                 hits.iter().map(|h| h.distance).collect(),
                 target_hits.iter().map(|h| h.distance).collect(),
                 skin.scale,
-            ));
+            );
+            entry.skin_contact = contacts[k];
+            entry.rigid_scale = scales[k];
+            report.influence_objects.push(entry);
             InfluenceObject { node: object.node, mesh_name: object.mesh_name.clone(), primitives }
         })
         .collect();
@@ -336,14 +370,11 @@ fn pivots(source: &Rig, vertices: &[&[Point3]], deep: &[bool]) -> Vec<Option<Poi
 
 /// Whether `p` is within the RMS radius of `points` of their centroid.
 fn lies_within(p: &Point3d, points: &[Point3]) -> bool {
-    let points: Vec<Point3d> = points.iter().map(to_f64).collect();
     if points.is_empty() {
         return false;
     }
-    let n = points.len() as f64;
-    let centroid = points.iter().fold(Vector3d::zeros(), |acc, q| acc + q.coords) / n;
-    let rms = (points.iter().map(|q| (q.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt();
-    (p.coords - centroid).norm() <= rms
+    let (centre, radius) = centroid_and_radius(points);
+    (p - centre).norm() <= radius
 }
 
 /// The similarity that best fits the dense warp over an object's `points`; with a
@@ -356,6 +387,78 @@ fn rigid_fit(points: &[Point3], dense: &DenseWarp, pivot: Option<Point3d>) -> Op
         sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
     }
     Some(sim)
+}
+
+/// The share of an object's vertices within `depth` of the source skin: how much of it the
+/// skin wraps (an eyeball under its lids about half, the teeth a tenth).
+fn skin_contact(hits: &[SurfacePoint], depth: f32) -> f64 {
+    let near = hits.iter().filter(|h| h.distance <= depth).count();
+    near as f64 / hits.len().max(1) as f64
+}
+
+/// The least share of an object's vertices near the skin for the skin to set its scale
+/// (`rigid_layer_scale: auto`): the eyeballs are at 0.57 and the teeth and tongue at
+/// 0.09–0.12 of the ICT rig (within 1.5 % of its diagonal).
+const SKIN_HELD: f64 = 0.25;
+
+/// How far around an object the skin's similarity sets its scale, in RMS radii of the
+/// object: most of the face around the teeth, so the lips' own fullness averages out.
+const SKIN_SCALE_RADII: f64 = 3.0;
+
+/// `fit` with the scale [`RigidLayerScale`] chooses: for `skin` (or `auto` on an object
+/// the skin does not wrap), the scale of the skin correspondence's similarity around the
+/// object, the rotation kept and the anchor (`pivot`, else the object's centroid) sent
+/// where `fit` sends it.
+fn scaled_fit(
+    fit: Similarity,
+    points: &[Point3],
+    pivot: Option<Point3d>,
+    contact: f64,
+    skin: &SkinPair<'_>,
+    options: &Options,
+) -> (Similarity, ScaleFrom) {
+    let from_skin = match options.rigid_layer_scale {
+        RigidLayerScale::Warp => false,
+        RigidLayerScale::Skin => true,
+        RigidLayerScale::Auto => contact < SKIN_HELD,
+    };
+    let Some(scale) = from_skin.then(|| skin_scale(points, skin)).flatten() else {
+        return (fit, ScaleFrom::Warp);
+    };
+    let anchor = pivot.unwrap_or_else(|| centroid_and_radius(points).0);
+    (rescaled(fit, scale, anchor), ScaleFrom::Skin)
+}
+
+/// The scale of the similarity taking the source skin within [`SKIN_SCALE_RADII`] of the
+/// object's centre to the stuck skin (`None` with fewer than three such vertices).
+fn skin_scale(points: &[Point3], skin: &SkinPair<'_>) -> Option<f64> {
+    let (centre, radius) = centroid_and_radius(points);
+    let reach = SKIN_SCALE_RADII * radius;
+    let (from, to): (Vec<Point3d>, Vec<Point3d>) = skin
+        .source_mesh
+        .positions()
+        .iter()
+        .zip(skin.stuck)
+        .map(|(r, q)| (to_f64(r), to_f64(q)))
+        .filter(|(r, _)| (r - centre).norm() <= reach)
+        .unzip();
+    fit_similarity(&from, &to).map(|sim| sim.scale).filter(|s| s.is_finite() && *s > 0.0)
+}
+
+/// `sim` with another scale and the same rotation, sending `anchor` where `sim` does.
+fn rescaled(sim: Similarity, scale: f64, anchor: Point3d) -> Similarity {
+    let image = sim.apply(&anchor);
+    let translation = image.coords - sim.rotation * anchor.coords * scale;
+    Similarity { scale, rotation: sim.rotation, translation }
+}
+
+/// The centroid of `points` and their RMS distance from it.
+fn centroid_and_radius(points: &[Point3]) -> (Point3d, f64) {
+    let n = points.len().max(1) as f64;
+    let sum = points.iter().fold(Vector3d::zeros(), |acc, q| acc + to_f64(q).coords);
+    let centre = Point3d::from(sum / n);
+    let spread = points.iter().map(|q| (to_f64(q) - centre).norm_squared()).sum::<f64>();
+    (centre, (spread / n).sqrt())
 }
 
 fn move_rigidly(p: &Primitive, sim: &Similarity) -> Primitive {
@@ -485,5 +588,74 @@ fn influence_report(
         source_distance_to_skin: source,
         target_distance_to_skin: target,
         depth_change_mean,
+        skin_contact: 0.0,
+        rigid_scale: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::test_util::icosphere;
+
+    fn hit_at(distance: f32) -> SurfacePoint {
+        SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], point: Point3::origin(), distance }
+    }
+
+    /// A similarity turning 30° about z, scaling by 2, moving by (1, 2, 3).
+    fn turned() -> Similarity {
+        let rotation = *nalgebra::Rotation3::from_axis_angle(&Vector3d::z_axis(), 0.5).matrix();
+        Similarity { scale: 2.0, rotation, translation: Vector3d::new(1.0, 2.0, 3.0) }
+    }
+
+    #[test]
+    fn skin_contact_is_the_share_of_vertices_within_the_depth() {
+        let hits = [hit_at(0.5), hit_at(1.0), hit_at(1.5), hit_at(3.0)];
+        assert!((skin_contact(&hits, 1.0) - 0.5).abs() < 1e-12);
+        assert_eq!(skin_contact(&[], 1.0), 0.0);
+    }
+
+    #[test]
+    fn rescaled_keeps_the_rotation_and_the_anchors_image() {
+        let sim = turned();
+        let anchor = Point3d::new(0.3, -0.2, 0.7);
+        let out = rescaled(sim, 1.5, anchor);
+        assert_eq!(out.scale, 1.5);
+        assert_eq!(out.rotation, sim.rotation);
+        assert!((out.apply(&anchor) - sim.apply(&anchor)).norm() < 1e-12);
+        let other = Point3d::new(1.3, -0.2, 0.7);
+        let moved = out.apply(&other) - out.apply(&anchor);
+        assert!((moved.norm() - 1.5).abs() < 1e-12, "{moved}");
+    }
+
+    /// A skin grown 1.2× about its centre: a deep object the skin barely touches takes
+    /// that scale with `auto`, keeps the warp's with `warp`, and one it wraps keeps the
+    /// warp's too.
+    #[test]
+    fn the_skin_sets_the_scale_of_an_object_it_does_not_wrap() {
+        let source_mesh = icosphere(2);
+        let stuck: Vec<Point3> = source_mesh.positions().iter().map(|p| p * 1.2).collect();
+        let rotation = Matrix3d::identity();
+        let skin = SkinPair { source_mesh: &source_mesh, stuck: &stuck, scale: 1.0, rotation };
+        let inside: Vec<Point3> =
+            source_mesh.positions().iter().map(|p| Point3::from(p.coords * 0.5)).collect();
+        let fit = Similarity { scale: 0.9, rotation, translation: Vector3d::zeros() };
+        let mut options = Options::default();
+
+        let (sim, from) = scaled_fit(fit, &inside, None, 0.1, &skin, &options);
+        assert_eq!(from, ScaleFrom::Skin);
+        assert!((sim.scale - 1.2).abs() < 1e-5, "{}", sim.scale);
+        // The object's centre (the origin) stays where the warp's fit put it.
+        assert!(sim.translation.norm() < 1e-6, "{}", sim.translation);
+
+        let (sim, from) = scaled_fit(fit, &inside, None, 0.6, &skin, &options);
+        assert_eq!((from, sim.scale), (ScaleFrom::Warp, 0.9));
+
+        options.rigid_layer_scale = RigidLayerScale::Warp;
+        let (_, from) = scaled_fit(fit, &inside, None, 0.1, &skin, &options);
+        assert_eq!(from, ScaleFrom::Warp);
+        options.rigid_layer_scale = RigidLayerScale::Skin;
+        let (_, from) = scaled_fit(fit, &inside, None, 0.6, &skin, &options);
+        assert_eq!(from, ScaleFrom::Skin);
     }
 }

@@ -40,6 +40,22 @@ pub enum ShapeScale {
     Landmarks,
 }
 
+/// Where a rigid layer's scale comes from (its rotation and the point it is pinned at are
+/// always the dense warp's fit; see [`crate::transfer::layers`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RigidLayerScale {
+    /// `skin` for an object the skin does not touch (under a quarter of its vertices
+    /// within `surface_layer_depth` of the skin: teeth, tongue), `warp` for one it wraps
+    /// (an eyeball under its lids).
+    Auto,
+    /// The dense warp's own fit over the object's vertices.
+    Warp,
+    /// The similarity of the skin correspondence within three of the object's RMS radii
+    /// of its centre.
+    Skin,
+}
+
 /// The weights the smoothing of the stick's correction over the source skin averages a
 /// vertex's neighbours with (`relax`'s flow and ring offsets, `correspondence_smoothing`;
 /// see [`crate::geometry::laplacian`]).
@@ -128,6 +144,10 @@ pub struct Options {
     /// keeping their shape (turning about their joint when it lies inside them, as an eye
     /// joint does). Off: every vertex through the dense TPS.
     pub rigid_layers: bool,
+    /// Where each rigid layer's scale comes from (see [`RigidLayerScale`]): deep in the
+    /// head the dense TPS extrapolates from the lips and cheeks, whose soft tissue varies
+    /// by identity, so the teeth take the head's scale around them.
+    pub rigid_layer_scale: RigidLayerScale,
     /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
     /// the warp is re-fitted on trusted closest-point matches this many times before the
     /// final stick. 0 is the paper's single STK step.
@@ -304,6 +324,7 @@ impl Default for Options {
             surface_layer_depth: 0.015,
             surface_layers: true,
             rigid_layers: true,
+            rigid_layer_scale: RigidLayerScale::Auto,
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,

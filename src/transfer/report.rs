@@ -264,6 +264,12 @@ pub struct InfluenceReport {
     /// Target distances divided by the unit scale and compared with the source ones:
     /// mean |target/scale − source|, source units. 0 means the layer kept its depth.
     pub depth_change_mean: f64,
+    /// The share of the object's vertices within `surface_layer_depth` of the source skin
+    /// (how much of it the skin wraps; `rigid_layer_scale: auto` decides by it).
+    pub skin_contact: f64,
+    /// A rigid layer's scale (target units per source unit) and where it came from
+    /// (`warp` or `skin`); null for the other mappings.
+    pub rigid_scale: Option<crate::transfer::layers::RigidScale>,
 }
 
 /// Skin weights on the target.
