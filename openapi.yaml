@@ -688,7 +688,11 @@ components:
             of its vertices within `surface_layer_depth` of the source skin (`skin_contact`),
             and for a rigid layer its `rigid_scale`: the `scale` (target units per source unit)
             and where it came `from` (`warp`: the dense warp's fit over the object; `skin`: the
-            skin correspondence around it, option `rigid_layer_scale`); null otherwise.
+            skin correspondence around it, option `rigid_layer_scale`); null otherwise; for a
+            surface layer its `anchors` on the source skin (option `surface_layer_anchor`):
+            vertices turned from a nearest point facing away to the nearest facing one
+            (`facing_turned`) and vertices at their foot along the skin's normals (`feet`);
+            null otherwise.
           items:
             type: object
             properties:
@@ -702,6 +706,11 @@ components:
                 properties:
                   scale: { type: number }
                   from: { type: string, enum: [warp, skin] }
+              anchors:
+                type: [object, 'null']
+                properties:
+                  facing_turned: { type: integer, minimum: 0 }
+                  feet: { type: integer, minimum: 0 }
         shape_smoothing:
           type: object
           description: |

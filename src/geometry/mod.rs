@@ -6,6 +6,7 @@
 
 pub mod bvh;
 pub mod closest;
+pub mod foot;
 pub mod interp;
 pub mod laplacian;
 pub mod math;

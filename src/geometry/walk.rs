@@ -65,7 +65,7 @@ impl SurfaceWalk {
     }
 
     /// The triangles other than `t` on the edge `u`–`v`.
-    fn across(&self, t: u32, u: u32, v: u32) -> impl Iterator<Item = u32> + '_ {
+    pub(crate) fn across(&self, t: u32, u: u32, v: u32) -> impl Iterator<Item = u32> + '_ {
         let at_v = self.around(v);
         self.around(u).iter().copied().filter(move |&s| s != t && at_v.binary_search(&s).is_ok())
     }

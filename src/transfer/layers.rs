@@ -9,7 +9,9 @@
 //! its mean depth d under the source skin, D the source skin's bounding-box diagonal):
 //! - **surface** (d ≤ `surface_layer_depth` · D, `surface_layers`: muscle sheets, fat
 //!   layers): each vertex
-//!   p with nearest skin point q (triangle, barycentrics) goes to the same barycentrics on
+//!   p with skin anchor q (triangle, barycentrics; `surface_layer_anchor`: by default
+//!   p's foot along the skin's interpolated normals, searched from its nearest skin point
+//!   facing the way the layer does, see [`surface_anchors`]) goes to the same barycentrics on
 //!   the stuck skin q', plus its offset turned from the source skin normal to the stuck
 //!   skin normal and scaled: p' = q' + s L R (p − q), R the landmark warp's rotation and L
 //!   the least rotation taking R n_q onto n_q', and s the declared unit ratio
@@ -39,6 +41,7 @@ use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
+use crate::geometry::foot::normal_foot;
 use crate::geometry::math::{
     Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, to_f32, to_f64,
 };
@@ -47,9 +50,10 @@ use crate::geometry::procrustes::{Similarity, fit_similarity};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::Tps;
+use crate::geometry::walk::SurfaceWalk;
 use crate::rig::landmarks::LandmarkPairs;
-use crate::rig::{InfluenceObject, NodeId, Primitive, Rig};
-use crate::transfer::options::RigidLayerScale;
+use crate::rig::{InfluenceObject, NodeId, Primitive, PrimitiveMode, Rig};
+use crate::transfer::options::{RigidLayerScale, SurfaceAnchor};
 use crate::transfer::refine::{LastRefit, fit_dropping_coincident};
 use crate::transfer::report::{InfluenceReport, Summary};
 use crate::transfer::sparse::SparseWarp;
@@ -232,6 +236,8 @@ pub struct Placement {
     before: Vec<Vec<Point3>>,
     hits: Vec<Vec<SurfacePoint>>,
     depths: Vec<f32>,
+    /// The source skin's BVH, for the surface layers' anchors ([`surface_anchors`]).
+    bvh: MeshBvh,
 }
 
 /// Finds the [`Placement`] of every influence object of `source` under its skin.
@@ -250,7 +256,7 @@ pub fn place_influences(source: &Rig, source_mesh: &TriMesh) -> Placement {
         .iter()
         .map(|h| h.iter().map(|h| h.distance).sum::<f32>() / h.len().max(1) as f32)
         .collect();
-    Placement { before, hits, depths }
+    Placement { before, hits, depths, bvh: source_bvh }
 }
 
 /// Carries every influence object of `source`, placed under the skin as `placement`
@@ -267,7 +273,7 @@ pub fn warp_influences(
     report: &mut Report,
 ) -> Layers {
     let (target_bvh, target_mesh) = target;
-    let Placement { before, hits, depths } = placement;
+    let Placement { before, hits, depths, bvh: source_bvh } = placement;
     let source_mesh = skin.source_mesh;
     let frames = SkinFrames::of(skin);
     let surface_depth = options.surface_layer_depth * source_mesh.diagonal();
@@ -278,6 +284,8 @@ pub fn warp_influences(
     let contacts: Vec<f64> = hits.iter().map(|h| skin_contact(h, surface_depth)).collect();
     let mut rigid = Vec::new();
     let mut scales = vec![None; source.influences.len()];
+    let mut anchor_counts = vec![None; source.influences.len()];
+    let walk = SurfaceWalk::new(source_mesh);
     let carried: Vec<(LayerMapping, Vec<Primitive>)> = source
         .influences
         .iter()
@@ -290,7 +298,11 @@ pub fn warp_influences(
                 })
                 .flatten();
             if options.surface_layers && shallow(depths[k]) {
-                (LayerMapping::Surface, carry_on_skin(&object.primitives, &hits[k], &frames))
+                let skin = (source_mesh, source_bvh, &walk);
+                let (anchors, count) =
+                    surface_anchors(object, &before[k], &hits[k], skin, &frames, options);
+                anchor_counts[k] = Some(count);
+                (LayerMapping::Surface, carry_on_skin(&object.primitives, &anchors, &frames))
             } else if let Some((sim, from)) = similarity {
                 rigid.push((object.node, sim));
                 scales[k] = Some(RigidScale { scale: sim.scale, from });
@@ -329,6 +341,7 @@ pub fn warp_influences(
             );
             entry.skin_contact = contacts[k];
             entry.rigid_scale = scales[k];
+            entry.anchors = anchor_counts[k];
             report.influence_objects.push(entry);
             InfluenceObject { node: object.node, mesh_name: object.mesh_name.clone(), primitives }
         })
@@ -514,8 +527,122 @@ impl<'a> SkinFrames<'a> {
     }
 }
 
-/// The surface mapping of every primitive of one object; `hits` are its vertices' nearest
-/// source skin points, in primitive order.
+/// How a surface layer's vertices were anchored on the source skin
+/// (`surface_layer_anchor`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+pub struct AnchorCount {
+    /// Vertices whose nearest skin point faced away from them (another sheet of the skin,
+    /// such as the mouth's lining behind a cheek muscle), anchored on the nearest skin
+    /// point facing the way they do instead.
+    pub facing_turned: usize,
+    /// Vertices anchored at their foot along the skin's normals ([`normal_foot`]); the
+    /// rest kept their (facing) nearest point.
+    pub feet: usize,
+}
+
+/// Where each vertex of a surface layer hangs from the source skin: its nearest skin
+/// point (`nearest`); else the nearest skin point facing the way the layer does at it,
+/// the layer's side found by the majority of its nearest points (`facing`); and with
+/// `normal` (the default), from there its foot along the skin's interpolated normals,
+/// where an offset layer's vertex hangs from exactly (see [`crate::geometry::foot`]).
+/// `hits` are the vertices' nearest skin points.
+fn surface_anchors(
+    object: &InfluenceObject,
+    points: &[Point3],
+    hits: &[SurfacePoint],
+    (mesh, bvh, walk): (&TriMesh, &MeshBvh, &SurfaceWalk),
+    frames: &SkinFrames<'_>,
+    options: &Options,
+) -> (Vec<SurfacePoint>, AnchorCount) {
+    let mut count = AnchorCount::default();
+    let normals: Vec<Vector3> =
+        object.primitives.iter().flat_map(|p| p.normals.iter().flatten().copied()).collect();
+    if options.surface_layer_anchor == SurfaceAnchor::Nearest || normals.len() != points.len() {
+        return (hits.to_vec(), count);
+    }
+    let facing_of = |t: u32, n: &Vector3| mesh.face_normal(t as usize).dot(n);
+    let agreement: f32 = hits.iter().zip(&normals).map(|(h, n)| facing_of(h.triangle, n)).sum();
+    let side = if agreement < 0.0 { -1.0 } else { 1.0 };
+    let faces_away = |i: usize, t: u32| facing_of(t, &normals[i]) * side <= 0.0;
+    let away: Vec<usize> = (0..points.len()).filter(|&i| faces_away(i, hits[i].triangle)).collect();
+    let queries: Vec<Point3> = away.iter().map(|&i| points[i]).collect();
+    let turned =
+        bvh.closest_points_where(mesh, &queries, mesh.diagonal(), |j, t| !faces_away(away[j], t));
+    let mut anchors = hits.to_vec();
+    for (&i, hit) in away.iter().zip(turned) {
+        if let Some(hit) = hit {
+            anchors[i] = hit;
+            count.facing_turned += 1;
+        }
+    }
+    if options.surface_layer_anchor == SurfaceAnchor::Normal {
+        let foot_from = |p: &Point3, start: &SurfacePoint| {
+            normal_foot(mesh, walk, &frames.source_normals, *p, start)
+        };
+        let mut feet: Vec<Option<SurfacePoint>> =
+            points.par_iter().zip(&anchors).map(|(p, a)| foot_from(p, a)).collect();
+        // A vertex whose nearest point lies across a border from its foot (the lip's rim
+        // beside the mouth's lining) starts again from a neighbour's foot in the layer.
+        let neighbours = layer_neighbours(object, points.len());
+        for _ in 0..FOOT_PASSES {
+            let found: Vec<(usize, SurfacePoint)> = (0..points.len())
+                .filter(|&i| feet[i].is_none())
+                .filter_map(|i| {
+                    let mut starts = neighbours[i].iter().filter_map(|&j| feet[j as usize]);
+                    starts.find_map(|start| foot_from(&points[i], &start)).map(|f| (i, f))
+                })
+                .collect();
+            if found.is_empty() {
+                break;
+            }
+            for (i, foot) in found {
+                feet[i] = Some(foot);
+            }
+        }
+        for (anchor, foot) in anchors.iter_mut().zip(feet) {
+            if let Some(foot) = foot {
+                *anchor = foot;
+                count.feet += 1;
+            }
+        }
+    }
+    (anchors, count)
+}
+
+/// Rounds of starting a surface layer's missing feet from their neighbours' feet.
+const FOOT_PASSES: usize = 8;
+
+/// Each vertex's neighbours along the triangles of an object's primitives (vertices
+/// numbered across primitives, as [`Placement`] lists them); none for points and lines.
+fn layer_neighbours(object: &InfluenceObject, n: usize) -> Vec<Vec<u32>> {
+    let mut neighbours = vec![Vec::new(); n];
+    let mut start = 0u32;
+    for p in &object.primitives {
+        let count = p.positions.len() as u32;
+        if p.mode == PrimitiveMode::Triangles {
+            let sequential: Vec<u32> = (0..count).collect();
+            let corners = p.indices.as_deref().unwrap_or(&sequential);
+            for tri in corners.chunks_exact(3) {
+                for k in 0..3 {
+                    let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                    if a < count && b < count && a != b {
+                        neighbours[(start + a) as usize].push(start + b);
+                        neighbours[(start + b) as usize].push(start + a);
+                    }
+                }
+            }
+        }
+        start += count;
+    }
+    for list in &mut neighbours {
+        list.sort_unstable();
+        list.dedup();
+    }
+    neighbours
+}
+
+/// The surface mapping of every primitive of one object; `hits` are its vertices' anchors
+/// on the source skin ([`surface_anchors`]), in primitive order.
 fn carry_on_skin(
     primitives: &[Primitive],
     hits: &[SurfacePoint],
@@ -590,6 +717,7 @@ fn influence_report(
         depth_change_mean,
         skin_contact: 0.0,
         rigid_scale: None,
+        anchors: None,
     }
 }
 
@@ -657,5 +785,67 @@ mod tests {
         options.rigid_layer_scale = RigidLayerScale::Skin;
         let (_, from) = scaled_fit(fit, &inside, None, 0.6, &skin, &options);
         assert_eq!(from, ScaleFrom::Skin);
+    }
+
+    /// A sheet made by moving every vertex of a coarse sphere inward along its normal: its
+    /// vertices hang from their own skin vertices (`normal`), not from the nearest points,
+    /// which lie on the faces beside them (`nearest`).
+    #[test]
+    fn an_offset_sheet_hangs_from_the_vertices_it_was_made_from() {
+        let mesh = icosphere(2);
+        let normals = mesh.vertex_normals();
+        let points: Vec<Point3> =
+            mesh.positions().iter().zip(&normals).map(|(x, n)| x - n * 0.2).collect();
+        let object = InfluenceObject {
+            node: NodeId(0),
+            mesh_name: "Sheet".into(),
+            primitives: vec![Primitive {
+                mode: PrimitiveMode::Triangles,
+                positions: points.clone(),
+                normals: Some(normals.clone()),
+                indices: Some(mesh.triangles().iter().flatten().copied().collect()),
+            }],
+        };
+        let bvh = MeshBvh::build(&mesh);
+        let walk = SurfaceWalk::new(&mesh);
+        let hits = bvh.closest_points(&mesh, &points);
+        let stuck = mesh.positions().to_vec();
+        let skin = SkinPair {
+            source_mesh: &mesh,
+            stuck: &stuck,
+            scale: 1.0,
+            rotation: Matrix3d::identity(),
+        };
+        let frames = SkinFrames::of(&skin);
+        let mut options = Options::default();
+        let (anchors, count) =
+            surface_anchors(&object, &points, &hits, (&mesh, &bvh, &walk), &frames, &options);
+        assert_eq!(count, AnchorCount { facing_turned: 0, feet: points.len() });
+        for (anchor, x) in anchors.iter().zip(mesh.positions()) {
+            assert!((anchor.point - x).norm() < 1e-5, "{anchor:?} for {x}");
+        }
+        options.surface_layer_anchor = SurfaceAnchor::Nearest;
+        let (anchors, count) =
+            surface_anchors(&object, &points, &hits, (&mesh, &bvh, &walk), &frames, &options);
+        assert_eq!(count, AnchorCount::default());
+        assert!(anchors.iter().zip(mesh.positions()).all(|(a, x)| (a.point - x).norm() > 1e-3));
+    }
+
+    #[test]
+    fn layer_neighbours_follow_the_triangles_across_primitives() {
+        let triangle = |offset: f32| Primitive {
+            mode: PrimitiveMode::Triangles,
+            positions: (0..3).map(|k| Point3::new(offset + k as f32, 0.0, 0.0)).collect(),
+            normals: None,
+            indices: None,
+        };
+        let object = InfluenceObject {
+            node: NodeId(0),
+            mesh_name: "Two".into(),
+            primitives: vec![triangle(0.0), triangle(10.0)],
+        };
+        let neighbours = layer_neighbours(&object, 6);
+        assert_eq!(neighbours[0], vec![1, 2]);
+        assert_eq!(neighbours[4], vec![3, 5]);
     }
 }

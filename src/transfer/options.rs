@@ -56,6 +56,21 @@ pub enum RigidLayerScale {
     Skin,
 }
 
+/// Where a surface layer's vertices hang from the source skin (see
+/// [`crate::transfer::layers`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurfaceAnchor {
+    /// The nearest skin point.
+    Nearest,
+    /// The nearest skin point facing the way the layer does (its normals on the skin's
+    /// side of most of its vertices): not the mouth's lining behind a cheek muscle.
+    Facing,
+    /// From the facing nearest point, the foot along the skin's interpolated normals:
+    /// the point an offset layer was made from.
+    Normal,
+}
+
 /// The weights the smoothing of the stick's correction over the source skin averages a
 /// vertex's neighbours with (`relax`'s flow and ring offsets, `correspondence_smoothing`;
 /// see [`crate::geometry::laplacian`]).
@@ -140,6 +155,9 @@ pub struct Options {
     /// Surface layers follow the skin correspondence vertex by vertex, keeping their
     /// offset from the skin. Off: through the dense TPS.
     pub surface_layers: bool,
+    /// Where each surface-layer vertex hangs from the source skin (see
+    /// [`SurfaceAnchor`]).
+    pub surface_layer_anchor: SurfaceAnchor,
     /// Deep layers move by the one similarity that best fits the dense warp over them,
     /// keeping their shape (turning about their joint when it lies inside them, as an eye
     /// joint does). Off: every vertex through the dense TPS.
@@ -324,6 +342,7 @@ impl Default for Options {
             surface_layer_depth: 0.015,
             surface_layers: true,
             rigid_layers: true,
+            surface_layer_anchor: SurfaceAnchor::Normal,
             rigid_layer_scale: RigidLayerScale::Auto,
             layers_from_refine: true,
             dense_pair_smoothing: 0,

@@ -270,6 +270,10 @@ pub struct InfluenceReport {
     /// A rigid layer's scale (target units per source unit) and where it came from
     /// (`warp` or `skin`); null for the other mappings.
     pub rigid_scale: Option<crate::transfer::layers::RigidScale>,
+    /// A surface layer's anchors on the source skin (`surface_layer_anchor`): vertices
+    /// turned to a facing skin point and vertices at their foot along the skin's normals;
+    /// null for the other mappings.
+    pub anchors: Option<crate::transfer::layers::AnchorCount>,
 }
 
 /// Skin weights on the target.

@@ -30,16 +30,16 @@ pub(crate) struct Guard {
 /// `relax` stage, the facing test of the correspondence, similarity shape mapping turned
 /// by the skin the head carries, and surface and rigid layers, on.
 const GUARDS: [Guard; 4] = [
-    Guard { name: "permuted", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.72, eye_joint_mm: 0.93 },
+    Guard { name: "permuted", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.59, eye_joint_mm: 0.93 },
     Guard {
         name: "decimated",
         corr_mm: 1.60,
         shape_rel: 0.055,
-        inner_mm: 2.49,
+        inner_mm: 2.38,
         eye_joint_mm: 1.07,
     },
-    Guard { name: "units", corr_mm: 1.19, shape_rel: 0.048, inner_mm: 1.24, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.146, inner_mm: 3.31, eye_joint_mm: 1.26 },
+    Guard { name: "units", corr_mm: 1.19, shape_rel: 0.048, inner_mm: 1.19, eye_joint_mm: 0.53 },
+    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.146, inner_mm: 3.18, eye_joint_mm: 1.26 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's

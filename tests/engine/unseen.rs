@@ -13,27 +13,28 @@ use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
-    Guard { name: "cropped", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 2.51, eye_joint_mm: 1.19 },
-    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.060, inner_mm: 1.82, eye_joint_mm: 1.02 },
-    Guard { name: "oblique", corr_mm: 1.60, shape_rel: 0.055, inner_mm: 2.49, eye_joint_mm: 1.07 },
-    Guard { name: "dense", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.72, eye_joint_mm: 0.94 },
-    // Measured 1.198 / 0.0409 / 1.811 / 1.237 (1.872 with `rigid_layer_scale: warp`; with `skin_laplacian: uniform` 1.208 /
+    Guard { name: "cropped", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 2.40, eye_joint_mm: 1.19 },
+    Guard { name: "noisy", corr_mm: 1.14, shape_rel: 0.060, inner_mm: 1.71, eye_joint_mm: 1.02 },
+    Guard { name: "oblique", corr_mm: 1.60, shape_rel: 0.055, inner_mm: 2.38, eye_joint_mm: 1.07 },
+    Guard { name: "dense", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.59, eye_joint_mm: 0.94 },
+    // Measured 1.198 / 0.0409 / 1.743 / 1.237 (1.811 with `surface_layer_anchor: nearest`,
+    // 1.872 also with `rigid_layer_scale: warp`; with `skin_laplacian: uniform` 1.208 /
     // 0.0412 / 1.868 / 1.237; 5 faces rewound; without the pin falloff
     // in relax 1.207 / 0.0409 / 1.864 / 1.237; with the mouth's border
     // pairs as tight as the rest 1.217 / 0.0447 / 1.920 / 1.259 before the rest shape in
     // relax; with the border not held in relax 1.208 / 0.0407 / 1.820 / 1.237, also
     // before it; with `relax_rest_shape: 0` 1.209 / 0.0408 / 1.868 / 1.237).
-    Guard { name: "remeshed", corr_mm: 1.25, shape_rel: 0.042, inner_mm: 1.87, eye_joint_mm: 1.28 },
-    // Measured 0.887 / 0.0371 / 1.673 / 0.899 (dev_permuted, not split: 0.887 / 0.0367);
+    Guard { name: "remeshed", corr_mm: 1.25, shape_rel: 0.042, inner_mm: 1.80, eye_joint_mm: 1.28 },
+    // Measured 0.887 / 0.0371 / 1.539 / 0.899 (dev_permuted, not split: 0.887 / 0.0367);
     // straight 2.336 / 0.0897 / 2.179 / 1.163.
-    Guard { name: "seams", corr_mm: 0.92, shape_rel: 0.039, inner_mm: 1.72, eye_joint_mm: 0.93 },
-    // Measured 0.617 / 0.0401 / 1.057 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
-    Guard { name: "facemask", corr_mm: 0.64, shape_rel: 0.042, inner_mm: 1.09, eye_joint_mm: 0.67 },
+    Guard { name: "seams", corr_mm: 0.92, shape_rel: 0.039, inner_mm: 1.59, eye_joint_mm: 0.93 },
+    // Measured 0.617 / 0.0401 / 1.003 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
+    Guard { name: "facemask", corr_mm: 0.64, shape_rel: 0.042, inner_mm: 1.04, eye_joint_mm: 0.67 },
     Guard {
         name: "caricature12",
         corr_mm: 1.98,
         shape_rel: 0.090,
-        inner_mm: 3.19,
+        inner_mm: 3.00,
         eye_joint_mm: 1.99,
     },
 ];
