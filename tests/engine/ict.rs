@@ -457,14 +457,15 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
         let [_, landmarks, truth] = dev_target(name);
         [closed.clone(), landmarks, truth]
     };
-    // Measured 0.925 / 0.046 / 1.81 / 1.24 (the open target: 0.903 / 0.038 / 1.74 / 0.90;
-    // the caps join the lips, so shape smoothing on the target blends across the mouth).
+    // Measured 0.910 / 0.0456 / 1.627 / 1.243 (the open target: 0.887 / 0.0367 / 1.539 /
+    // 0.899; the caps join the lips, so shape smoothing on the target blends across the
+    // mouth).
     let guard = Guard {
         name: "permuted",
-        corr_mm: 0.96,
-        shape_rel: 0.048,
-        inner_mm: 1.89,
-        eye_joint_mm: 1.29,
+        corr_mm: 0.94,
+        shape_rel: 0.047,
+        inner_mm: 1.68,
+        eye_joint_mm: 1.28,
     };
     for report in check_guards_on(&[guard], None, files) {
         assert_eq!(report["refine"]["target_border"], "creases", "{}", report["refine"]);
