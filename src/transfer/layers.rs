@@ -285,7 +285,7 @@ pub fn warp_influences(
     let mut rigid = Vec::new();
     let mut scales = vec![None; source.influences.len()];
     let mut anchor_counts = vec![None; source.influences.len()];
-    let walk = SurfaceWalk::new(source_mesh);
+    let walk = std::cell::OnceCell::new();
     let carried: Vec<(LayerMapping, Vec<Primitive>)> = source
         .influences
         .iter()
@@ -298,7 +298,8 @@ pub fn warp_influences(
                 })
                 .flatten();
             if options.surface_layers && shallow(depths[k]) {
-                let skin = (source_mesh, source_bvh, &walk);
+                let skin =
+                    (source_mesh, source_bvh, walk.get_or_init(|| SurfaceWalk::new(source_mesh)));
                 let (anchors, count) =
                     surface_anchors(object, &before[k], &hits[k], skin, &frames, options);
                 anchor_counts[k] = Some(count);
@@ -541,11 +542,10 @@ pub struct AnchorCount {
 }
 
 /// Where each vertex of a surface layer hangs from the source skin: its nearest skin
-/// point (`nearest`); else the nearest skin point facing the way the layer does at it,
-/// the layer's side found by the majority of its nearest points (`facing`); and with
-/// `normal` (the default), from there its foot along the skin's interpolated normals,
-/// where an offset layer's vertex hangs from exactly (see [`crate::geometry::foot`]).
-/// `hits` are the vertices' nearest skin points.
+/// point (`nearest`); else the nearest skin point facing the way the layer does at it
+/// ([`facing_anchors`], `facing`); and with `normal` (the default), from there its foot
+/// along the skin's interpolated normals, where an offset layer's vertex hangs from
+/// exactly ([`feet_of`]). `hits` are the vertices' nearest skin points.
 fn surface_anchors(
     object: &InfluenceObject,
     points: &[Point3],
@@ -554,14 +554,38 @@ fn surface_anchors(
     frames: &SkinFrames<'_>,
     options: &Options,
 ) -> (Vec<SurfacePoint>, AnchorCount) {
-    let mut count = AnchorCount::default();
     let normals: Vec<Vector3> =
         object.primitives.iter().flat_map(|p| p.normals.iter().flatten().copied()).collect();
     if options.surface_layer_anchor == SurfaceAnchor::Nearest || normals.len() != points.len() {
-        return (hits.to_vec(), count);
+        return (hits.to_vec(), AnchorCount::default());
     }
+    let (mut anchors, facing_turned) = facing_anchors(points, &normals, hits, mesh, bvh);
+    let mut feet = 0;
+    if options.surface_layer_anchor == SurfaceAnchor::Normal {
+        let skin = (mesh, walk, frames.source_normals.as_slice());
+        let found = feet_of(object, points, &anchors, skin);
+        for (anchor, foot) in anchors.iter_mut().zip(found) {
+            if let Some(foot) = foot {
+                *anchor = foot;
+                feet += 1;
+            }
+        }
+    }
+    (anchors, AnchorCount { facing_turned, feet })
+}
+
+/// The nearest skin point of each layer vertex among the skin's faces that turn the way
+/// its `normals` do (the layer's side of the skin set by most of its `hits`), and how
+/// many of them differ from `hits`.
+fn facing_anchors(
+    points: &[Point3],
+    normals: &[Vector3],
+    hits: &[SurfacePoint],
+    mesh: &TriMesh,
+    bvh: &MeshBvh,
+) -> (Vec<SurfacePoint>, usize) {
     let facing_of = |t: u32, n: &Vector3| mesh.face_normal(t as usize).dot(n);
-    let agreement: f32 = hits.iter().zip(&normals).map(|(h, n)| facing_of(h.triangle, n)).sum();
+    let agreement: f32 = hits.iter().zip(normals).map(|(h, n)| facing_of(h.triangle, n)).sum();
     let side = if agreement < 0.0 { -1.0 } else { 1.0 };
     let faces_away = |i: usize, t: u32| facing_of(t, &normals[i]) * side <= 0.0;
     let away: Vec<usize> = (0..points.len()).filter(|&i| faces_away(i, hits[i].triangle)).collect();
@@ -569,44 +593,46 @@ fn surface_anchors(
     let turned =
         bvh.closest_points_where(mesh, &queries, mesh.diagonal(), |j, t| !faces_away(away[j], t));
     let mut anchors = hits.to_vec();
+    let mut count = 0;
     for (&i, hit) in away.iter().zip(turned) {
         if let Some(hit) = hit {
             anchors[i] = hit;
-            count.facing_turned += 1;
-        }
-    }
-    if options.surface_layer_anchor == SurfaceAnchor::Normal {
-        let foot_from = |p: &Point3, start: &SurfacePoint| {
-            normal_foot(mesh, walk, &frames.source_normals, *p, start)
-        };
-        let mut feet: Vec<Option<SurfacePoint>> =
-            points.par_iter().zip(&anchors).map(|(p, a)| foot_from(p, a)).collect();
-        // A vertex whose nearest point lies across a border from its foot (the lip's rim
-        // beside the mouth's lining) starts again from a neighbour's foot in the layer.
-        let neighbours = layer_neighbours(object, points.len());
-        for _ in 0..FOOT_PASSES {
-            let found: Vec<(usize, SurfacePoint)> = (0..points.len())
-                .filter(|&i| feet[i].is_none())
-                .filter_map(|i| {
-                    let mut starts = neighbours[i].iter().filter_map(|&j| feet[j as usize]);
-                    starts.find_map(|start| foot_from(&points[i], &start)).map(|f| (i, f))
-                })
-                .collect();
-            if found.is_empty() {
-                break;
-            }
-            for (i, foot) in found {
-                feet[i] = Some(foot);
-            }
-        }
-        for (anchor, foot) in anchors.iter_mut().zip(feet) {
-            if let Some(foot) = foot {
-                *anchor = foot;
-                count.feet += 1;
-            }
+            count += 1;
         }
     }
     (anchors, count)
+}
+
+/// Each layer vertex's foot along the skin's vertex `normals` ([`normal_foot`]), searched
+/// from its anchor; a vertex whose search leaves the skin (its anchor across the mouth's
+/// border from its foot, on the lip's rim) starts again from a neighbour's foot in the
+/// layer, for up to [`FOOT_PASSES`] rounds.
+fn feet_of(
+    object: &InfluenceObject,
+    points: &[Point3],
+    anchors: &[SurfacePoint],
+    (mesh, walk, normals): (&TriMesh, &SurfaceWalk, &[Vector3]),
+) -> Vec<Option<SurfacePoint>> {
+    let foot_from = |p: &Point3, start: &SurfacePoint| normal_foot(mesh, walk, normals, *p, start);
+    let mut feet: Vec<Option<SurfacePoint>> =
+        points.par_iter().zip(anchors).map(|(p, a)| foot_from(p, a)).collect();
+    let neighbours = layer_neighbours(object, points.len());
+    for _ in 0..FOOT_PASSES {
+        let found: Vec<(usize, SurfacePoint)> = (0..points.len())
+            .filter(|&i| feet[i].is_none())
+            .filter_map(|i| {
+                let mut starts = neighbours[i].iter().filter_map(|&j| feet[j as usize]);
+                starts.find_map(|start| foot_from(&points[i], &start)).map(|f| (i, f))
+            })
+            .collect();
+        if found.is_empty() {
+            break;
+        }
+        for (i, foot) in found {
+            feet[i] = Some(foot);
+        }
+    }
+    feet
 }
 
 /// Rounds of starting a surface layer's missing feet from their neighbours' feet.
@@ -620,8 +646,7 @@ fn layer_neighbours(object: &InfluenceObject, n: usize) -> Vec<Vec<u32>> {
     for p in &object.primitives {
         let count = p.positions.len() as u32;
         if p.mode == PrimitiveMode::Triangles {
-            let sequential: Vec<u32> = (0..count).collect();
-            let corners = p.indices.as_deref().unwrap_or(&sequential);
+            let corners = p.indices.clone().unwrap_or_else(|| (0..count).collect());
             for tri in corners.chunks_exact(3) {
                 for k in 0..3 {
                     let (a, b) = (tri[k], tri[(k + 1) % 3]);
@@ -730,7 +755,7 @@ mod tests {
         SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], point: Point3::origin(), distance }
     }
 
-    /// A similarity turning 30° about z, scaling by 2, moving by (1, 2, 3).
+    /// A similarity turning half a radian about z, scaling by 2, moving by (1, 2, 3).
     fn turned() -> Similarity {
         let rotation = *nalgebra::Rotation3::from_axis_angle(&Vector3d::z_axis(), 0.5).matrix();
         Similarity { scale: 2.0, rotation, translation: Vector3d::new(1.0, 2.0, 3.0) }
