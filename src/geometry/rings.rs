@@ -178,8 +178,8 @@ pub fn similar_rest_offsets(
     {
         assert_eq!(len, n, "one entry per vertex");
     }
-    let fits = out.par_iter_mut().zip(rotations.par_iter_mut()).enumerate().filter_map(
-        |(i, (offset, last))| {
+    let fits =
+        out.par_iter_mut().zip(rotations.par_iter_mut()).enumerate().map(|(i, (offset, last))| {
             let sums = ring_sums(adjacency, rest, deformed, i);
             let rotation = match last {
                 Some(guess) => Some(refined_rotation(&sums.cross, guess)),
@@ -192,15 +192,17 @@ pub fn similar_rest_offsets(
                 .filter(|v| v.iter().all(|x| x.is_finite()))
                 .unwrap_or(fallback[i]);
             fit.map(|(_, scale)| relative_residual(&sums, scale))
-        },
-    );
+        });
     mean_of(fits)
 }
 
-/// The mean of `values` (0 for none), summed in parallel.
-fn mean_of(values: impl ParallelIterator<Item = f64>) -> f64 {
+/// The mean of the present `values` (0 for none). They are computed in parallel but
+/// summed in index order: a parallel reduction's grouping follows the work stealing, so
+/// its last digits would vary between runs (the module's invariant is that they do not).
+fn mean_of(values: impl IndexedParallelIterator<Item = Option<f64>>) -> f64 {
+    let values: Vec<Option<f64>> = values.collect();
     let (sum, count) =
-        values.map(|r| (r, 1_usize)).reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        values.iter().flatten().fold((0.0, 0_usize), |(sum, count), r| (sum + r, count + 1));
     if count == 0 { 0.0 } else { sum / count as f64 }
 }
 
@@ -212,7 +214,7 @@ pub fn mean_ring_distortion(adjacency: &Adjacency, rest: &[Point3], deformed: &[
     mean_of(
         (0..adjacency.n_vertices())
             .into_par_iter()
-            .filter_map(|i| ring_similarity(adjacency, rest, deformed, i).map(|(_, _, r)| r)),
+            .map(|i| ring_similarity(adjacency, rest, deformed, i).map(|(_, _, r)| r)),
     )
 }
 
@@ -338,5 +340,31 @@ mod tests {
         assert!(carried.iter().all(|c| *c == Vector3::new(1.0, 2.0, 3.0)));
         assert_eq!(none_fitted, 0.0);
         assert_eq!(mean_ring_distortion(adjacency, &rest, &collapsed), 0.0);
+    }
+
+    /// The mean distortion is summed in index order: the same bits on one thread as on
+    /// eight, where a parallel reduction groups the sums as the work was stolen.
+    #[test]
+    fn the_mean_distortion_does_not_depend_on_the_thread_count() {
+        let mesh = crate::geometry::test_util::jittered(&face_grid(60, 60), 0.004, 3);
+        let deformed: Vec<Point3> = mesh
+            .positions()
+            .iter()
+            .map(|p| {
+                Point3::new((0.3 * p.y).mul_add(p.y, p.x), p.y, 0.1f32.mul_add(p.x.sin(), p.z))
+            })
+            .collect();
+        let on = |threads: usize| {
+            let pool =
+                rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a pool");
+            pool.install(|| {
+                mean_ring_distortion(mesh.vertex_adjacency(), mesh.positions(), &deformed)
+            })
+        };
+        let one = on(1);
+        assert!(one > 0.0);
+        for threads in [2, 3, 8] {
+            assert_eq!(on(threads).to_bits(), one.to_bits(), "{threads} threads");
+        }
     }
 }
