@@ -198,7 +198,8 @@ pub fn similar_rest_offsets(
 
 /// The mean of the present `values` (0 for none). They are computed in parallel but
 /// summed in index order: a parallel reduction's grouping follows the work stealing, so
-/// its last digits would vary between runs (the module's invariant is that they do not).
+/// its last digits would vary between runs (the geometry core's invariant is that they do
+/// not).
 fn mean_of(values: impl IndexedParallelIterator<Item = Option<f64>>) -> f64 {
     let values: Vec<Option<f64>> = values.collect();
     let (sum, count) =
