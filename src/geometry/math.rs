@@ -52,6 +52,29 @@ pub fn bounding_diagonal<T: nalgebra::RealField + Copy>(points: &[nalgebra::Poin
     (hi - lo).norm()
 }
 
+/// The centroid of `points` and their RMS distance from it, summed in solve precision
+/// (the origin and 0 for none). The iterator is walked twice.
+///
+/// ```
+/// use rigtransfer::geometry::math::{Point3d, centroid_and_radius};
+/// let points = [Point3d::new(-1.0, 0.0, 0.0), Point3d::new(1.0, 0.0, 0.0)];
+/// assert_eq!(centroid_and_radius(points), (Point3d::origin(), 1.0));
+/// ```
+#[must_use]
+pub fn centroid_and_radius<I>(points: I) -> (Point3d, f64)
+where
+    I: IntoIterator<Item = Point3d>,
+    I::IntoIter: Clone,
+{
+    let points = points.into_iter();
+    let (sum, count) =
+        points.clone().fold((Vector3d::zeros(), 0_usize), |(sum, n), p| (sum + p.coords, n + 1));
+    let n = count.max(1) as f64;
+    let centroid = Point3d::from(sum / n);
+    let spread = points.map(|p| (p - centroid).norm_squared()).sum::<f64>();
+    (centroid, (spread / n).sqrt())
+}
+
 /// Largest absolute coordinate [`crate::geometry::mesh::TriMesh`] accepts.
 ///
 /// Squared distances and squared cross products of edges stay far from `f32` overflow

@@ -109,6 +109,13 @@ pub struct Adjacency {
 }
 
 impl Adjacency {
+    /// The adjacency of `triangles` over `n` vertices (corners must be below `n`), for a
+    /// triangle set that is no [`TriMesh`] (an influence object's primitives, say).
+    #[must_use]
+    pub fn of_triangles(n: usize, triangles: &[[u32; 3]]) -> Self {
+        adjacency_of(n, triangles)
+    }
+
     /// Every vertex given its representative's row (`copies[v]`, see [`TriMesh`]'s seams).
     fn shared_by_copies(&self, copies: &[u32]) -> Self {
         let mut offsets = Vec::with_capacity(copies.len() + 1);

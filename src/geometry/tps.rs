@@ -59,7 +59,8 @@
 use rayon::prelude::*;
 
 use crate::geometry::math::{
-    COINCIDENT_REL, COPLANAR_REL, Matrix3d, MatrixXd, Point3, Point3d, Vector3d, to_f32, to_f64,
+    COINCIDENT_REL, COPLANAR_REL, Matrix3d, MatrixXd, Point3, Point3d, Vector3d,
+    centroid_and_radius, to_f32, to_f64,
 };
 
 /// Which landmark set an error refers to.
@@ -126,14 +127,6 @@ pub struct Tps {
 /// Partial sums kept apart in [`Tps::apply`]'s kernel loop.
 const LANES: usize = 4;
 
-/// Centroid and RMS radius of a point set.
-fn centroid_and_radius(points: &[Point3d]) -> (Vector3d, f64) {
-    let n = points.len() as f64;
-    let centroid = points.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
-    let mean_sq = points.iter().map(|p| (p.coords - centroid).norm_squared()).sum::<f64>() / n;
-    (centroid, mean_sq.sqrt())
-}
-
 /// Every pair `(i, j)`, `i < j`, closer than `tolerance`, in order (brute force, `O(n²)`).
 fn coincident(points: &[Vector3d], tolerance: f64) -> impl Iterator<Item = (usize, usize)> + '_ {
     let t2 = tolerance * tolerance;
@@ -155,8 +148,8 @@ pub fn coincident_pairs(points: &[Point3d]) -> Vec<(usize, usize)> {
     if points.is_empty() {
         return Vec::new();
     }
-    let (centroid, radius) = centroid_and_radius(points);
-    let centred: Vec<Vector3d> = points.iter().map(|p| p.coords - centroid).collect();
+    let (centroid, radius) = centroid_and_radius(points.iter().copied());
+    let centred: Vec<Vector3d> = points.iter().map(|p| p - centroid).collect();
     coincident(&centred, COINCIDENT_REL * radius).collect()
 }
 
@@ -206,8 +199,9 @@ impl Normalised {
         if !(regularisation.is_finite() && regularisation >= 0.0) {
             return Err(TpsError::InvalidRegularisation { value: regularisation });
         }
-        let (source_centroid, source_radius) = centroid_and_radius(source);
-        let (target_centroid, target_radius) = centroid_and_radius(target);
+        let (source_centroid, source_radius) = centroid_and_radius(source.iter().copied());
+        let (target_centroid, target_radius) = centroid_and_radius(target.iter().copied());
+        let (source_centroid, target_centroid) = (source_centroid.coords, target_centroid.coords);
         // Coordinates whose squares overflow cannot be solved for.
         if !(source_radius.is_finite() && target_radius.is_finite()) {
             return Err(TpsError::Singular);
@@ -1004,7 +998,7 @@ mod tests {
                 .collect();
             let target: Vec<Point3d> = source.iter().map(|p| bend(p) * 0.3).collect();
             let tps = Tps::fit(&source, &target, lambda).expect("well-posed");
-            let (_, source_radius) = centroid_and_radius(&source);
+            let (_, source_radius) = centroid_and_radius(source.iter().copied());
             let w: Vec<Vector3d> =
                 tps.weights().iter().map(|w| Vector3d::new(w[0], w[1], w[2])).collect();
             let size = w.iter().map(|w| w.norm()).fold(0.0, f64::max).max(1.0);
@@ -1033,7 +1027,7 @@ mod tests {
         let looseness: Vec<f64> = (0..80).map(|i| [0.0, 1.0, 5.0][i % 3]).collect();
         let tps =
             Tps::fit_weighted(&source, &target, lambda, Some(&looseness)).expect("well-posed");
-        let (_, source_radius) = centroid_and_radius(&source);
+        let (_, source_radius) = centroid_and_radius(source.iter().copied());
         let mut missed = [0.0f64; 3];
         for (i, ((p, q), w)) in source.iter().zip(&target).zip(tps.weights()).enumerate() {
             let w = Vector3d::new(w[0], w[1], w[2]);

@@ -43,9 +43,9 @@ use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::foot::normal_foot;
 use crate::geometry::math::{
-    Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, to_f32, to_f64,
+    Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, centroid_and_radius, to_f32, to_f64,
 };
-use crate::geometry::mesh::TriMesh;
+use crate::geometry::mesh::{Adjacency, TriMesh};
 use crate::geometry::procrustes::{Similarity, fit_similarity};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
@@ -387,7 +387,7 @@ fn lies_within(p: &Point3d, points: &[Point3]) -> bool {
     if points.is_empty() {
         return false;
     }
-    let (centre, radius) = centroid_and_radius(points);
+    let (centre, radius) = centroid_and_radius(points.iter().map(to_f64));
     (p - centre).norm() <= radius
 }
 
@@ -436,17 +436,20 @@ fn scaled_fit(
         RigidLayerScale::Skin => true,
         RigidLayerScale::Auto => contact < SKIN_HELD,
     };
-    let Some(scale) = from_skin.then(|| skin_scale(points, skin)).flatten() else {
+    if !from_skin {
+        return (fit, ScaleFrom::Warp);
+    }
+    let (centre, radius) = centroid_and_radius(points.iter().map(to_f64));
+    let Some(scale) = skin_scale(centre, radius, skin) else {
         return (fit, ScaleFrom::Warp);
     };
-    let anchor = pivot.unwrap_or_else(|| centroid_and_radius(points).0);
-    (rescaled(fit, scale, anchor), ScaleFrom::Skin)
+    (rescaled(fit, scale, pivot.unwrap_or(centre)), ScaleFrom::Skin)
 }
 
-/// The scale of the similarity taking the source skin within [`SKIN_SCALE_RADII`] of the
-/// object's centre to the stuck skin (`None` with fewer than three such vertices).
-fn skin_scale(points: &[Point3], skin: &SkinPair<'_>) -> Option<f64> {
-    let (centre, radius) = centroid_and_radius(points);
+/// The scale of the similarity taking the source skin within [`SKIN_SCALE_RADII`] times
+/// an object's RMS `radius` of its `centre` to the stuck skin (`None` with fewer than
+/// three such vertices).
+fn skin_scale(centre: Point3d, radius: f64, skin: &SkinPair<'_>) -> Option<f64> {
     let reach = SKIN_SCALE_RADII * radius;
     let (from, to): (Vec<Point3d>, Vec<Point3d>) = skin
         .source_mesh
@@ -464,15 +467,6 @@ fn rescaled(sim: Similarity, scale: f64, anchor: Point3d) -> Similarity {
     let image = sim.apply(&anchor);
     let translation = image.coords - sim.rotation * anchor.coords * scale;
     Similarity { scale, rotation: sim.rotation, translation }
-}
-
-/// The centroid of `points` and their RMS distance from it.
-fn centroid_and_radius(points: &[Point3]) -> (Point3d, f64) {
-    let n = points.len().max(1) as f64;
-    let sum = points.iter().fold(Vector3d::zeros(), |acc, q| acc + to_f64(q).coords);
-    let centre = Point3d::from(sum / n);
-    let spread = points.iter().map(|q| (to_f64(q) - centre).norm_squared()).sum::<f64>();
-    (centre, (spread / n).sqrt())
 }
 
 fn move_rigidly(p: &Primitive, sim: &Similarity) -> Primitive {
@@ -621,7 +615,7 @@ fn feet_of(
         let found: Vec<(usize, SurfacePoint)> = (0..points.len())
             .filter(|&i| feet[i].is_none())
             .filter_map(|i| {
-                let mut starts = neighbours[i].iter().filter_map(|&j| feet[j as usize]);
+                let mut starts = neighbours.neighbours(i).iter().filter_map(|&j| feet[j as usize]);
                 starts.find_map(|start| foot_from(&points[i], &start)).map(|f| (i, f))
             })
             .collect();
@@ -638,32 +632,26 @@ fn feet_of(
 /// Rounds of starting a surface layer's missing feet from their neighbours' feet.
 const FOOT_PASSES: usize = 8;
 
-/// Each vertex's neighbours along the triangles of an object's primitives (vertices
-/// numbered across primitives, as [`Placement`] lists them); none for points and lines.
-fn layer_neighbours(object: &InfluenceObject, n: usize) -> Vec<Vec<u32>> {
-    let mut neighbours = vec![Vec::new(); n];
+/// The vertex adjacency along the triangles of an object's primitives (vertices numbered
+/// across primitives, as [`Placement`] lists them); none for points and lines, nor for
+/// a triangle with a corner out of its primitive.
+fn layer_neighbours(object: &InfluenceObject, n: usize) -> Adjacency {
+    let mut triangles = Vec::new();
     let mut start = 0u32;
     for p in &object.primitives {
         let count = p.positions.len() as u32;
         if p.mode == PrimitiveMode::Triangles {
             let corners = p.indices.clone().unwrap_or_else(|| (0..count).collect());
-            for tri in corners.chunks_exact(3) {
-                for k in 0..3 {
-                    let (a, b) = (tri[k], tri[(k + 1) % 3]);
-                    if a < count && b < count && a != b {
-                        neighbours[(start + a) as usize].push(start + b);
-                        neighbours[(start + b) as usize].push(start + a);
-                    }
-                }
-            }
+            triangles.extend(
+                corners
+                    .chunks_exact(3)
+                    .filter(|tri| tri.iter().all(|&v| v < count))
+                    .map(|tri| [start + tri[0], start + tri[1], start + tri[2]]),
+            );
         }
         start += count;
     }
-    for list in &mut neighbours {
-        list.sort_unstable();
-        list.dedup();
-    }
-    neighbours
+    Adjacency::of_triangles(n, &triangles)
 }
 
 /// The surface mapping of every primitive of one object; `hits` are its vertices' anchors
@@ -870,7 +858,7 @@ mod tests {
             primitives: vec![triangle(0.0), triangle(10.0)],
         };
         let neighbours = layer_neighbours(&object, 6);
-        assert_eq!(neighbours[0], vec![1, 2]);
-        assert_eq!(neighbours[4], vec![3, 5]);
+        assert_eq!(neighbours.neighbours(0), [1, 2]);
+        assert_eq!(neighbours.neighbours(4), [3, 5]);
     }
 }
