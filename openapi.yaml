@@ -556,7 +556,11 @@ components:
             the landmark warp), its leave-one-out `error` and the `median_error` of the rest when
             it was dropped, null when too few landmarks to screen), and
             `warp_folds`, the skin triangles the landmark warp alone turns inside out (0 for a
-            consistent set; a warning names the landmarks nearest them above 0.1 % of the skin).
+            consistent set; a warning names the landmarks nearest them above 0.1 % of the skin),
+            and `off_target`, a summary of the used target landmarks' distances from the target
+            surface in target units (about 0 for landmarks on the mesh; those beyond 2 % of its
+            diagonal are named in a warning, and a median beyond 10 % fails the job with
+            `transfer_failed`).
           properties:
             used: { type: array, items: { type: string } }
             ignored_source_only: { type: array, items: { type: string } }
@@ -575,6 +579,7 @@ components:
                   error: { type: [number, 'null'] }
                   median_error: { type: [number, 'null'] }
             warp_folds: { type: integer, minimum: 0 }
+            off_target: { type: object, additionalProperties: true }
         orientation:
           type: object
           description: |

@@ -15,7 +15,7 @@
 //! Invariants of [`Landmarks`]: names are unique and non-empty, every entry has at least
 //! one form, every number is finite.
 
-use crate::geometry::math::Point3;
+use crate::geometry::math::{MAX_COORDINATE_ABS, Point3};
 use crate::rig::NamedPoint;
 
 /// Where one landmark sits, as given in the file.
@@ -93,6 +93,8 @@ pub enum LandmarkError {
     IncompleteTriangle { name: String },
     #[error("landmark {name:?} has a non-finite {what}")]
     NonFinite { name: String, what: &'static str },
+    #[error("landmark {name:?} has a position coordinate beyond ±{limit}, which no mesh may have")]
+    CoordinateTooLarge { name: String, limit: f32 },
     #[error("landmark {name:?} has barycentric coordinates {bary:?} that do not sum to 1")]
     BadBarycentric { name: String, bary: [f32; 3] },
     #[error(
@@ -201,6 +203,11 @@ fn validate_entry(e: EntryDto) -> Result<LandmarkSpec, LandmarkError> {
     let position = match e.position {
         Some(p) if p.iter().any(|x| !x.is_finite()) => {
             return Err(LandmarkError::NonFinite { name, what: "position" });
+        }
+        // The meshes' own bound: a landmark beyond it cannot lie on any mesh, and its
+        // square would overflow the warp's arithmetic.
+        Some(p) if p.iter().any(|x| x.abs() > f64::from(MAX_COORDINATE_ABS)) => {
+            return Err(LandmarkError::CoordinateTooLarge { name, limit: MAX_COORDINATE_ABS });
         }
         Some([x, y, z]) => Some(Point3::new(x as f32, y as f32, z as f32)),
         None => None,
@@ -349,6 +356,8 @@ mod tests {
             (br#"{"units":"furlong","landmarks":[{"name":"a","vertex":1}]}"#, "\"furlong\""),
             (br#"{"units":"ms","landmarks":[{"name":"a","vertex":1}]}"#, "not a known length"),
             (br#"{"units":3,"landmarks":[{"name":"a","vertex":1}]}"#, "not valid JSON"),
+            (br#"{"landmarks":[{"name":"a","position":[0,-2e8,0]}]}"#, "\"a\" has a position"),
+            (br#"{"landmarks":[{"name":"a","position":[1e30,0,0]}]}"#, "beyond ±100000000"),
         ];
         for (json, expect) in cases {
             let err = Landmarks::from_json(json).expect_err("must be rejected").to_string();

@@ -133,6 +133,13 @@ pub enum TransferError {
         source_only: Vec<String>,
         target_only: Vec<String>,
     },
+    #[error(
+        "target landmarks lie off the target mesh: their median distance from its surface is \
+         {median:.4} and the farthest, {farthest:?}, is {max:.4} off, against the mesh's \
+         bounding-box diagonal of {diagonal:.4}; landmark positions must be in the target \
+         file's scene coordinates and units"
+    )]
+    LandmarksOffTarget { median: f64, max: f64, farthest: String, diagonal: f64 },
     #[error("landmark warp: {0}")]
     LandmarkTps(TpsError),
     #[error("dense warp of the inner structures: {0}")]
@@ -368,6 +375,7 @@ fn run_on_worker(
     clock.enter(Stage::Refine)?;
     let (target_mesh, target_bvh) =
         oriented_target(&source_mesh, &warp.warped, target_mesh, options, &mut report);
+    sparse::check_on_target(&pairs, (&target_bvh, &target_mesh), &mut report)?;
     let filter = refine::MatchFilter::new(&target_mesh, options);
     // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the

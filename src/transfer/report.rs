@@ -94,6 +94,10 @@ pub struct LandmarkReport {
     /// 0 for a consistent landmark set; a swapped label or a misplaced click folds its
     /// region (warned above 0.1 % of the skin).
     pub warp_folds: usize,
+    /// Each used target landmark's distance from the target surface, target units: about
+    /// 0 for landmarks placed on the mesh (warned above 2 % of its diagonal; a median above
+    /// 10 % refuses the transfer).
+    pub off_target: Summary,
 }
 
 /// A landmark the `landmark_outliers` stage left out.

@@ -12,6 +12,7 @@
 
 use rayon::prelude::*;
 
+use crate::geometry::bvh::MeshBvh;
 use crate::geometry::math::{Matrix3d, Point3, Point3d, bounding_diagonal, to_f32, to_f64};
 use crate::geometry::mesh::{TriMesh, face_normal_at};
 use crate::geometry::procrustes::fit_similarity;
@@ -86,6 +87,71 @@ pub fn pair_landmarks(
     report.landmarks.ignored_source_only = pairs.source_only.clone();
     report.landmarks.ignored_target_only = pairs.target_only.clone();
     Ok((pairs, target))
+}
+
+/// A target landmark farther than this fraction of the target mesh's bounding-box
+/// diagonal from its surface is warned about (about 5 mm on a head): clicked on the mesh
+/// or snapped to it, a landmark lies on it (the ICT targets' within 0.04 mm), so one this
+/// far off was placed on another mesh, or is where a cropped scan has no surface.
+pub const OFF_TARGET_WARN_FRACTION: f64 = 0.02;
+
+/// When the target landmarks' *median* distance from the target surface exceeds this
+/// fraction of its diagonal the transfer is refused: the set is in another space or unit
+/// than the mesh (local against world coordinates, centimetres against metres), and every
+/// stage after it would stick a face fitted to somewhere else onto the mesh.
+pub const OFF_TARGET_REFUSE_FRACTION: f64 = 0.1;
+
+/// The most landmarks an off-target warning names.
+const OFF_TARGET_NAMED: usize = 5;
+
+/// Measures how far each used target landmark lies from the target surface
+/// (`landmarks.off_target`, target units), warns about those beyond
+/// [`OFF_TARGET_WARN_FRACTION`] of the target's diagonal, and refuses a set whose median
+/// is beyond [`OFF_TARGET_REFUSE_FRACTION`].
+///
+/// # Errors
+/// [`TransferError::LandmarksOffTarget`] naming the median, the farthest landmark and the
+/// mesh's size.
+pub fn check_on_target(
+    pairs: &LandmarkPairs,
+    target: (&MeshBvh, &TriMesh),
+    report: &mut Report,
+) -> Result<(), TransferError> {
+    let (bvh, mesh) = target;
+    let distances: Vec<f64> =
+        bvh.closest_points(mesh, &pairs.target).iter().map(|h| f64::from(h.distance)).collect();
+    let summary = Summary::of(&distances);
+    report.landmarks.off_target = summary;
+    let diagonal = f64::from(mesh.diagonal());
+    let mut off: Vec<(f64, &str)> = distances
+        .iter()
+        .zip(&pairs.names)
+        .filter(|(d, _)| **d > OFF_TARGET_WARN_FRACTION * diagonal)
+        .map(|(d, name)| (*d, name.as_str()))
+        .collect();
+    off.sort_by(|a, b| b.0.total_cmp(&a.0));
+    if summary.median > OFF_TARGET_REFUSE_FRACTION * diagonal {
+        let (max, farthest) = off.first().map_or((summary.max, ""), |(d, n)| (*d, *n));
+        return Err(TransferError::LandmarksOffTarget {
+            median: summary.median,
+            max,
+            farthest: farthest.to_owned(),
+            diagonal,
+        });
+    }
+    if !off.is_empty() {
+        let named: Vec<String> =
+            off.iter().take(OFF_TARGET_NAMED).map(|(d, n)| format!("{n} {d:.4}")).collect();
+        report.warnings.push(format!(
+            "{} target landmarks lie more than {:.0} % of the target's size off its surface \
+             (farthest: {}{}): are they placed on this mesh?",
+            off.len(),
+            OFF_TARGET_WARN_FRACTION * 100.0,
+            named.join(", "),
+            if off.len() > OFF_TARGET_NAMED { ", …" } else { "" },
+        ));
+    }
+    Ok(())
 }
 
 /// A landmark is an outlier when the others put it more than this many times the median
@@ -708,5 +774,61 @@ mod tests {
         let kept = screen(pairs, &Options::default(), &mut report);
         assert_eq!(report.landmarks.outliers.len(), 8);
         assert_eq!(kept.names.len(), 73);
+    }
+
+    /// The dome's source landmarks as the target's: they lie on the dome's mesh.
+    fn on_the_dome() -> (LandmarkPairs, TriMesh, MeshBvh) {
+        let mut pairs = dome_pairs();
+        pairs.target.clone_from(&pairs.source);
+        let mesh = dome_mesh(&pairs);
+        let bvh = MeshBvh::build(&mesh);
+        (pairs, mesh, bvh)
+    }
+
+    #[test]
+    fn landmarks_on_the_target_pass_and_measure_zero() {
+        let (pairs, mesh, bvh) = on_the_dome();
+        let mut report = Report::default();
+        check_on_target(&pairs, (&bvh, &mesh), &mut report).expect("on the mesh");
+        assert_eq!(report.landmarks.off_target.count, 81);
+        assert!(report.landmarks.off_target.max < 1e-6, "{:?}", report.landmarks.off_target);
+        assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+    }
+
+    #[test]
+    fn a_landmark_off_the_target_is_warned_about_by_name() {
+        let (mut pairs, mesh, bvh) = on_the_dome();
+        // 5 % of the diagonal above the sheet: past the warning's 2 %.
+        let lift = 0.05 * mesh.diagonal();
+        pairs.target[40].z += lift;
+        pairs.target[3].z += 0.5 * lift;
+        let mut report = Report::default();
+        check_on_target(&pairs, (&bvh, &mesh), &mut report).expect("the median is on the mesh");
+        assert!((report.landmarks.off_target.max - f64::from(lift)).abs() < 1e-4);
+        assert_eq!(report.warnings.len(), 1, "{:?}", report.warnings);
+        let warning = &report.warnings[0];
+        // Farthest first.
+        assert!(warning.starts_with("2 target landmarks"), "{warning}");
+        let (l44, l03) = (warning.find("l44").expect("named"), warning.find("l03").expect("named"));
+        assert!(l44 < l03, "{warning}");
+    }
+
+    #[test]
+    fn landmarks_in_another_space_than_the_target_are_refused() {
+        let (mut pairs, mesh, bvh) = on_the_dome();
+        // The whole set moved by half the mesh's size, as landmarks in a parent's space.
+        let shift = 0.5 * mesh.diagonal();
+        for p in &mut pairs.target {
+            p.x += shift;
+            p.z += shift;
+        }
+        let mut report = Report::default();
+        let err = check_on_target(&pairs, (&bvh, &mesh), &mut report).expect_err("elsewhere");
+        let TransferError::LandmarksOffTarget { median, diagonal, ref farthest, max } = err else {
+            panic!("unexpected error {err}");
+        };
+        assert!(median > OFF_TARGET_REFUSE_FRACTION * diagonal);
+        assert!(max >= median && !farthest.is_empty());
+        assert!(err.to_string().contains("scene coordinates and units"), "{err}");
     }
 }

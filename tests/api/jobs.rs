@@ -196,6 +196,35 @@ async fn input_the_engine_rejects_fails_the_job_with_the_engines_message() {
 }
 
 #[tokio::test]
+async fn target_landmarks_in_another_unit_than_the_mesh_fail_the_job_naming_them() {
+    let app = spawn_app().await;
+    let mut parts = Parts::example();
+    // The example's landmarks written in centimetres for a mesh in metres: a well-formed
+    // file, and a TPS fits it, but its face is a hundred times too large and elsewhere.
+    let mut lm: serde_json::Value =
+        serde_json::from_slice(&example("target_landmarks.json")).unwrap();
+    for entry in lm["landmarks"].as_array_mut().unwrap() {
+        for x in entry["position"].as_array_mut().unwrap() {
+            *x = serde_json::json!(x.as_f64().unwrap() * 100.0);
+        }
+    }
+    parts.target_landmarks = file("target_landmarks.json", &serde_json::to_vec(&lm).unwrap());
+    let resp = app.submit(TOKEN_A, parts.form()).await;
+    assert_eq!(resp.status(), 202);
+    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
+    app.run_pending_jobs().await;
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = &job["error"];
+    assert_eq!(error["code"], "transfer_failed", "{job}");
+    assert_eq!(error["status"], 422);
+    let detail = error["detail"].as_str().unwrap();
+    assert!(detail.contains("target landmarks lie off the target mesh"), "{detail}");
+    assert!(detail.contains("scene coordinates and units"), "{detail}");
+    assert!(job["result"].is_null());
+}
+
+#[tokio::test]
 async fn a_corrupt_glb_that_passes_the_cheap_checks_fails_as_invalid_source() {
     let app = spawn_app().await;
     // A GLB header with the right length around a JSON chunk that is not glTF.

@@ -73,6 +73,22 @@ fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
         write(d, "dup.json", br#"{"landmarks":[{"name":"a","vertex":1},{"name":"a","vertex":2}]}"#);
     let out_of_range =
         write(d, "oor.json", br#"{"landmarks":[{"name":"jaw_00","vertex":99999999}]}"#);
+    // The development landmarks moved 100 m away: well-formed, but not on the target.
+    let elsewhere = {
+        let mut lm: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&target_lm).unwrap()).unwrap();
+        for entry in lm["landmarks"].as_array_mut().unwrap() {
+            for x in entry["position"].as_array_mut().unwrap() {
+                *x = serde_json::json!(x.as_f64().unwrap() + 100.0);
+            }
+        }
+        write(d, "elsewhere.json", &serde_json::to_vec(&lm).unwrap())
+    };
+    let huge = write(
+        d,
+        "huge.json",
+        br#"{"landmarks":[{"name":"eye_r_0","position":[1e30,0,0]},{"name":"eye_l_0","position":[1,0,0]}]}"#,
+    );
     let bad_options = write(d, "options.json", br#"{"dense_centres": 5}"#);
     let unknown_option = write(d, "options2.json", br#"{"dense_centers": 500}"#);
     let missing = d.join("does-not-exist.glb");
@@ -126,6 +142,26 @@ fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
                 options: None,
             },
             "coplanar",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &elsewhere,
+                options: None,
+            },
+            "target landmarks lie off the target mesh",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_lm,
+                target: &target,
+                target_lm: &huge,
+                options: None,
+            },
+            "landmark \"eye_r_0\" has a position coordinate beyond ±100000000",
         ),
         (
             Case {

@@ -132,6 +132,11 @@ fn issue_2_ict_targets_meet_the_accuracy_guard_and_pass_the_validator() {
             landmarks["used"].as_array().unwrap().len()
         );
         assert_eq!(landmarks["warp_folds"], 0, "{landmarks}");
+        // Every used target landmark lies on the target (decimated files: the nearest
+        // surface point to the identity's landmark), so none is warned about.
+        let off = &landmarks["off_target"];
+        assert_eq!(off["count"], landmarks["used"].as_array().unwrap().len(), "{off}");
+        assert!(off["max"].as_f64().unwrap() < 1e-3, "{off}");
         // The refine stage ran and says what it did.
         let iterations = report["refine"]["iterations"].as_array().unwrap();
         assert_eq!(iterations.len(), 10, "{}", report["refine"]);

@@ -95,5 +95,8 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
         // Noise, crops and a dozen landmarks are no reason to drop any.
         assert_eq!(report["landmarks"]["outliers"], serde_json::json!([]), "{}", guard.name);
         assert_eq!(report["landmarks"]["warp_folds"], 0, "{}", guard.name);
+        // On the mesh, even where the scan is noisy or cropped.
+        let off = report["landmarks"]["off_target"]["max"].as_f64().unwrap();
+        assert!(off < 1e-3, "{}: target landmarks {off} off the surface", guard.name);
     }
 }
