@@ -560,7 +560,8 @@ components:
             and `off_target`, a summary of the used target landmarks' distances from the target
             surface in target units (about 0 for landmarks on the mesh; those beyond 2 % of its
             diagonal are named in a warning, and a median beyond 10 % fails the job with
-            `transfer_failed`).
+            `transfer_failed`), and `off_source`, the same for the source landmarks against the
+            source skin (count 0 unless some source landmark is given by position alone).
           properties:
             used: { type: array, items: { type: string } }
             ignored_source_only: { type: array, items: { type: string } }
@@ -580,6 +581,7 @@ components:
                   median_error: { type: [number, 'null'] }
             warp_folds: { type: integer, minimum: 0 }
             off_target: { type: object, additionalProperties: true }
+            off_source: { type: object, additionalProperties: true }
         orientation:
           type: object
           description: |

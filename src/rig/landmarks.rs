@@ -137,6 +137,13 @@ struct EntryDto {
 }
 
 impl Landmarks {
+    /// Whether every entry names a vertex or a triangle, so that it lies on its mesh
+    /// whatever its `position` says (resolution prefers those).
+    #[must_use]
+    pub fn all_on_mesh(&self) -> bool {
+        self.entries.iter().all(|e| e.vertex.is_some() || e.triangle.is_some())
+    }
+
     /// Parses and validates a landmark JSON document.
     ///
     /// # Errors
@@ -322,6 +329,15 @@ mod tests {
         assert_eq!(r[0].position, Point3::new(1.0, 1.0, 0.0));
         assert_eq!(r[1].position, Point3::new(0.5, 0.5, 0.0));
         assert_eq!(r[2].position, Point3::new(0.25, 0.5, 0.0));
+    }
+
+    #[test]
+    fn only_vertices_and_triangles_are_on_the_mesh_by_construction() {
+        let on = br#"{"landmarks":[{"name":"a","vertex":3,"position":[9,9,9]},
+            {"name":"b","triangle":0,"barycentric":[0,0.5,0.5]}]}"#;
+        assert!(Landmarks::from_json(on).expect("valid").all_on_mesh());
+        let off = br#"{"landmarks":[{"name":"a","vertex":3},{"name":"c","position":[0,0,0]}]}"#;
+        assert!(!Landmarks::from_json(off).expect("valid").all_on_mesh());
     }
 
     #[test]

@@ -134,12 +134,12 @@ pub enum TransferError {
         target_only: Vec<String>,
     },
     #[error(
-        "target landmarks lie off the target mesh: their median distance from its surface is \
+        "{side} landmarks lie off the {side} mesh: their median distance from its surface is \
          {median:.4} and the farthest, {farthest:?}, is {max:.4} off, against the mesh's \
-         bounding-box diagonal of {diagonal:.4}; landmark positions must be in the target \
+         bounding-box diagonal of {diagonal:.4}; landmark positions must be in the {side} \
          file's scene coordinates and units"
     )]
-    LandmarksOffTarget { median: f64, max: f64, farthest: String, diagonal: f64 },
+    LandmarksOffMesh { side: Side, median: f64, max: f64, farthest: String, diagonal: f64 },
     #[error("landmark warp: {0}")]
     LandmarkTps(TpsError),
     #[error("dense warp of the inner structures: {0}")]
@@ -367,6 +367,14 @@ fn run_on_worker(
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
     let pairs = sparse::drop_outliers(pairs, &source_mesh, options, &mut report);
+    // Landmarks that name a vertex or a triangle lie on the skin; only positions can be
+    // off it, and only then is the source skin's tree built here.
+    if !input.source_landmarks.all_on_mesh() {
+        let source_side = (pairs.names.as_slice(), pairs.source.as_slice());
+        let bvh = MeshBvh::build(&source_mesh);
+        report.landmarks.off_source =
+            sparse::check_on_mesh(Side::Source, source_side, (&bvh, &source_mesh), &mut report)?;
+    }
 
     clock.enter(Stage::Tps)?;
     let warp =
@@ -375,7 +383,9 @@ fn run_on_worker(
     clock.enter(Stage::Refine)?;
     let (target_mesh, target_bvh) =
         oriented_target(&source_mesh, &warp.warped, target_mesh, options, &mut report);
-    sparse::check_on_target(&pairs, (&target_bvh, &target_mesh), &mut report)?;
+    let target_side = (pairs.names.as_slice(), pairs.target.as_slice());
+    report.landmarks.off_target =
+        sparse::check_on_mesh(Side::Target, target_side, (&target_bvh, &target_mesh), &mut report)?;
     let filter = refine::MatchFilter::new(&target_mesh, options);
     // Refinement runs its TPS factorisations on one thread; the work that needs only the
     // inputs runs beside it on the other core: where the influence objects sit under the

@@ -98,6 +98,10 @@ pub struct LandmarkReport {
     /// 0 for landmarks placed on the mesh (warned above 2 % of its diagonal; a median above
     /// 10 % refuses the transfer).
     pub off_target: Summary,
+    /// The same for the source landmarks and the source skin, source units; measured only
+    /// when some source landmark is given by position alone (count 0 otherwise: a vertex
+    /// or a triangle lies on the skin).
+    pub off_source: Summary,
 }
 
 /// A landmark the `landmark_outliers` stage left out.

@@ -89,50 +89,51 @@ pub fn pair_landmarks(
     Ok((pairs, target))
 }
 
-/// A target landmark farther than this fraction of the target mesh's bounding-box
-/// diagonal from its surface is warned about (about 5 mm on a head): clicked on the mesh
-/// or snapped to it, a landmark lies on it (the ICT targets' within 0.04 mm), so one this
-/// far off was placed on another mesh, or is where a cropped scan has no surface.
-pub const OFF_TARGET_WARN_FRACTION: f64 = 0.02;
+/// A landmark farther than this fraction of its mesh's bounding-box diagonal from the
+/// mesh's surface is warned about (about 5 mm on a head): clicked on the mesh or snapped
+/// to it, a landmark lies on it (the ICT targets' within 0.04 mm), so one this far off was
+/// placed on another mesh, or is where a cropped scan has no surface.
+pub const OFF_MESH_WARN_FRACTION: f64 = 0.02;
 
-/// When the target landmarks' *median* distance from the target surface exceeds this
-/// fraction of its diagonal the transfer is refused: the set is in another space or unit
-/// than the mesh (local against world coordinates, centimetres against metres), and every
-/// stage after it would stick a face fitted to somewhere else onto the mesh.
-pub const OFF_TARGET_REFUSE_FRACTION: f64 = 0.1;
+/// When a side's landmarks' *median* distance from its mesh exceeds this fraction of the
+/// mesh's diagonal the transfer is refused: the set is in another space or unit than the
+/// mesh (local against world coordinates, centimetres against metres), and every stage
+/// after it would stick a face fitted to somewhere else onto the target.
+pub const OFF_MESH_REFUSE_FRACTION: f64 = 0.1;
 
-/// The most landmarks an off-target warning names.
-const OFF_TARGET_NAMED: usize = 5;
+/// The most landmarks an off-mesh warning names.
+const OFF_MESH_NAMED: usize = 5;
 
-/// Measures how far each used target landmark lies from the target surface
-/// (`landmarks.off_target`, target units), warns about those beyond
-/// [`OFF_TARGET_WARN_FRACTION`] of the target's diagonal, and refuses a set whose median
-/// is beyond [`OFF_TARGET_REFUSE_FRACTION`].
+/// Measures how far each of one side's used landmarks (`names`, `points`) lies from that
+/// side's mesh and returns the summary (the report's `landmarks.off_target` /
+/// `off_source`, that side's units); warns about those beyond [`OFF_MESH_WARN_FRACTION`]
+/// of the mesh's diagonal, and refuses a set whose median is beyond
+/// [`OFF_MESH_REFUSE_FRACTION`].
 ///
 /// # Errors
-/// [`TransferError::LandmarksOffTarget`] naming the median, the farthest landmark and the
-/// mesh's size.
-pub fn check_on_target(
-    pairs: &LandmarkPairs,
-    target: (&MeshBvh, &TriMesh),
+/// [`TransferError::LandmarksOffMesh`] naming the side, the median, the farthest landmark
+/// and the mesh's size.
+pub fn check_on_mesh(
+    side: Side,
+    (names, points): (&[String], &[Point3]),
+    (bvh, mesh): (&MeshBvh, &TriMesh),
     report: &mut Report,
-) -> Result<(), TransferError> {
-    let (bvh, mesh) = target;
+) -> Result<Summary, TransferError> {
     let distances: Vec<f64> =
-        bvh.closest_points(mesh, &pairs.target).iter().map(|h| f64::from(h.distance)).collect();
+        bvh.closest_points(mesh, points).iter().map(|h| f64::from(h.distance)).collect();
     let summary = Summary::of(&distances);
-    report.landmarks.off_target = summary;
     let diagonal = f64::from(mesh.diagonal());
     let mut off: Vec<(f64, &str)> = distances
         .iter()
-        .zip(&pairs.names)
-        .filter(|(d, _)| **d > OFF_TARGET_WARN_FRACTION * diagonal)
+        .zip(names)
+        .filter(|(d, _)| **d > OFF_MESH_WARN_FRACTION * diagonal)
         .map(|(d, name)| (*d, name.as_str()))
         .collect();
     off.sort_by(|a, b| b.0.total_cmp(&a.0));
-    if summary.median > OFF_TARGET_REFUSE_FRACTION * diagonal {
+    if summary.median > OFF_MESH_REFUSE_FRACTION * diagonal {
         let (max, farthest) = off.first().map_or((summary.max, ""), |(d, n)| (*d, *n));
-        return Err(TransferError::LandmarksOffTarget {
+        return Err(TransferError::LandmarksOffMesh {
+            side,
             median: summary.median,
             max,
             farthest: farthest.to_owned(),
@@ -141,17 +142,17 @@ pub fn check_on_target(
     }
     if !off.is_empty() {
         let named: Vec<String> =
-            off.iter().take(OFF_TARGET_NAMED).map(|(d, n)| format!("{n} {d:.4}")).collect();
+            off.iter().take(OFF_MESH_NAMED).map(|(d, n)| format!("{n} {d:.4}")).collect();
         report.warnings.push(format!(
-            "{} target landmarks lie more than {:.0} % of the target's size off its surface \
-             (farthest: {}{}): are they placed on this mesh?",
+            "{} {side} landmarks lie more than {:.0} % of the {side} mesh's size off its \
+             surface (farthest: {}{}): are they placed on this mesh?",
             off.len(),
-            OFF_TARGET_WARN_FRACTION * 100.0,
+            OFF_MESH_WARN_FRACTION * 100.0,
             named.join(", "),
-            if off.len() > OFF_TARGET_NAMED { ", …" } else { "" },
+            if off.len() > OFF_MESH_NAMED { ", …" } else { "" },
         ));
     }
-    Ok(())
+    Ok(summary)
 }
 
 /// A landmark is an outlier when the others put it more than this many times the median
@@ -776,6 +777,17 @@ mod tests {
         assert_eq!(kept.names.len(), 73);
     }
 
+    /// [`check_on_mesh`] of the target side, its summary kept as the transfer keeps it.
+    fn check_target(
+        pairs: &LandmarkPairs,
+        target: (&MeshBvh, &TriMesh),
+        report: &mut Report,
+    ) -> Result<(), TransferError> {
+        let side = (pairs.names.as_slice(), pairs.target.as_slice());
+        report.landmarks.off_target = check_on_mesh(Side::Target, side, target, report)?;
+        Ok(())
+    }
+
     /// The dome's source landmarks as the target's: they lie on the dome's mesh.
     fn on_the_dome() -> (LandmarkPairs, TriMesh, MeshBvh) {
         let mut pairs = dome_pairs();
@@ -789,7 +801,7 @@ mod tests {
     fn landmarks_on_the_target_pass_and_measure_zero() {
         let (pairs, mesh, bvh) = on_the_dome();
         let mut report = Report::default();
-        check_on_target(&pairs, (&bvh, &mesh), &mut report).expect("on the mesh");
+        check_target(&pairs, (&bvh, &mesh), &mut report).expect("on the mesh");
         assert_eq!(report.landmarks.off_target.count, 81);
         assert!(report.landmarks.off_target.max < 1e-6, "{:?}", report.landmarks.off_target);
         assert!(report.warnings.is_empty(), "{:?}", report.warnings);
@@ -803,7 +815,7 @@ mod tests {
         pairs.target[40].z += lift;
         pairs.target[3].z += 0.5 * lift;
         let mut report = Report::default();
-        check_on_target(&pairs, (&bvh, &mesh), &mut report).expect("the median is on the mesh");
+        check_target(&pairs, (&bvh, &mesh), &mut report).expect("the median is on the mesh");
         assert!((report.landmarks.off_target.max - f64::from(lift)).abs() < 1e-4);
         assert_eq!(report.warnings.len(), 1, "{:?}", report.warnings);
         let warning = &report.warnings[0];
@@ -823,12 +835,29 @@ mod tests {
             p.z += shift;
         }
         let mut report = Report::default();
-        let err = check_on_target(&pairs, (&bvh, &mesh), &mut report).expect_err("elsewhere");
-        let TransferError::LandmarksOffTarget { median, diagonal, ref farthest, max } = err else {
+        let err = check_target(&pairs, (&bvh, &mesh), &mut report).expect_err("elsewhere");
+        let TransferError::LandmarksOffMesh { side, median, diagonal, ref farthest, max } = err
+        else {
             panic!("unexpected error {err}");
         };
-        assert!(median > OFF_TARGET_REFUSE_FRACTION * diagonal);
+        assert_eq!(side, Side::Target);
+        assert!(median > OFF_MESH_REFUSE_FRACTION * diagonal);
         assert!(max >= median && !farthest.is_empty());
         assert!(err.to_string().contains("scene coordinates and units"), "{err}");
+    }
+
+    #[test]
+    fn source_landmarks_off_the_source_skin_are_refused_as_the_source_s() {
+        let (mut pairs, mesh, bvh) = on_the_dome();
+        for p in &mut pairs.source {
+            p.y += 2.0 * mesh.diagonal();
+        }
+        let mut report = Report::default();
+        let side = (pairs.names.as_slice(), pairs.source.as_slice());
+        let err = check_on_mesh(Side::Source, side, (&bvh, &mesh), &mut report).expect_err("off");
+        assert!(matches!(err, TransferError::LandmarksOffMesh { side: Side::Source, .. }));
+        let message = err.to_string();
+        assert!(message.starts_with("source landmarks lie off the source mesh"), "{message}");
+        assert!(message.contains("the source file's scene coordinates"), "{message}");
     }
 }

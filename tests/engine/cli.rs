@@ -84,6 +84,18 @@ fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
         }
         write(d, "elsewhere.json", &serde_json::to_vec(&lm).unwrap())
     };
+    // The source's landmarks by position alone, 5 m from its skin.
+    let source_elsewhere = {
+        let mut lm: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&source_lm).unwrap()).unwrap();
+        for entry in lm["landmarks"].as_array_mut().unwrap() {
+            entry.as_object_mut().unwrap().remove("vertex");
+            for x in entry["position"].as_array_mut().unwrap() {
+                *x = serde_json::json!(x.as_f64().unwrap() + 5.0);
+            }
+        }
+        write(d, "source_elsewhere.json", &serde_json::to_vec(&lm).unwrap())
+    };
     let huge = write(
         d,
         "huge.json",
@@ -152,6 +164,16 @@ fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
                 options: None,
             },
             "target landmarks lie off the target mesh",
+        ),
+        (
+            Case {
+                source: &source,
+                source_lm: &source_elsewhere,
+                target: &target,
+                target_lm: &target_lm,
+                options: None,
+            },
+            "source landmarks lie off the source mesh",
         ),
         (
             Case {
