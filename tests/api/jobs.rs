@@ -1,6 +1,8 @@
 //! `POST /v1/jobs`, `GET /v1/jobs`, `GET /v1/jobs/{id}`, `DELETE /v1/jobs/{id}`.
 
-use crate::helpers::{Parts, TOKEN_A, assert_problem, example, file, spawn_app, spawn_app_with};
+use crate::helpers::{
+    Parts, TOKEN_A, TestApp, assert_problem, example, file, spawn_app, spawn_app_with,
+};
 
 #[tokio::test]
 async fn a_submitted_job_runs_to_success_with_progress_and_links() {
@@ -166,6 +168,18 @@ async fn bad_parts_are_refused_at_submission_naming_the_part() {
     assert_eq!(app.run_pending_jobs().await, 0);
 }
 
+/// Submits `parts`, which the API accepts (202), runs the job and returns its id and its
+/// state, which must be `failed`.
+async fn failed_job(app: &TestApp, parts: Parts) -> (String, serde_json::Value) {
+    let resp = app.submit(TOKEN_A, parts.form()).await;
+    assert_eq!(resp.status(), 202);
+    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
+    app.run_pending_jobs().await;
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    (id, job)
+}
+
 #[tokio::test]
 async fn input_the_engine_rejects_fails_the_job_with_the_engines_message() {
     let app = spawn_app().await;
@@ -175,12 +189,7 @@ async fn input_the_engine_rejects_fails_the_job_with_the_engines_message() {
     let lm = String::from_utf8(example("target_landmarks.json").to_vec()).unwrap();
     let renamed = lm.replace("\"name\": \"", "\"name\": \"other_");
     parts.target_landmarks = file("target_landmarks.json", renamed.as_bytes());
-    let resp = app.submit(TOKEN_A, parts.form()).await;
-    assert_eq!(resp.status(), 202);
-    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
-    app.run_pending_jobs().await;
-    let job = app.job(&id).await;
-    assert_eq!(job["state"], "failed", "{job}");
+    let (id, job) = failed_job(&app, parts).await;
     assert_eq!(job["attempts"], 1, "bad input is not retried");
     let error = &job["error"];
     assert_eq!(error["code"], "transfer_failed", "{job}");
@@ -209,12 +218,7 @@ async fn target_landmarks_in_another_unit_than_the_mesh_fail_the_job_naming_them
         }
     }
     parts.target_landmarks = file("target_landmarks.json", &serde_json::to_vec(&lm).unwrap());
-    let resp = app.submit(TOKEN_A, parts.form()).await;
-    assert_eq!(resp.status(), 202);
-    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
-    app.run_pending_jobs().await;
-    let job = app.job(&id).await;
-    assert_eq!(job["state"], "failed", "{job}");
+    let (_, job) = failed_job(&app, parts).await;
     let error = &job["error"];
     assert_eq!(error["code"], "transfer_failed", "{job}");
     assert_eq!(error["status"], 422);
