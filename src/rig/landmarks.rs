@@ -189,6 +189,20 @@ impl Landmarks {
     ) -> Result<Vec<NamedPoint>, LandmarkError> {
         self.entries.iter().map(|e| resolve_one(e, positions, triangles, mesh)).collect()
     }
+
+    /// For every entry that names a vertex or a triangle *and* gives a position, how far
+    /// apart the two are, with its name: `resolved` is [`Landmarks::resolve`]'s answer for
+    /// this set (same order). Both forms should be one point; far apart, the indices are
+    /// probably another mesh's vertex order (resolution uses them, not the position).
+    #[must_use]
+    pub fn index_position_gaps<'a>(&'a self, resolved: &[NamedPoint]) -> Vec<(&'a str, f32)> {
+        self.entries
+            .iter()
+            .zip(resolved)
+            .filter(|(e, _)| e.vertex.is_some() || e.triangle.is_some())
+            .filter_map(|(e, r)| Some((e.name.as_str(), (e.position? - r.position).norm())))
+            .collect()
+    }
 }
 
 fn validate_entry(e: EntryDto) -> Result<LandmarkSpec, LandmarkError> {
@@ -338,6 +352,19 @@ mod tests {
         assert!(Landmarks::from_json(on).expect("valid").all_on_mesh());
         let off = br#"{"landmarks":[{"name":"a","vertex":3},{"name":"c","position":[0,0,0]}]}"#;
         assert!(!Landmarks::from_json(off).expect("valid").all_on_mesh());
+    }
+
+    #[test]
+    fn gaps_between_an_index_and_a_position_are_measured_where_both_are_given() {
+        let json = br#"{"landmarks":[
+            {"name":"a","vertex":3,"position":[1,1,0.5]},
+            {"name":"b","triangle":0,"barycentric":[0,0.5,0.5],"position":[0.5,0.5,0]},
+            {"name":"c","position":[0.25,0.5,0]},
+            {"name":"d","vertex":0}]}"#;
+        let lm = Landmarks::from_json(json).expect("valid file");
+        let (p, t) = quad();
+        let resolved = lm.resolve(&p, &t, "target").expect("resolves");
+        assert_eq!(lm.index_position_gaps(&resolved), [("a", 0.5), ("b", 0.0)]);
     }
 
     #[test]

@@ -19,7 +19,7 @@ use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::{Tps, coincident_pairs, leave_one_out_errors};
 use crate::rig::NamedPoint;
-use crate::rig::landmarks::{LandmarkPairs, pair_by_name};
+use crate::rig::landmarks::{LandmarkPairs, Landmarks, pair_by_name};
 use crate::transfer::options::ShapeScale;
 use crate::transfer::report::{LandmarkOutlier, OutlierReason, Summary};
 use crate::transfer::{Input, Options, Report, Side, TransferError};
@@ -61,6 +61,20 @@ pub fn pair_landmarks(
         .target_landmarks
         .resolve(&input.target.positions, &input.target.triangles, "target")
         .map_err(|source| TransferError::Landmarks { side: Side::Target, source })?;
+    warn_of_index_position_gaps(
+        Side::Source,
+        input.source_landmarks,
+        &source,
+        &skin.positions,
+        report,
+    );
+    warn_of_index_position_gaps(
+        Side::Target,
+        input.target_landmarks,
+        &target,
+        &input.target.positions,
+        report,
+    );
     let pairs = pair_by_name(&source, &target);
     if pairs.names.len() < MIN_SHARED_LANDMARKS {
         return Err(TransferError::TooFewSharedLandmarks {
@@ -87,6 +101,40 @@ pub fn pair_landmarks(
     report.landmarks.ignored_source_only = pairs.source_only.clone();
     report.landmarks.ignored_target_only = pairs.target_only.clone();
     Ok((pairs, target))
+}
+
+/// Warns about the landmarks of one side whose vertex (or triangle) and position are more
+/// than [`OFF_MESH_WARN_FRACTION`] of the mesh's diagonal apart, the farthest first: the
+/// index wins, and a file whose indices are another mesh's vertex order would otherwise
+/// place them silently (its positions say where they belong).
+fn warn_of_index_position_gaps(
+    side: Side,
+    landmarks: &Landmarks,
+    resolved: &[NamedPoint],
+    mesh_positions: &[Point3],
+    report: &mut Report,
+) {
+    let diagonal = bounding_diagonal(mesh_positions);
+    let mut gaps: Vec<(&str, f32)> = landmarks
+        .index_position_gaps(resolved)
+        .into_iter()
+        .filter(|(_, gap)| f64::from(*gap) > OFF_MESH_WARN_FRACTION * f64::from(diagonal))
+        .collect();
+    if gaps.is_empty() {
+        return;
+    }
+    gaps.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let named: Vec<String> =
+        gaps.iter().take(OFF_MESH_NAMED).map(|(n, gap)| format!("{n} {gap:.4}")).collect();
+    report.warnings.push(format!(
+        "{} {side} landmarks name a vertex or triangle more than {:.0} % of the mesh's size \
+         from their own position ({}{}); the vertex was used: are the indices for this \
+         mesh's vertex order?",
+        gaps.len(),
+        OFF_MESH_WARN_FRACTION * 100.0,
+        named.join(", "),
+        if gaps.len() > OFF_MESH_NAMED { ", …" } else { "" },
+    ));
 }
 
 /// A landmark farther than this fraction of its mesh's bounding-box diagonal from the

@@ -264,3 +264,46 @@ fn issue_2_failure_leaves_an_existing_output_untouched() {
     assert_eq!(code, 2);
     assert_eq!(std::fs::read(d.join("out.glb")).unwrap(), b"previous result");
 }
+
+#[test]
+fn landmark_indices_that_disagree_with_their_positions_are_warned_about_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // dev_permuted's file with its vertex indices shifted one entry along, as indices for
+    // another vertex order would be: in range, so accepted, but each names a vertex away
+    // from the entry's own position. The vertex is what is used.
+    let mut lm: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
+            .unwrap();
+    let entries = lm["landmarks"].as_array_mut().unwrap();
+    let vertices: Vec<serde_json::Value> = entries.iter().map(|e| e["vertex"].clone()).collect();
+    for (k, entry) in entries.iter_mut().enumerate() {
+        entry["vertex"] = vertices[(k + 1) % vertices.len()].clone();
+    }
+    let shifted = write(d, "shifted.json", &serde_json::to_vec(&lm).unwrap());
+    let case = Case {
+        source: &ict("source_rig.glb"),
+        source_lm: &ict("source_landmarks.json"),
+        target: &ict("target_dev_permuted.glb"),
+        target_lm: &shifted,
+        options: None,
+    };
+    let (code, stderr, wrote) = run_case(&case, d);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(wrote);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("out.json")).unwrap()).unwrap();
+    let warnings: Vec<&str> =
+        report["warnings"].as_array().unwrap().iter().filter_map(|w| w.as_str()).collect();
+    let gap = warnings
+        .iter()
+        .find(|w| w.contains("target landmarks name a vertex or triangle"))
+        .unwrap_or_else(|| panic!("no index warning in {warnings:?}"));
+    // Most of the 68 are a landmark spacing or more apart from their own positions; the
+    // warning names the farthest five.
+    let count: usize = gap.split(' ').next().unwrap().parse().unwrap();
+    assert!(count > 40, "{gap}");
+    assert_eq!(gap.matches(", ").count(), 5, "five named, then an ellipsis: {gap}");
+    // The source file's indices agree with its positions.
+    assert!(!warnings.iter().any(|w| w.contains("source landmarks name a vertex")), "{warnings:?}");
+}
