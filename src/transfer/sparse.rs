@@ -114,27 +114,34 @@ fn warn_of_index_position_gaps(
     mesh_positions: &[Point3],
     report: &mut Report,
 ) {
-    let diagonal = bounding_diagonal(mesh_positions);
-    let mut gaps: Vec<(&str, f32)> = landmarks
+    let diagonal = f64::from(bounding_diagonal(mesh_positions));
+    let mut gaps: Vec<(&str, f64)> = landmarks
         .index_position_gaps(resolved)
         .into_iter()
-        .filter(|(_, gap)| f64::from(*gap) > OFF_MESH_WARN_FRACTION * f64::from(diagonal))
+        .map(|(name, gap)| (name, f64::from(gap)))
+        .filter(|(_, gap)| *gap > OFF_MESH_WARN_FRACTION * diagonal)
         .collect();
     if gaps.is_empty() {
         return;
     }
-    gaps.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let named: Vec<String> =
-        gaps.iter().take(OFF_MESH_NAMED).map(|(n, gap)| format!("{n} {gap:.4}")).collect();
     report.warnings.push(format!(
         "{} {side} landmarks name a vertex or triangle more than {:.0} % of the mesh's size \
-         from their own position ({}{}); the vertex was used: are the indices for this \
-         mesh's vertex order?",
+         from their own position ({}); the vertex was used: are the indices for this mesh's \
+         vertex order?",
         gaps.len(),
         OFF_MESH_WARN_FRACTION * 100.0,
-        named.join(", "),
-        if gaps.len() > OFF_MESH_NAMED { ", …" } else { "" },
+        farthest_named(&mut gaps),
     ));
+}
+
+/// The [`OFF_MESH_NAMED`] farthest of `(name, distance)`, sorted so, as `a 0.1234, b
+/// 0.0456, …` (the ellipsis when some are left out).
+fn farthest_named(items: &mut [(&str, f64)]) -> String {
+    items.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let named: Vec<String> =
+        items.iter().take(OFF_MESH_NAMED).map(|(n, d)| format!("{n} {d:.4}")).collect();
+    let more = if items.len() > OFF_MESH_NAMED { ", …" } else { "" };
+    format!("{}{more}", named.join(", "))
 }
 
 /// A landmark farther than this fraction of its mesh's bounding-box diagonal from the
@@ -171,15 +178,18 @@ pub fn check_on_mesh(
         bvh.closest_points(mesh, points).iter().map(|h| f64::from(h.distance)).collect();
     let summary = Summary::of(&distances);
     let diagonal = f64::from(mesh.diagonal());
-    let mut off: Vec<(f64, &str)> = distances
+    let mut off: Vec<(&str, f64)> = names
         .iter()
-        .zip(names)
-        .filter(|(d, _)| **d > OFF_MESH_WARN_FRACTION * diagonal)
-        .map(|(d, name)| (*d, name.as_str()))
+        .zip(&distances)
+        .filter(|(_, d)| **d > OFF_MESH_WARN_FRACTION * diagonal)
+        .map(|(name, d)| (name.as_str(), *d))
         .collect();
-    off.sort_by(|a, b| b.0.total_cmp(&a.0));
+    if off.is_empty() {
+        return Ok(summary);
+    }
+    let named = farthest_named(&mut off);
     if summary.median > OFF_MESH_REFUSE_FRACTION * diagonal {
-        let (max, farthest) = off.first().map_or((summary.max, ""), |(d, n)| (*d, *n));
+        let (farthest, max) = off[0];
         return Err(TransferError::LandmarksOffMesh {
             side,
             median: summary.median,
@@ -188,18 +198,12 @@ pub fn check_on_mesh(
             diagonal,
         });
     }
-    if !off.is_empty() {
-        let named: Vec<String> =
-            off.iter().take(OFF_MESH_NAMED).map(|(d, n)| format!("{n} {d:.4}")).collect();
-        report.warnings.push(format!(
-            "{} {side} landmarks lie more than {:.0} % of the {side} mesh's size off its \
-             surface (farthest: {}{}): are they placed on this mesh?",
-            off.len(),
-            OFF_MESH_WARN_FRACTION * 100.0,
-            named.join(", "),
-            if off.len() > OFF_MESH_NAMED { ", …" } else { "" },
-        ));
-    }
+    report.warnings.push(format!(
+        "{} {side} landmarks lie more than {:.0} % of the {side} mesh's size off its surface \
+         (farthest: {named}): are they placed on this mesh?",
+        off.len(),
+        OFF_MESH_WARN_FRACTION * 100.0,
+    ));
     Ok(summary)
 }
 

@@ -46,6 +46,20 @@ fn write(dir: &Path, name: &str, bytes: &[u8]) -> std::path::PathBuf {
     p
 }
 
+/// The landmark file at `from` as bare positions (its `vertex` indices dropped), each moved
+/// by `shift` along every axis, written to `to`.
+fn moved_landmarks(from: &Path, shift: f64, to: &Path) -> std::path::PathBuf {
+    let mut lm: serde_json::Value = serde_json::from_slice(&std::fs::read(from).unwrap()).unwrap();
+    for entry in lm["landmarks"].as_array_mut().unwrap() {
+        entry.as_object_mut().unwrap().remove("vertex");
+        for x in entry["position"].as_array_mut().unwrap() {
+            *x = serde_json::json!(x.as_f64().unwrap() + shift);
+        }
+    }
+    std::fs::write(to, serde_json::to_vec(&lm).unwrap()).unwrap();
+    to.to_path_buf()
+}
+
 #[test]
 fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
     let dir = tempfile::tempdir().unwrap();
@@ -74,28 +88,9 @@ fn issue_2_bad_inputs_fail_with_one_line_and_no_output() {
     let out_of_range =
         write(d, "oor.json", br#"{"landmarks":[{"name":"jaw_00","vertex":99999999}]}"#);
     // The development landmarks moved 100 m away: well-formed, but not on the target.
-    let elsewhere = {
-        let mut lm: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(&target_lm).unwrap()).unwrap();
-        for entry in lm["landmarks"].as_array_mut().unwrap() {
-            for x in entry["position"].as_array_mut().unwrap() {
-                *x = serde_json::json!(x.as_f64().unwrap() + 100.0);
-            }
-        }
-        write(d, "elsewhere.json", &serde_json::to_vec(&lm).unwrap())
-    };
+    let elsewhere = moved_landmarks(&target_lm, 100.0, &d.join("elsewhere.json"));
     // The source's landmarks by position alone, 5 m from its skin.
-    let source_elsewhere = {
-        let mut lm: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(&source_lm).unwrap()).unwrap();
-        for entry in lm["landmarks"].as_array_mut().unwrap() {
-            entry.as_object_mut().unwrap().remove("vertex");
-            for x in entry["position"].as_array_mut().unwrap() {
-                *x = serde_json::json!(x.as_f64().unwrap() + 5.0);
-            }
-        }
-        write(d, "source_elsewhere.json", &serde_json::to_vec(&lm).unwrap())
-    };
+    let source_elsewhere = moved_landmarks(&source_lm, 5.0, &d.join("source_elsewhere.json"));
     let huge = write(
         d,
         "huge.json",
