@@ -64,6 +64,29 @@ pub enum MeshError {
 /// in `u32` offsets.
 const MAX_TRIANGLES: usize = (u32::MAX / 6) as usize;
 
+/// A triangle's neighbour across one of its edges in [`TriMesh::consistently_wound`]:
+/// the neighbour's index, with the top bit set when both run along the edge the same
+/// way (indices stay below `MAX_TRIANGLES`, far under 2³¹); `NONE` for no neighbour.
+#[derive(Clone, Copy)]
+struct Link(u32);
+
+impl Link {
+    const NONE: Self = Self(u32::MAX);
+    const SAME_WAY: u32 = 1 << 31;
+
+    /// Puts `(triangle, same_way)` in the first free place of `row` (a triangle has at
+    /// most one neighbour per edge, so there always is one).
+    fn add(row: &mut [Self; 3], triangle: u32, same_way: bool) {
+        if let Some(free) = row.iter_mut().find(|l| l.0 == u32::MAX) {
+            *free = Self(triangle | if same_way { Self::SAME_WAY } else { 0 });
+        }
+    }
+
+    fn get(self) -> Option<(u32, bool)> {
+        (self.0 != u32::MAX).then_some((self.0 & !Self::SAME_WAY, self.0 & Self::SAME_WAY != 0))
+    }
+}
+
 /// A triangle mesh whose indices and coordinates have been validated.
 ///
 /// # Invariants
@@ -761,16 +784,19 @@ impl TriMesh {
         let welded = self.welded_triangles();
         let corners = welded.as_deref().unwrap_or(&self.triangles);
         let n = self.triangles.len();
-        // Per manifold edge, its two triangles and whether they run along it the same way.
-        let mut links: Vec<Vec<(u32, bool)>> = vec![Vec::new(); n];
+        // Per triangle, its neighbour across each manifold edge and whether the two run
+        // along it the same way. Each of a triangle's three edges is in one group, so it
+        // has at most three: fixed rows, not a vector per triangle (2.3M allocations at
+        // film resolution made this the largest serial step of a transfer).
+        let mut links: Vec<[Link; 3]> = vec![[Link::NONE; 3]; n];
         for slots in self.edge_groups().iter() {
             if let [a, b] = *slots {
                 let (t, u) = ((a / 3) as usize, (b / 3) as usize);
                 let start = |s: u32| corners[(s / 3) as usize][(s % 3) as usize];
                 let same_way = start(a) == start(b);
                 if t != u {
-                    links[t].push((u as u32, same_way));
-                    links[u].push((t as u32, same_way));
+                    Link::add(&mut links[t], u as u32, same_way);
+                    Link::add(&mut links[u], t as u32, same_way);
                 }
             }
         }
@@ -788,7 +814,7 @@ impl TriMesh {
             while let Some(t) = stack.pop() {
                 piece.push(t);
                 let here = turn[t] == Some(true);
-                for &(u, same_way) in &links[t] {
+                for (u, same_way) in links[t].iter().filter_map(|l| l.get()) {
                     let u = u as usize;
                     if turn[u].is_none() {
                         // Running the edge the same way, u must be turned unlike t.
