@@ -740,6 +740,7 @@ components:
           description: The worker reused the source rig a previous job read from the same bytes with the same skin_mesh and limits options.
         timings:
           type: array
+          description: Wall time per stage in order. `read` (first) parses the inputs; `write` (last) encodes the GLB and streams it to blob storage as it goes, so it includes the upload of the result.
           items:
             type: object
             properties:

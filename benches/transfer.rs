@@ -1,6 +1,6 @@
 //! Release benchmark: time per stage and peak memory of the ICT rig onto each development
-//! target, end to end including glTF read and write, then the same at growing target
-//! sizes.
+//! target, end to end including glTF read and write (streamed into a sink, as the CLI
+//! streams it into its file), then the same at growing target sizes.
 //!
 //! `cargo bench --bench transfer` prints two tables. Peak memory is the kernel's
 //! high-water mark (VmHWM) of a child process that runs one transfer, so each row is
@@ -175,8 +175,11 @@ fn run_once(dir: &Path, name: &str, target_bytes: &[u8]) -> Vec<(String, f64)> {
     };
     let out = transfer::run(input, &Options::default(), Hooks::default()).unwrap();
     let t1 = Instant::now();
-    let glb = gltf_io::write_glb(&out.rig, &serde_json::Value::Null).unwrap();
-    std::hint::black_box(glb);
+    // As the CLI and the service write it: streamed, the morph data encoded window by
+    // window (here into a sink, so the host's disk does not enter the figure).
+    let glb = gltf_io::prepare_glb(&out.rig, &serde_json::Value::Null).unwrap();
+    glb.write_to(&mut std::io::sink()).unwrap();
+    std::hint::black_box(glb.len());
     let write_ms = t1.elapsed().as_secs_f64() * 1e3;
     let mut stages = vec![("read".to_owned(), read_ms)];
     stages.extend(out.report.timings.iter().map(|t| (t.stage.clone(), t.ms)));

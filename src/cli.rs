@@ -227,12 +227,17 @@ pub fn run_transfer(args: &TransferArgs) -> anyhow::Result<()> {
     progress("writing output");
     let t_write = Instant::now();
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
-    let glb = gltf_io::write_glb(&out.rig, &extras).context("encoding the output glTF")?;
+    // Streamed to its file: a film-resolution GLB (1.5 GB of morph data) is never held.
+    let glb = gltf_io::prepare_glb(&out.rig, &extras).context("encoding the output glTF")?;
+    write_atomically(&args.output, |f| {
+        let mut sink = std::io::BufWriter::with_capacity(1 << 20, f);
+        glb.write_to(&mut sink)?;
+        sink.flush()
+    })?;
     let mut report = out.report;
     report.add_io(source_warnings, target_warnings, read_ms, t_write.elapsed().as_secs_f64() * 1e3);
     let report_json = serde_json::to_vec_pretty(&report).context("encoding the report")?;
-    write_atomically(&args.output, &glb)?;
-    write_atomically(&args.report, &report_json)?;
+    write_atomically(&args.report, |f| f.write_all(&report_json))?;
     for w in &report.warnings {
         progress(&format!("warning: {w}"));
     }
@@ -270,8 +275,12 @@ fn read_file(path: &Path, limit: u64) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).map_err(bad).with_context(|| format!("reading {}", path.display()))
 }
 
-/// Writes `bytes` to a temporary file beside `path`, then renames it into place.
-fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+/// Writes a temporary file beside `path` with `fill`, syncs it, then renames it into
+/// place.
+fn write_atomically(
+    path: &Path,
+    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> anyhow::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path
         .file_name()
@@ -281,7 +290,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let result = (|| {
         std::fs::create_dir_all(dir)?;
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        fill(&mut f)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();

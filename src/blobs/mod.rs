@@ -16,6 +16,7 @@ use futures::stream::BoxStream;
 use futures::{StreamExt as _, TryStreamExt as _};
 use object_store::path::Path as ObjectPath;
 use object_store::{GetOptions, GetRange, ObjectStore, ObjectStoreExt as _, PutPayload};
+use sha2::{Digest as _, Sha256};
 use tokio::io::AsyncReadExt as _;
 
 use crate::config::Storage;
@@ -79,6 +80,79 @@ pub struct BlobStore {
 
 /// Chunk size of streamed uploads into the store.
 const CHUNK_BYTES: usize = 8 << 20;
+
+/// What a [`ChunkWriter`] sends to [`BlobStore::put_chunks`].
+#[derive(Debug)]
+pub enum BlobChunk {
+    /// The next bytes of the blob.
+    Data(Bytes),
+    /// The blob is complete: store it.
+    End,
+}
+
+/// The synchronous end of a streamed upload, for code on the CPU pool: bytes written to
+/// it go to [`BlobStore::put_chunks`] in chunks of 8 MiB (at most `depth` chunks waiting,
+/// so a slow store slows the writer rather than filling memory), hashed as they pass.
+/// [`ChunkWriter::finish`] completes the blob; dropping the writer without it abandons
+/// the upload. It blocks, so it must not be used on an async runtime's thread.
+#[derive(Debug)]
+pub struct ChunkWriter {
+    tx: tokio::sync::mpsc::Sender<BlobChunk>,
+    buf: Vec<u8>,
+    hasher: Sha256,
+    size: u64,
+}
+
+impl ChunkWriter {
+    /// A writer and the receiver to hand to [`BlobStore::put_chunks`].
+    #[must_use]
+    pub fn channel(depth: usize) -> (Self, tokio::sync::mpsc::Receiver<BlobChunk>) {
+        let (tx, rx) = tokio::sync::mpsc::channel(depth.max(1));
+        (Self { tx, buf: Vec::with_capacity(CHUNK_BYTES), hasher: Sha256::new(), size: 0 }, rx)
+    }
+
+    /// Sends what is left and the end mark; answers the blob's SHA-256 (hex) and size.
+    ///
+    /// # Errors
+    /// The upload stopped (the store refused it; its error is the upload task's).
+    pub fn finish(mut self) -> std::io::Result<(String, u64)> {
+        self.send_buffered()?;
+        self.send(BlobChunk::End)?;
+        let sha256 = hex::encode(std::mem::take(&mut self.hasher).finalize());
+        Ok((sha256, self.size))
+    }
+
+    fn send_buffered(&mut self) -> std::io::Result<()> {
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        let full = std::mem::replace(&mut self.buf, Vec::with_capacity(CHUNK_BYTES));
+        self.send(BlobChunk::Data(Bytes::from(full)))
+    }
+
+    fn send(&self, chunk: BlobChunk) -> std::io::Result<()> {
+        self.tx
+            .blocking_send(chunk)
+            .map_err(|_| std::io::Error::other("the upload to blob storage stopped"))
+    }
+}
+
+impl std::io::Write for ChunkWriter {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        let n = bytes.len().min(CHUNK_BYTES - self.buf.len());
+        self.buf.extend_from_slice(&bytes[..n]);
+        self.hasher.update(&bytes[..n]);
+        self.size += n as u64;
+        if self.buf.len() == CHUNK_BYTES {
+            self.send_buffered()?;
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
 
 impl BlobStore {
     /// Opens the configured store, creating a local folder when needed.
@@ -197,6 +271,59 @@ impl BlobStore {
         Ok(())
     }
 
+    /// Stores under `key` what a [`ChunkWriter`] sends, as it arrives: one request when
+    /// it all fits one chunk, else a multipart upload of 8 MiB parts, so a result of any
+    /// size passes through with a few chunks in memory. Answers true when the writer
+    /// finished; false when it was dropped first (its job failed), in which case the
+    /// upload is aborted and nothing is stored.
+    ///
+    /// # Errors
+    /// The store refuses the write.
+    pub async fn put_chunks(
+        &self,
+        key: &BlobKey,
+        mut chunks: tokio::sync::mpsc::Receiver<BlobChunk>,
+    ) -> anyhow::Result<bool> {
+        let first = match chunks.recv().await {
+            None => return Ok(false),
+            Some(BlobChunk::End) => return self.put_bytes(key, Bytes::new()).await.map(|()| true),
+            Some(BlobChunk::Data(bytes)) => bytes,
+        };
+        let second = match chunks.recv().await {
+            None => return Ok(false),
+            Some(BlobChunk::End) => return self.put_bytes(key, first).await.map(|()| true),
+            Some(BlobChunk::Data(bytes)) => bytes,
+        };
+        let upload = self
+            .inner
+            .put_multipart(&key.path())
+            .await
+            .with_context(|| format!("starting the upload of blob {key}"))?;
+        let mut writer = object_store::WriteMultipart::new_with_chunk_size(upload, CHUNK_BYTES);
+        writer.put(first);
+        writer.put(second);
+        loop {
+            writer.wait_for_capacity(2).await.with_context(|| format!("uploading blob {key}"))?;
+            match chunks.recv().await {
+                Some(BlobChunk::Data(bytes)) => writer.put(bytes),
+                Some(BlobChunk::End) => {
+                    writer
+                        .finish()
+                        .await
+                        .with_context(|| format!("finishing the upload of blob {key}"))?;
+                    return Ok(true);
+                }
+                None => {
+                    writer
+                        .abort()
+                        .await
+                        .with_context(|| format!("aborting the upload of blob {key}"))?;
+                    return Ok(false);
+                }
+            }
+        }
+    }
+
     /// Reads a whole blob.
     ///
     /// # Errors
@@ -290,5 +417,62 @@ mod tests {
         store.delete(&key).await.expect("delete");
         store.delete(&key).await.expect("deleting twice is fine");
         assert!(!store.exists(&key).await.expect("head"));
+    }
+
+    /// Writes `data` through a [`ChunkWriter`] on a plain thread, finishing it or not.
+    async fn stream(store: &BlobStore, key: &BlobKey, data: Vec<u8>, finish: bool) -> bool {
+        use std::io::Write as _;
+        let (mut writer, chunks) = ChunkWriter::channel(2);
+        let expected = hex::encode(Sha256::digest(&data));
+        let sending = std::thread::spawn(move || {
+            writer.write_all(&data).expect("the upload takes it");
+            if finish {
+                let (sha256, size) = writer.finish().expect("finished");
+                assert_eq!((sha256, size), (expected, data.len() as u64));
+            }
+        });
+        let stored = store.put_chunks(key, chunks).await.expect("the store takes it");
+        sending.join().expect("sender");
+        stored
+    }
+
+    #[tokio::test]
+    async fn streamed_blobs_are_stored_whole_or_not_at_all() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let store = BlobStore::local(&dir.path().join("blobs")).expect("store");
+        let big: Vec<u8> = (0..(CHUNK_BYTES * 3 + 5)).map(|i| (i % 253) as u8).collect();
+        for (name, data) in
+            [("big", big.clone()), ("small", big[..1000].to_vec()), ("empty", vec![])]
+        {
+            let key = BlobKey::result("job", 1, name);
+            assert!(stream(&store, &key, data.clone(), true).await, "{name}");
+            assert_eq!(
+                store.get_bytes(&key).await.expect("get").as_ref(),
+                data.as_slice(),
+                "{name}"
+            );
+        }
+        // A writer dropped part way (its job failed) leaves nothing, in either path.
+        for (name, data) in [("dropped_big", big.clone()), ("dropped_small", big[..1000].to_vec())]
+        {
+            let key = BlobKey::result("job", 1, name);
+            assert!(!stream(&store, &key, data, false).await, "{name}");
+            assert!(!store.exists(&key).await.expect("head"), "{name}");
+        }
+        let leftovers = walk_files(&dir.path().join("blobs/results/job/1"));
+        assert_eq!(leftovers.len(), 3, "only the finished blobs: {leftovers:?}");
+    }
+
+    fn walk_files(dir: &Path) -> Vec<std::path::PathBuf> {
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(dir).expect("listing") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                out.extend(walk_files(&path));
+            } else {
+                out.push(path);
+            }
+        }
+        out
     }
 }

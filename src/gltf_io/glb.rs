@@ -10,8 +10,8 @@
 //! - no slice is taken without a bounds check, so truncated input is an `Err`, never a
 //!   panic.
 //!
-//! [`assemble_glb_in_place`] writes the inverse: a 12-byte header, a space-padded JSON chunk and a
-//! zero-padded BIN chunk, all little-endian.
+//! [`glb_prefix`] writes the inverse's start: a 12-byte header, a space-padded JSON chunk and
+//! the header of a zero-padded BIN chunk, all little-endian; the buffer is streamed after it.
 
 use super::GltfError;
 
@@ -122,18 +122,18 @@ fn read_chunk(bytes: &[u8], offset: usize, chunk_idx: usize) -> Result<(u32, &[u
     Ok((chunk_type, &bytes[start..start + length as usize]))
 }
 
-/// Writes a GLB from its JSON text and binary buffer (either may need padding).
+/// The bytes of a GLB before its binary buffer: the 12-byte header, the JSON chunk
+/// (space-padded) and, when `bin_len > 0`, the BIN chunk's header, for a buffer of
+/// `bin_len` bytes zero-padded to a multiple of 4 after it. Answers them and the file's
+/// total length; the buffer itself is streamed after them by the caller.
 ///
 /// # Errors
 /// [`GltfError::OutputTooLarge`] when the file would not fit the GLB's 32-bit length.
-/// Reuses `bin`'s allocation: the header and JSON chunk are moved in front of the buffer,
-/// so a gigabyte buffer is never held twice.
-pub(crate) fn assemble_glb_in_place(json: &[u8], mut bin: Vec<u8>) -> Result<Vec<u8>, GltfError> {
+pub(crate) fn glb_prefix(json: &[u8], bin_len: usize) -> Result<(Vec<u8>, u64), GltfError> {
     let json_len = json.len().next_multiple_of(4);
-    let bin_len = bin.len().next_multiple_of(4);
-    let has_bin = !bin.is_empty();
-    let bin_total = if has_bin { CHUNK_HEADER_LEN + bin_len } else { 0 };
-    let total = (HEADER_LEN + CHUNK_HEADER_LEN + json_len + bin_total) as u64;
+    let padded_bin = bin_len.next_multiple_of(4);
+    let bin_total = if bin_len > 0 { CHUNK_HEADER_LEN + padded_bin } else { 0 };
+    let total = (HEADER_LEN + CHUNK_HEADER_LEN + json_len) as u64 + bin_total as u64;
     let to_u32 =
         |n: usize| u32::try_from(n).map_err(|_| GltfError::OutputTooLarge { bytes: total });
     let total_u32 = u32::try_from(total).map_err(|_| GltfError::OutputTooLarge { bytes: total })?;
@@ -146,14 +146,11 @@ pub(crate) fn assemble_glb_in_place(json: &[u8], mut bin: Vec<u8>) -> Result<Vec
     prefix.extend_from_slice(&CHUNK_JSON.to_le_bytes());
     prefix.extend_from_slice(json);
     prefix.resize(prefix.len() + json_len - json.len(), b' ');
-    if has_bin {
-        prefix.extend_from_slice(&to_u32(bin_len)?.to_le_bytes());
+    if bin_len > 0 {
+        prefix.extend_from_slice(&to_u32(padded_bin)?.to_le_bytes());
         prefix.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-        bin.resize(bin_len, 0);
     }
-    bin.splice(0..0, prefix);
-    debug_assert_eq!(bin.len() as u64, total);
-    Ok(bin)
+    Ok((prefix, total))
 }
 
 #[cfg(test)]
@@ -261,7 +258,9 @@ mod tests {
 
     #[test]
     fn assembled_glb_parses_back() {
-        let out = assemble_glb_in_place(b"{\"a\":1}", vec![9, 8, 7]).expect("small");
+        let (mut out, total) = glb_prefix(b"{\"a\":1}", 3).expect("small");
+        out.extend_from_slice(&[9, 8, 7, 0]);
+        assert_eq!(out.len() as u64, total);
         assert_eq!(out.len() % 4, 0);
         let c = parse_container(&out).expect("round trip");
         assert_eq!(c.json, b"{\"a\":1} ");

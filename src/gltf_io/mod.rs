@@ -1,11 +1,12 @@
 //! glTF 2.0 (GLB, or `.gltf` with embedded `data:` buffers) and Wavefront OBJ bytes in,
 //! the rig model out, and the GLB writer. Every glTF quirk lives here; nothing here opens
-//! a file or the network.
+//! a file or the network (the streaming writer writes to a sink its caller opened).
 //!
 //! Public API:
 //! - [`read_rig`]: a source rig (skinned mesh, skeleton, shapes, influence objects, clips);
 //! - [`read_target`]: a target surface from glTF/GLB or OBJ;
-//! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator;
+//! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator; [`prepare_glb`]
+//!   and [`PreparedGlb::write_to`]: the same file streamed into a sink, never held whole;
 //! - [`Limits`] on untrusted input, and the one error type [`GltfError`].
 //!
 //! Conventions: right-handed, Y-up, metres as in glTF; counter-clockwise front faces.
@@ -46,4 +47,4 @@ pub use mesh::MAX_LABEL_VALUES;
 pub use read::read_rig;
 pub use skin::{REST_POSE_TOLERANCE, WEIGHT_SUM_TOLERANCE};
 pub use target::read_target;
-pub use write::write_glb;
+pub use write::{PreparedGlb, prepare_glb, write_glb};

@@ -15,18 +15,71 @@
 //! - a node with a singular world matrix that carries data, a joint with a singular world
 //!   matrix, or anything [`write_mesh`](super::write_mesh) or
 //!   [`write_animation`](super::write_animation) refuses, is an error before any bytes
-//!   are returned.
+//!   are returned or written.
+//!
+//! [`prepare_glb`] does all of that and holds everything but the skin's morph data, the
+//! bulk of a dense output (1.5 GB of a 1.55 GB film-resolution file);
+//! [`PreparedGlb::write_to`] then streams the file, encoding the morph data window by
+//! window as it goes, so a caller that writes to a file never holds the GLB whole.
+//! [`write_glb`] is the same into memory.
+
+use std::io::Write;
 
 use serde_json::{Map, Value, json};
 
 use super::GltfError;
 use super::frame::Frame;
-use super::glb::assemble_glb_in_place;
+use super::glb::glb_prefix;
 use super::write_animation::animations;
 use super::write_bin::BinWriter;
-use super::write_mesh::{influence_mesh, skin_mesh};
+use super::write_mesh::{influence_mesh, skin_mesh, write_morphs};
 use crate::geometry::math::{Matrix4d, Quaternion, Vector3d};
 use crate::rig::{Node, NodeId, Rig, Trs, world_matrices};
+
+/// A GLB ready to be written: its header, JSON and the buffer's held bytes, with the
+/// skin's morph data still to be encoded (see the module docs).
+#[derive(Debug)]
+pub struct PreparedGlb<'a> {
+    rig: &'a Rig,
+    skin_frame: Frame,
+    prefix: Vec<u8>,
+    head: Vec<u8>,
+    tail: usize,
+    total: u64,
+}
+
+impl PreparedGlb<'_> {
+    /// The file's length in bytes.
+    #[must_use]
+    pub fn len(&self) -> u64 {
+        self.total
+    }
+
+    /// Always false: a GLB has at least its header.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Writes the whole file to `out`: the held bytes, then the morph data encoded a
+    /// window at a time, then the buffer's padding.
+    ///
+    /// # Errors
+    /// The sink's; nothing about the rig fails here ([`prepare_glb`] checked it all).
+    pub fn write_to<W: Write + Send + ?Sized>(&self, out: &mut W) -> std::io::Result<()> {
+        out.write_all(&self.prefix)?;
+        out.write_all(&self.head)?;
+        let streamed = write_morphs(&self.rig.skin, &self.skin_frame, out)?;
+        if streamed != self.tail {
+            return Err(std::io::Error::other(format!(
+                "the morph data came to {streamed} bytes where {} were described",
+                self.tail
+            )));
+        }
+        let bin_len = self.head.len() + self.tail;
+        out.write_all(&[0; 3][..bin_len.next_multiple_of(4) - bin_len])
+    }
+}
 
 /// Writes the rig as a GLB; `extras` (unless `null`) becomes `asset.extras`.
 ///
@@ -72,18 +125,34 @@ use crate::rig::{Node, NodeId, Rig, Trs, world_matrices};
 /// # Ok::<(), rigtransfer::gltf_io::GltfError>(())
 /// ```
 pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
+    let prepared = prepare_glb(rig, extras)?;
+    let mut glb = Vec::with_capacity(usize::try_from(prepared.len()).unwrap_or(0));
+    prepared
+        .write_to(&mut glb)
+        .map_err(|e| GltfError::Unwritable { what: "the GLB".into(), problem: e.to_string() })?;
+    Ok(glb)
+}
+
+/// Checks and lays out the rig as a GLB without encoding the skin's morph data, for
+/// [`PreparedGlb::write_to`] to stream (see the module docs); `extras` as for
+/// [`write_glb`].
+///
+/// # Errors
+/// As [`write_glb`]: every error of the rig is found here, before a byte is written.
+pub fn prepare_glb<'a>(rig: &'a Rig, extras: &Value) -> Result<PreparedGlb<'a>, GltfError> {
     rig.validate()?;
     let (nodes, rotations) = rounded_nodes(&rig.nodes)?;
     let world = world_matrices(&nodes);
-    // The shapes dominate a dense skin's output: allocate for them (and the skin's own
-    // vertex data) at once, so the buffer never doubles through reallocations.
-    let mut bin = BinWriter::with_capacity(estimated_bin_bytes(rig));
+    // The skin's own vertex data dominates what is held: allocate for it at once, so the
+    // buffer never doubles through reallocations.
+    let mut bin = BinWriter::with_capacity(estimated_held_bytes(rig));
     let mut node_json: Vec<Map<String, Value>> =
         nodes.iter().zip(&rotations).map(|(n, r)| node_object(n, r)).collect();
     add_children(&nodes, &mut node_json);
 
     let skin_node = rig.skin.node;
-    let mut meshes = vec![skin_mesh(&rig.skin, &frame_into(&nodes, &world, skin_node)?, &mut bin)?];
+    let skin_frame = frame_into(&nodes, &world, skin_node)?;
+    let mut meshes = vec![skin_mesh(&rig.skin, &skin_frame, &mut bin)?];
     let skin = skin_object(rig, &nodes, &world, &mut bin)?;
     let node = &mut node_json[skin_node.0];
     node.insert("mesh".into(), json!(0));
@@ -106,6 +175,7 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
         meshes.push(influence_mesh(inf, &frame_into(&nodes, &world, inf.node)?, &mut bin)?);
     }
     let animations = animations(rig, &mut bin)?;
+    let bin = bin.finish();
     let bin_len = bin.len();
     let document = document(
         extras,
@@ -114,29 +184,27 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
         meshes,
         skin,
         animations,
-        std::mem::take(&mut bin.views),
-        std::mem::take(&mut bin.accessors),
+        bin.views,
+        bin.accessors,
         bin_len,
     );
     let json = serde_json::to_vec(&document).map_err(|e| GltfError::Unwritable {
         what: "the glTF JSON".into(),
         problem: e.to_string(),
     })?;
-    assemble_glb_in_place(&json, bin.into_bin())
+    let (prefix, total) = glb_prefix(&json, bin_len)?;
+    Ok(PreparedGlb { rig, skin_frame, prefix, head: bin.head, tail: bin.tail, total })
 }
 
-/// An upper bound, in the common case, of the bytes the buffer takes: the skin's
-/// shapes, 256 bytes per skin vertex for its own attributes (POSITION, NORMAL, up to
-/// 8 influences, custom attributes), its indices, and 16 MiB for the influence objects,
-/// the animation and the header and JSON that [`assemble_glb_in_place`] puts in front.
-/// Erring high costs nothing (pages never written are never touched, see
+/// An upper bound, in the common case, of the buffer bytes held (all but the morph
+/// data): 256 bytes per skin vertex for its own attributes (POSITION, NORMAL, up to 8
+/// influences, custom attributes), its indices, and 16 MiB for the influence objects and
+/// the animation. Erring high costs nothing (pages never written are never touched, see
 /// `BinWriter::with_capacity`); erring low makes the buffer grow once more.
-fn estimated_bin_bytes(rig: &Rig) -> usize {
+fn estimated_held_bytes(rig: &Rig) -> usize {
     let n = rig.skin.surface.positions.len();
-    let per_shape: usize =
-        rig.skin.shapes.iter().map(|s| 12 + if s.normal_deltas.is_some() { 12 } else { 0 }).sum();
     let indices = rig.skin.surface.triangles.len().saturating_mul(12);
-    n.saturating_mul(per_shape + 256).saturating_add(indices).saturating_add(16 << 20)
+    n.saturating_mul(256).saturating_add(indices).saturating_add(16 << 20)
 }
 
 /// Nodes with TRS rounded to what glTF stores (`f32`), checked finite, and each node's

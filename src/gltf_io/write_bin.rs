@@ -5,6 +5,13 @@
 //! target ARRAY_BUFFER and index views ELEMENT_ARRAY_BUFFER; `min`/`max` are the exact
 //! `f32` bounds of the data, written as the `f64` of each `f32` so that a reader
 //! compares equal values.
+//!
+//! The big arrays (a skin's morph targets: 1.5 GB of a film-resolution output) are not
+//! held: [`BinWriter::deferred_vec3_batch`] describes them and checks them, and
+//! [`write_vec3s`] encodes them window by window straight into the output after the rest
+//! of the buffer, so a GLB is streamed to its file without a copy of it in memory.
+
+use std::io::Write;
 
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -42,8 +49,29 @@ pub(crate) fn type_name(components: usize) -> &'static str {
 pub(crate) struct BinWriter {
     bin: Vec<u8>,
     len: usize,
+    /// Bytes of the deferred arrays, which follow the buffer's held bytes.
+    tail: usize,
+    /// Each deferred view's index and its byte offset within the tail.
+    deferred: Vec<(usize, usize)>,
     pub views: Vec<Value>,
     pub accessors: Vec<Value>,
+}
+
+/// A finished [`BinWriter`]: the held bytes (the buffer's start), then `tail` bytes that
+/// the caller streams after them, in the order their arrays were deferred.
+#[derive(Debug)]
+pub(crate) struct FinishedBin {
+    pub head: Vec<u8>,
+    pub tail: usize,
+    pub views: Vec<Value>,
+    pub accessors: Vec<Value>,
+}
+
+impl FinishedBin {
+    /// The whole buffer's length (a multiple of 4).
+    pub fn len(&self) -> usize {
+        self.head.len() + self.tail
+    }
 }
 
 impl BinWriter {
@@ -52,15 +80,19 @@ impl BinWriter {
         Self { bin: vec![0; bytes], ..Self::default() }
     }
 
-    /// Bytes written so far (a multiple of 4).
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// The buffer, cut to what was written.
-    pub fn into_bin(mut self) -> Vec<u8> {
+    /// The held bytes and the views and accessors of all data, each deferred view placed
+    /// after the held bytes.
+    pub fn finish(mut self) -> FinishedBin {
         self.bin.truncate(self.len);
-        self.bin
+        for &(view, offset) in &self.deferred {
+            self.views[view]["byteOffset"] = json!(self.len + offset);
+        }
+        FinishedBin {
+            head: self.bin,
+            tail: self.tail,
+            views: self.views,
+            accessors: self.accessors,
+        }
     }
 
     /// A buffer view of `length` bytes that `fill` writes (they start zeroed).
@@ -115,48 +147,36 @@ impl BinWriter {
         self.accessor(accessor)
     }
 
-    /// Several VEC3 float arrays `(values, bounds)`, laid out and described exactly as
-    /// consecutive arrays written one by one would (views and accessors in order), but
-    /// filled in parallel across the arrays as well as within each: an 11k skin's 53
-    /// morph targets are one chunk each, so array by array one core would do the work.
-    /// `map(k, value)` gives the floats of a value of array `k`. Answers each array's
-    /// accessor and whether all its values are finite.
-    pub fn vec3_batch<T: Sync>(
+    /// Several VEC3 float arrays `(values, bounds)`, described (views and accessors in
+    /// order, as consecutive arrays) but not held: their bytes follow the held buffer, and
+    /// the caller streams them with [`write_vec3s`] and the same `map`. Their bounds and
+    /// finiteness are measured here, in parallel across the arrays as well as within each
+    /// (an 11k skin's 53 morph targets are one chunk each). `map(k, value)` gives the
+    /// floats of a value of array `k`. Answers each array's accessor and whether all its
+    /// values are finite.
+    pub fn deferred_vec3_batch<T: Sync>(
         &mut self,
         arrays: &[(&[T], bool)],
         map: impl Fn(usize, &T) -> [f32; 3] + Sync,
         target: Option<u32>,
     ) -> Vec<(usize, bool)> {
-        let start = self.len;
-        let end = start + arrays.iter().map(|(values, _)| values.len() * 12).sum::<usize>();
-        if self.bin.len() < end {
-            // Past the estimate: grow by half (the new bytes are zeroed, on this thread).
-            self.bin.resize(end.max(self.bin.len() + self.bin.len() / 2), 0);
-        }
-        // 12 bytes per value keeps every view on a 4-byte boundary without padding.
-        let mut rest = &mut self.bin[start..end];
-        let mut regions = Vec::with_capacity(arrays.len());
-        for (values, _) in arrays {
-            let (region, tail) = std::mem::take(&mut rest).split_at_mut(values.len() * 12);
-            regions.push(region);
-            rest = tail;
-        }
-        let extents: Vec<Extent> = regions
-            .into_par_iter()
-            .zip(arrays)
+        let extents: Vec<Extent> = arrays
+            .par_iter()
             .enumerate()
-            .map(|(k, (region, (values, _)))| fill_vec3s(region, values, |v| map(k, v)))
+            .map(|(k, (values, _))| extent_of(values, |v| map(k, v)))
             .collect();
-        let mut offset = start;
         let mut answers = Vec::with_capacity(arrays.len());
         for ((values, bounds), extent) in arrays.iter().zip(extents) {
+            // 12 bytes per value keeps every view on a 4-byte boundary without padding.
             let length = values.len() * 12;
-            let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": length});
+            // The offset is known once the held bytes are: see `finish`.
+            let mut view = json!({"buffer": 0, "byteOffset": 0, "byteLength": length});
             if let Some(target) = target {
                 view["target"] = json!(target);
             }
             self.views.push(view);
-            offset += length;
+            self.deferred.push((self.views.len() - 1, self.tail));
+            self.tail += length;
             let mut accessor = json!({
                 "bufferView": self.views.len() - 1,
                 "componentType": FLOAT,
@@ -169,7 +189,6 @@ impl BinWriter {
             }
             answers.push((self.accessor(accessor), extent.finite));
         }
-        self.len = end;
         answers
     }
 
@@ -210,29 +229,122 @@ impl BinWriter {
     }
 }
 
-/// Elements per parallel chunk of [`BinWriter::vec3_batch`].
+/// Elements per parallel chunk of [`extent_of`] and [`write_vec3s`].
 const VEC3_CHUNK: usize = 16 * 1024;
 
-/// Writes `map(value)` of each of `values` into `bytes` (12 per value), in parallel
-/// chunks, and answers their bounds and finiteness.
-fn fill_vec3s<T: Sync>(
-    bytes: &mut [u8],
-    values: &[T],
-    map: impl Fn(&T) -> [f32; 3] + Sync,
-) -> Extent {
-    bytes
-        .par_chunks_mut(12 * VEC3_CHUNK)
-        .zip(values.par_chunks(VEC3_CHUNK))
-        .map(|(bytes, chunk)| {
+/// Bytes [`write_vec3s`] encodes before each write: large enough that the arrays of an
+/// 11k skin's shapes go in one parallel batch, small enough not to matter beside them.
+const WINDOW_BYTES: usize = 12 * VEC3_CHUNK * 128;
+
+/// The bounds and finiteness of `map(value)` over `values`, in parallel chunks.
+fn extent_of<T: Sync>(values: &[T], map: impl Fn(&T) -> [f32; 3] + Sync) -> Extent {
+    values
+        .par_chunks(VEC3_CHUNK)
+        .map(|chunk| {
             let mut extent = Extent::EMPTY;
-            for (out, value) in bytes.chunks_exact_mut(12).zip(chunk) {
-                let v = map(value);
-                extent.add(&v);
-                put_le(out, &v, f32::to_le_bytes);
+            for value in chunk {
+                extent.add(&map(value));
             }
             extent
         })
         .reduce(|| Extent::EMPTY, Extent::merge)
+}
+
+/// Writes `map(k, value)` of every value of `arrays`, array after array, as
+/// little-endian `f32` triples: the bytes [`BinWriter::deferred_vec3_batch`] described.
+/// The values are encoded a window at a time, each window's pieces (parts of one array
+/// or whole small arrays) in parallel, into one of two reused buffers while the other is
+/// written: the output is never held whole, and the sink's copy overlaps the encoding.
+/// Answers the bytes written.
+///
+/// # Errors
+/// The sink's.
+pub(crate) fn write_vec3s<T: Sync, W: Write + Send + ?Sized>(
+    out: &mut W,
+    arrays: &[&[T]],
+    map: impl Fn(usize, &T) -> [f32; 3] + Sync,
+) -> std::io::Result<usize> {
+    let windows = windows(arrays, WINDOW_BYTES / 12);
+    let Some((first, rest)) = windows.split_first() else {
+        return Ok(0);
+    };
+    let size = |w: &[Piece]| w.iter().map(|p| p.len * 12).sum::<usize>();
+    let largest = windows.iter().map(|w| size(w)).max().unwrap_or(0);
+    let (mut ready, mut spare) = (vec![0u8; largest], vec![0u8; largest]);
+    let mut used = fill_window(&mut ready, first, arrays, &map);
+    let mut written = 0;
+    for window in rest {
+        let (wrote, next) = rayon::join(
+            || out.write_all(&ready[..used]),
+            || fill_window(&mut spare, window, arrays, &map),
+        );
+        wrote?;
+        written += used;
+        std::mem::swap(&mut ready, &mut spare);
+        used = next;
+    }
+    out.write_all(&ready[..used])?;
+    Ok(written + used)
+}
+
+/// A run of `len` values of array `k` from `start`.
+#[derive(Clone, Copy)]
+struct Piece {
+    k: usize,
+    start: usize,
+    len: usize,
+}
+
+/// The arrays' values cut into windows of at most `per_window` values each, in order.
+fn windows<T>(arrays: &[&[T]], per_window: usize) -> Vec<Vec<Piece>> {
+    let mut windows = Vec::new();
+    let mut window = Vec::new();
+    let mut room = per_window;
+    for (k, values) in arrays.iter().enumerate() {
+        let mut start = 0;
+        while start < values.len() {
+            let len = (values.len() - start).min(room);
+            window.push(Piece { k, start, len });
+            (start, room) = (start + len, room - len);
+            if room == 0 {
+                windows.push(std::mem::take(&mut window));
+                room = per_window;
+            }
+        }
+    }
+    if !window.is_empty() {
+        windows.push(window);
+    }
+    windows
+}
+
+/// Encodes a window's pieces one after the other at the start of `buffer`, in
+/// parallel; answers the bytes used.
+fn fill_window<T: Sync>(
+    buffer: &mut [u8],
+    window: &[Piece],
+    arrays: &[&[T]],
+    map: &(impl Fn(usize, &T) -> [f32; 3] + Sync),
+) -> usize {
+    let used: usize = window.iter().map(|p| p.len * 12).sum();
+    let mut rest = &mut buffer[..used];
+    let mut regions = Vec::with_capacity(window.len());
+    for piece in window {
+        let (region, tail) = std::mem::take(&mut rest).split_at_mut(piece.len * 12);
+        regions.push(region);
+        rest = tail;
+    }
+    regions.into_par_iter().zip(window).for_each(|(region, piece)| {
+        let values = &arrays[piece.k][piece.start..piece.start + piece.len];
+        region.par_chunks_mut(12 * VEC3_CHUNK).zip(values.par_chunks(VEC3_CHUNK)).for_each(
+            |(bytes, chunk)| {
+                for (o, value) in bytes.chunks_exact_mut(12).zip(chunk) {
+                    put_le(o, &map(piece.k, value), f32::to_le_bytes);
+                }
+            },
+        );
+    });
+    used
 }
 
 /// Bounds and finiteness of VEC3 data.
@@ -299,34 +411,55 @@ mod tests {
         assert_eq!(w.accessors[1]["min"], json!([f64::from(0.1f32), -2.0, -3.0]));
         assert_eq!(w.accessors[1]["max"], json!([0.5, 2.0, 3.0]));
         assert_eq!(w.accessors[0]["componentType"], UNSIGNED_BYTE);
-        assert_eq!(w.len() % 4, 0);
-        assert_eq!(w.into_bin().len(), 8 + 24);
+        let done = w.finish();
+        assert_eq!((done.head.len(), done.tail, done.len()), (8 + 24, 0, 8 + 24));
     }
 
     #[test]
-    fn a_batch_is_laid_out_as_its_arrays_one_by_one() {
+    fn deferred_arrays_follow_the_held_bytes_and_stream_as_described() {
         let a = [[1.0, -2.0, 3.0], [0.5, 4.0, -1.0]];
         let b = [[7.0, 8.0, 9.0], [f32::NAN, 0.0, 0.0], [1.0, 1.0, 1.0]];
         let negated = |k: usize, v: &[f32; 3]| if k == 1 { v.map(|x| -x) } else { *v };
-        // With a byte of joints first, so the batch starts past the buffer's start.
-        let mut together = BinWriter::with_capacity(4);
-        together.joints(&[1, 2, 3, 4], 3);
-        let answers = together.vec3_batch(&[(&a, true), (&b, false)], negated, Some(1));
-        let mut apart = BinWriter::default();
-        apart.joints(&[1, 2, 3, 4], 3);
-        let first = apart.vec3_batch(&[(&a, true)], |_, v| *v, Some(1));
-        let second = apart.vec3_batch(&[(&b, false)], |_, v| v.map(|x| -x), Some(1));
-        assert_eq!(answers, vec![first[0], second[0]]);
+        let mut w = BinWriter::with_capacity(4);
+        w.joints(&[1, 2, 3, 4], 3);
+        let answers = w.deferred_vec3_batch(&[(&a, true), (&b, false)], negated, Some(1));
+        // Held data described after the deferred arrays still comes first in the buffer.
+        let indices = w.indices(&[0, 1, 2]);
         assert_eq!(answers, vec![(1, true), (2, false)]);
-        assert_eq!(together.views, apart.views);
-        assert_eq!(together.accessors, apart.accessors);
-        assert_eq!(together.accessors[1]["min"], json!([0.5, -2.0, -1.0]));
-        assert!(together.accessors[2].get("min").is_none());
-        assert_eq!(together.views[2]["byteOffset"], 4 + 24);
-        let (x, y) = (together.into_bin(), apart.into_bin());
-        assert_eq!(x.len(), 4 + 24 + 36);
+        assert_eq!(indices, 3);
+        let done = w.finish();
+        assert_eq!(done.head.len(), 4 + 12);
+        assert_eq!(done.tail, 24 + 36);
+        assert_eq!(done.views[3]["byteOffset"], 4);
+        assert_eq!(done.views[1]["byteOffset"], 16);
+        assert_eq!(done.views[2]["byteOffset"], 16 + 24);
+        assert_eq!(done.accessors[1]["min"], json!([0.5, -2.0, -1.0]));
+        assert!(done.accessors[2].get("min").is_none());
+        let mut streamed = Vec::new();
+        let n = write_vec3s(&mut streamed, &[&a[..], &b[..]], negated).expect("in memory");
+        assert_eq!(n, done.tail);
+        assert_eq!(streamed[..4], 1.0f32.to_le_bytes());
+        assert_eq!(streamed[24..28], (-7.0f32).to_le_bytes());
         // NaN ≠ NaN: compare the bytes, not the floats.
-        assert_eq!(x, y);
-        assert_eq!(x[4 + 24..4 + 28], (-7.0f32).to_le_bytes());
+        assert_eq!(streamed[36..40], (-f32::NAN).to_le_bytes());
+    }
+
+    #[test]
+    fn streaming_splits_arrays_across_windows_without_changing_the_bytes() {
+        let big: Vec<[f32; 3]> =
+            (0..WINDOW_BYTES / 12 + 1000).map(|i| [i as f32, -(i as f32), 0.5]).collect();
+        let small = [[3.0f32, 2.0, 1.0]];
+        let empty: [[f32; 3]; 0] = [];
+        let arrays = [&small[..], &big[..], &empty[..], &small[..]];
+        let mut streamed = Vec::new();
+        let n = write_vec3s(&mut streamed, &arrays, |_, v| *v).expect("in memory");
+        let expected: Vec<u8> = arrays
+            .iter()
+            .flat_map(|a| a.iter())
+            .flat_map(|v| v.iter().flat_map(|x| x.to_le_bytes()))
+            .collect();
+        assert_eq!(n, expected.len());
+        assert!(streamed == expected, "the streamed bytes differ");
+        assert_eq!(write_vec3s(&mut Vec::new(), &[&empty[..]], |_, v| *v).expect("empty"), 0);
     }
 }

@@ -18,7 +18,7 @@ use serde_json::{Map, Value, json};
 use super::GltfError;
 use super::frame::{Frame, UNIT_TOLERANCE};
 use super::mesh::{flip_winding, scene_winding};
-use super::write_bin::{ARRAY_BUFFER, BinWriter};
+use super::write_bin::{ARRAY_BUFFER, BinWriter, write_vec3s};
 use crate::geometry::math::{Point3, Vector3};
 use crate::rig::{InfluenceObject, Primitive, PrimitiveMode, Skin, SkinWeights, VertexAttribute};
 
@@ -299,31 +299,21 @@ fn morph_targets(
     to_local: &Frame,
     bin: &mut BinWriter,
 ) -> Result<Vec<Value>, GltfError> {
-    // Every shape's arrays in one batch (POSITION, then NORMAL when present), mapped
-    // straight into the buffer (a film-resolution skin has gigabytes of deltas: no
-    // per-shape copy). Lengths are checked first and finiteness after, in shape order,
-    // so the first bad shape is named as if they were written one by one.
-    // POSITION arrays carry bounds (glTF requires them), NORMAL arrays do not: the flag
-    // also tells the map which of the two an array is.
-    let mut arrays: Vec<(&[Vector3], bool)> = Vec::new();
+    // Every shape's arrays in one batch (POSITION, then NORMAL when present), described
+    // and checked here and streamed last by `write_morphs` (a film-resolution skin has
+    // gigabytes of deltas: neither a per-shape copy nor the whole buffer is held).
+    // Lengths are checked first and finiteness after, in shape order, so the first bad
+    // shape is named as if they were written one by one.
     for shape in &skin.shapes {
         let what = format!("shape {:?}", shape.name);
         check_len(&what, shape.position_deltas.len(), n)?;
-        arrays.push((&shape.position_deltas, true));
         if let Some(normal_deltas) = &shape.normal_deltas {
             check_len(&what, normal_deltas.len(), n)?;
-            arrays.push((normal_deltas, false));
         }
     }
-    let map = |k: usize, d: &Vector3| -> [f32; 3] {
-        let (_, is_position) = arrays[k];
-        if is_position {
-            to_local.vector((*d).into()).into()
-        } else {
-            to_local.normal_delta((*d).into()).into()
-        }
-    };
-    let written = bin.vec3_batch(&arrays, map, Some(ARRAY_BUFFER));
+    let arrays = morph_arrays(skin);
+    let map = |k: usize, d: &Vector3| morph_value(to_local, arrays[k].1, d);
+    let written = bin.deferred_vec3_batch(&arrays, map, Some(ARRAY_BUFFER));
     let accessor = |k: usize, what: &str| -> Result<usize, GltfError> {
         let (accessor, finite) = written[k];
         if !finite {
@@ -345,6 +335,44 @@ fn morph_targets(
         targets.push(target);
     }
     Ok(targets)
+}
+
+/// Streams the skin's morph data that [`morph_targets`] described, in its order: the
+/// bytes the buffer's deferred tail holds. Answers the bytes written.
+///
+/// # Errors
+/// The sink's.
+pub(crate) fn write_morphs<W: std::io::Write + Send + ?Sized>(
+    skin: &Skin,
+    to_local: &Frame,
+    out: &mut W,
+) -> std::io::Result<usize> {
+    let arrays = morph_arrays(skin);
+    let values: Vec<&[Vector3]> = arrays.iter().map(|(values, _)| *values).collect();
+    write_vec3s(out, &values, |k, d| morph_value(to_local, arrays[k].1, d))
+}
+
+/// The skin's morph arrays in buffer order: per shape its POSITION deltas, then its
+/// NORMAL deltas when present. The flag is true for POSITION arrays, which carry bounds
+/// (glTF requires them) and map as vectors; NORMAL deltas map as normals.
+fn morph_arrays(skin: &Skin) -> Vec<(&[Vector3], bool)> {
+    let mut arrays: Vec<(&[Vector3], bool)> = Vec::new();
+    for shape in &skin.shapes {
+        arrays.push((&shape.position_deltas, true));
+        if let Some(normal_deltas) = &shape.normal_deltas {
+            arrays.push((normal_deltas, false));
+        }
+    }
+    arrays
+}
+
+/// One morph delta in the node's frame.
+fn morph_value(to_local: &Frame, is_position: bool, d: &Vector3) -> [f32; 3] {
+    if is_position {
+        to_local.vector((*d).into()).into()
+    } else {
+        to_local.normal_delta((*d).into()).into()
+    }
 }
 
 /// The mesh JSON of an influence object; `to_local` maps into its node's frame.

@@ -44,11 +44,9 @@ pub struct Inputs {
     pub options: Option<String>,
 }
 
-/// The output files of a job.
+/// The output files of a job but the GLB, which went to the caller's writer.
 #[derive(Debug, Clone)]
 pub struct Produced {
-    /// The rigged target, GLB.
-    pub glb: Vec<u8>,
     /// The report, pretty JSON.
     pub report_json: Vec<u8>,
     /// The counts that the demo and the logs print.
@@ -80,16 +78,18 @@ pub fn parse_options(options: Option<&str>) -> Result<Options, Failure> {
     }
 }
 
-/// Reads the inputs, runs the engine and writes the outputs.
+/// Reads the inputs, runs the engine, writes the GLB to `glb_out` and answers the rest.
 ///
 /// # Errors
 /// [`Failure::Permanent`] for bad input (code `invalid_source`, `invalid_target`,
 /// `invalid_landmarks`, `invalid_options` or `transfer_failed`) or an engine bug
-/// (`internal`); [`Failure::Canceled`] when `cancel` was raised between stages.
+/// (`internal`); [`Failure::Transient`] when `glb_out` fails; [`Failure::Canceled`] when
+/// `cancel` was raised between stages.
 pub fn transfer(
     inputs: &Inputs,
     progress: Progress<'_>,
     cancel: &AtomicBool,
+    glb_out: &mut (dyn std::io::Write + Send),
 ) -> Result<Produced, Failure> {
     progress("reading", 0.0);
     let t_read = Instant::now();
@@ -134,7 +134,10 @@ pub fn transfer(
     progress("writing", ENGINE_END);
     let t_write = Instant::now();
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
-    let glb = gltf_io::write_glb(&out.rig, &extras).map_err(|e| permanent("internal", e))?;
+    let glb = gltf_io::prepare_glb(&out.rig, &extras).map_err(|e| permanent("internal", e))?;
+    // Streamed to the store as it is encoded: a film-resolution result is never held.
+    glb.write_to(glb_out)
+        .map_err(|e| Failure::Transient(anyhow::Error::new(e).context("streaming the result")))?;
     let mut report = out.report;
     report.add_io(
         parsed.warnings.clone(),
@@ -156,5 +159,5 @@ pub fn transfer(
         report.stick.projection_distance.max,
         report.warnings.len(),
     );
-    Ok(Produced { glb, report_json, summary, source: parsed })
+    Ok(Produced { report_json, summary, source: parsed })
 }

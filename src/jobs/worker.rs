@@ -25,7 +25,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tracing::Instrument as _;
 
-use crate::blobs::{BlobKey, BlobStore};
+use crate::blobs::{BlobKey, BlobStore, ChunkWriter};
 use crate::config::QueueConfig;
 use crate::cpu::{CpuError, run_cpu};
 use crate::jobs::pipeline::{self, Inputs, Source};
@@ -33,6 +33,10 @@ use crate::jobs::source_cache::{self, SourceCache};
 use crate::jobs::{Bus, Failure, now_ms};
 use crate::store::{JobRow, Lease, Outputs, Store};
 use crate::telemetry::Metrics;
+
+/// Result chunks (8 MiB each) waiting for the store at most while a transfer streams its
+/// GLB: enough to keep an upload busy, few enough that a slow store slows the writer.
+const UPLOAD_DEPTH: usize = 4;
 
 /// A worker: cheap to clone, all clones share one identity and pool.
 #[derive(Debug, Clone)]
@@ -334,15 +338,30 @@ impl Worker {
             })
         };
         let cancel = Arc::clone(flag);
-        let produced = run_cpu(&self.inner.pool, move || {
-            let progress = move |stage: &str, fraction: f64| {
-                let _ = tx.send((stage.to_owned(), fraction));
-            };
-            pipeline::transfer(&inputs, &progress, &cancel)
-        })
-        .await;
+        let result_key = BlobKey::result(&row.id, row.attempts, "result.glb");
+        let report_key = BlobKey::result(&row.id, row.attempts, "report.json");
+        // The GLB goes to the store as the CPU pool encodes it (a few 8 MiB chunks in
+        // flight), not through memory whole; the upload runs beside the transfer in this
+        // task, so abandoning the attempt drops both.
+        let (mut glb_out, chunks) = ChunkWriter::channel(UPLOAD_DEPTH);
+        let blobs = &self.inner.blobs;
+        let (produced, uploaded) = tokio::join!(
+            run_cpu(&self.inner.pool, move || {
+                let progress = move |stage: &str, fraction: f64| {
+                    let _ = tx.send((stage.to_owned(), fraction));
+                };
+                let produced = pipeline::transfer(&inputs, &progress, &cancel, &mut glb_out)?;
+                let (sha256, size) = glb_out.finish().map_err(|e| {
+                    Failure::Transient(anyhow::Error::new(e).context("streaming the result"))
+                })?;
+                Ok::<_, Failure>((produced, sha256, size))
+            }),
+            blobs.put_chunks(&result_key, chunks),
+        );
         let _ = recorder.await;
-        let produced = match produced {
+        // A failed upload is the cause of whatever the writer saw: it goes first.
+        let uploaded = uploaded.map_err(Failure::Transient)?;
+        let (produced, result_sha256, result_size) = match produced {
             Ok(p) => p?,
             Err(CpuError::Panicked(msg)) => {
                 return Err(Failure::Permanent {
@@ -352,28 +371,23 @@ impl Worker {
             }
             Err(e @ CpuError::Dropped) => return Err(Failure::Transient(e.into())),
         };
+        if !uploaded {
+            return Err(Failure::Transient(anyhow::anyhow!("the result's upload ended early")));
+        }
         if let (Some(key), Some(bytes)) = (source_key, source_bytes) {
             self.inner.sources.insert(key, Arc::clone(&produced.source), bytes);
         }
 
         let _ = store.set_progress(lease, "storing", 0.97, now_ms()).await;
-        let result_key = BlobKey::result(&row.id, row.attempts, "result.glb");
-        let report_key = BlobKey::result(&row.id, row.attempts, "report.json");
-        let result_sha256 = hex::encode(Sha256::digest(&produced.glb));
         let report_sha256 = hex::encode(Sha256::digest(&produced.report_json));
         let outputs = Outputs {
             result_key: result_key.as_str().to_owned(),
-            result_size: i64::try_from(produced.glb.len()).unwrap_or(i64::MAX),
+            result_size: i64::try_from(result_size).unwrap_or(i64::MAX),
             result_sha256,
             report_key: report_key.as_str().to_owned(),
             report_size: i64::try_from(produced.report_json.len()).unwrap_or(i64::MAX),
             report_sha256,
         };
-        let blobs = &self.inner.blobs;
-        blobs
-            .put_bytes(&result_key, Bytes::from(produced.glb))
-            .await
-            .map_err(Failure::Transient)?;
         blobs
             .put_bytes(&report_key, Bytes::from(produced.report_json))
             .await

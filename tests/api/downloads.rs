@@ -29,6 +29,13 @@ async fn a_result_comes_with_etag_length_and_immutable_caching() {
     let body = resp.bytes().await.unwrap();
     assert_eq!(body.len(), len);
     assert_eq!(i64::try_from(len).unwrap(), job["result"]["size"].as_i64().unwrap());
+    // The GLB was hashed and stored as it was streamed out of the engine: the recorded
+    // hash is the stored bytes', and they are a whole rig, shapes and all.
+    use sha2::Digest as _;
+    assert_eq!(hex::encode(sha2::Sha256::digest(&body)), job["result"]["sha256"].as_str().unwrap());
+    let limits = rigtransfer::gltf_io::Limits::default();
+    let (rig, _) = rigtransfer::gltf_io::read_rig(&body, None, &limits).expect("a readable GLB");
+    assert_eq!(rig.skin.shapes.len(), 53);
 
     let not_modified =
         get(&app, &id, "result").header("if-none-match", &etag).send().await.unwrap();

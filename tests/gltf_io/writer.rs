@@ -2,7 +2,7 @@
 //! glTF cannot hold is refused with a specific error.
 
 use rigtransfer::geometry::math::{Matrix4d, Point3, Vector3, Vector3d};
-use rigtransfer::gltf_io::{GltfError, write_glb};
+use rigtransfer::gltf_io::{GltfError, prepare_glb, write_glb};
 use rigtransfer::rig::{
     AttributeKind, Channel, Interpolation, Primitive, PrimitiveMode, Property, Rig, RigError,
     SkinWeights, VertexAttribute,
@@ -226,4 +226,48 @@ fn mirrored_influence_strips_become_triangle_lists() {
     let p = &back.influences[0].primitives[0];
     assert_eq!((p.mode, p.indices.as_deref()), (PrimitiveMode::Triangles, Some(&[0, 1, 2][..])));
     assert_eq!(p.positions, rig.influences[0].primitives[0].positions);
+}
+
+/// A sink that takes `room` bytes, then fails.
+struct FullDisk {
+    room: usize,
+    taken: Vec<u8>,
+}
+
+impl std::io::Write for FullDisk {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.taken.len() + buf.len() > self.room {
+            return Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "disk full"));
+        }
+        self.taken.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// The ICT rig (53 shapes with normal deltas: the streamed part) written by streaming is
+/// the file `write_glb` makes, of the announced length, and reads back with its shapes;
+/// a sink that fails part way through the morph data makes `write_to` fail.
+#[test]
+fn streamed_glb_is_the_in_memory_one_and_sink_errors_surface() {
+    let (rig, _) = crate::ict::source();
+    let prepared = prepare_glb(rig, &json!({"case": "streamed"})).expect("writable");
+    let mut streamed = Vec::new();
+    prepared.write_to(&mut streamed).expect("in memory");
+    assert_eq!(streamed.len() as u64, prepared.len());
+    let glb = write_glb(rig, &json!({"case": "streamed"})).expect("writable");
+    assert!(streamed == glb, "streamed and in-memory GLBs differ");
+    let (back, _) = read_ok(&streamed);
+    assert_eq!(back.skin.shapes.len(), rig.skin.shapes.len());
+    for (a, b) in back.skin.shapes.iter().zip(&rig.skin.shapes) {
+        assert_eq!(a.name, b.name);
+        assert_eq!(a.position_deltas, b.position_deltas, "shape {}", a.name);
+    }
+    let mut disk = FullDisk { room: streamed.len() - 1_000_000, taken: Vec::new() };
+    let err = prepared.write_to(&mut disk).expect_err("the sink fills up");
+    assert_eq!(err.kind(), std::io::ErrorKind::StorageFull);
+    assert!(disk.taken == streamed[..disk.taken.len()], "what was written is the file's start");
 }
