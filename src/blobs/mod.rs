@@ -251,12 +251,7 @@ impl BlobStore {
             f.read_to_end(&mut buf).await.with_context(|| format!("reading {}", file.display()))?;
             return self.put_bytes(key, Bytes::from(buf)).await;
         }
-        let upload = self
-            .inner
-            .put_multipart(&key.path())
-            .await
-            .with_context(|| format!("starting the upload of blob {key}"))?;
-        let mut writer = object_store::WriteMultipart::new_with_chunk_size(upload, CHUNK_BYTES);
+        let mut writer = self.start_multipart(key).await?;
         let mut buf = vec![0u8; CHUNK_BYTES];
         loop {
             let n =
@@ -269,6 +264,16 @@ impl BlobStore {
         }
         writer.finish().await.with_context(|| format!("finishing the upload of blob {key}"))?;
         Ok(())
+    }
+
+    /// A multipart upload to `key` in parts of `CHUNK_BYTES`.
+    async fn start_multipart(&self, key: &BlobKey) -> anyhow::Result<object_store::WriteMultipart> {
+        let upload = self
+            .inner
+            .put_multipart(&key.path())
+            .await
+            .with_context(|| format!("starting the upload of blob {key}"))?;
+        Ok(object_store::WriteMultipart::new_with_chunk_size(upload, CHUNK_BYTES))
     }
 
     /// Stores under `key` what a [`ChunkWriter`] sends, as it arrives: one request when
@@ -294,12 +299,7 @@ impl BlobStore {
             Some(BlobChunk::End) => return self.put_bytes(key, first).await.map(|()| true),
             Some(BlobChunk::Data(bytes)) => bytes,
         };
-        let upload = self
-            .inner
-            .put_multipart(&key.path())
-            .await
-            .with_context(|| format!("starting the upload of blob {key}"))?;
-        let mut writer = object_store::WriteMultipart::new_with_chunk_size(upload, CHUNK_BYTES);
+        let mut writer = self.start_multipart(key).await?;
         writer.put(first);
         writer.put(second);
         loop {
