@@ -2,7 +2,8 @@
 //! target, end to end including glTF read and write (streamed into a sink, as the CLI
 //! streams it into its file), then the same at growing target sizes.
 //!
-//! `cargo bench --bench transfer` prints two tables. Peak memory is the kernel's
+//! `cargo bench --bench transfer` prints two tables, the second followed by the growth of
+//! its total time from row to row beside n log n's. Peak memory is the kernel's
 //! high-water mark (VmHWM) of a child process that runs one transfer, so each row is
 //! measured alone. Times are the median of `RIGTRANSFER_BENCH_RUNS` (default 5) in-process
 //! runs (one run for targets over 100k vertices).
@@ -217,7 +218,7 @@ fn main() {
         .filter(|t| dir.join(format!("target_dev_{}.glb", row(t).0)).exists())
         .collect();
     println!("Development targets (median of {runs} runs)\n");
-    table(&dir, &targets, runs);
+    let _ = table(&dir, &targets, runs);
     let levels: usize = std::env::var("RIGTRANSFER_BENCH_SCALE_LEVELS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -225,13 +226,15 @@ fn main() {
     if levels > 0 && dir.join("target_dev_decimated.glb").exists() {
         println!("\nScale: dev_decimated subdivided 0..={levels} times\n");
         let rows: Vec<String> = (0..=levels).map(|k| format!("scale_{k}")).collect();
-        table(&dir, &rows, runs);
+        print_growth(&table(&dir, &rows, runs));
     }
 }
 
 /// Prints one table: a row per target, a column per stage (median ms), peak memory.
-fn table(dir: &Path, rows: &[String], runs: usize) {
+/// Answers each row's vertex count and median total time (ms).
+fn table(dir: &Path, rows: &[String], runs: usize) -> Vec<(usize, f64)> {
     let mut header_done = false;
+    let mut totals = Vec::with_capacity(rows.len());
     for name in rows {
         let bytes = target_bytes(dir, name);
         let n_vertices =
@@ -260,11 +263,32 @@ fn table(dir: &Path, rows: &[String], runs: usize) {
             .unwrap();
         let peak = String::from_utf8_lossy(&child.stdout).trim().to_owned();
         print!("| {name} | {n_vertices} | {peak:.6} |");
-        for (i, _) in stages.iter().enumerate() {
+        for (i, stage) in stages.iter().enumerate() {
             let mut v: Vec<f64> = samples.iter_mut().map(|s| s[i].1).collect();
             v.sort_by(f64::total_cmp);
-            print!(" {:.1} |", v[v.len() / 2]);
+            let median = v[v.len() / 2];
+            print!(" {median:.1} |");
+            if stage == "total" {
+                totals.push((n_vertices, median));
+            }
         }
         println!();
+    }
+    totals
+}
+
+/// Prints how the total time grows from each row to the next beside n log n's growth,
+/// the yardstick for the scale table.
+fn print_growth(totals: &[(usize, f64)]) {
+    println!("\n| from → to vertices | ×vertices | ×total time | ×n log n |\n|---|---|---|---|");
+    let n_log_n = |n: usize| n as f64 * (n as f64).ln();
+    for pair in totals.windows(2) {
+        let ((n0, t0), (n1, t1)) = (pair[0], pair[1]);
+        println!(
+            "| {n0} → {n1} | {:.2} | {:.2} | {:.2} |",
+            n1 as f64 / n0 as f64,
+            t1 / t0,
+            n_log_n(n1) / n_log_n(n0)
+        );
     }
 }
