@@ -318,6 +318,12 @@ pub struct Options {
     /// blurs the lip and eyelid deltas, more on a noisy scan or with a dozen landmarks.
     /// Steps are at most `shape_smoothing_lambda` each. See [`crate::transfer::shapes`].
     pub shape_smoothing_adaptive: bool,
+    /// Carry the source shapes' normal deltas (glTF morph target NORMAL). `false` writes
+    /// positions only: half the morph data, which is most of a dense output (a
+    /// film-resolution file 1.55 GB → 0.82 GB), for pipelines whose DCC or engine
+    /// recomputes the normals of a blended shape (Blender always does); a glTF viewer
+    /// then shades every expression with the rest normals.
+    pub shape_normals: bool,
     /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
     pub max_influences: usize,
     /// Custom attributes to treat as labels (nearest-corner transfer) whatever the reader
@@ -381,6 +387,7 @@ impl Default for Options {
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,
             shape_smoothing_adaptive: true,
+            shape_normals: true,
             max_influences: 4,
             label_attributes: Vec::new(),
             continuous_attributes: Vec::new(),

@@ -138,8 +138,11 @@ pub fn transfer_shapes(
             if let Some(adj) = &adjacency {
                 smooth_vector_field(adj, &mut deltas, steps, lambda);
             }
-            let normal_deltas =
-                shape.normal_deltas.as_ref().map(|nd| carry(nd, &blends, &rotation));
+            let normal_deltas = shape
+                .normal_deltas
+                .as_ref()
+                .filter(|_| options.shape_normals)
+                .map(|nd| carry(nd, &blends, &rotation));
             let shape_report = ShapeReport {
                 name: shape.name.clone(),
                 source_max_displacement: max_norm(&shape.position_deltas),

@@ -127,6 +127,37 @@ fn transfer_onto_itself_reproduces_the_rig() {
     }
 }
 
+/// `shape_normals: false` drops the morph NORMAL deltas and nothing else: the same
+/// position deltas, and a GLB smaller by exactly their bytes (12 per vertex per shape).
+#[test]
+fn without_shape_normals_the_output_carries_positions_only() {
+    let (rig, lm) = source();
+    let with = run(&rig, &lm, &rig.skin.surface, &lm);
+    let without =
+        run_with(&rig, &lm, &rig.skin.surface, &lm, &Options { shape_normals: false, ..options() });
+    assert!(with.rig.skin.shapes.iter().all(|s| s.normal_deltas.is_some()));
+    for (a, b) in with.rig.skin.shapes.iter().zip(&without.rig.skin.shapes) {
+        assert!(b.normal_deltas.is_none(), "shape {} kept its normals", b.name);
+        assert!(a.position_deltas == b.position_deltas, "shape {} moved", a.name);
+    }
+    let size =
+        |out: &transfer::Output| {
+            let glb = gltf_io::write_glb(&out.rig, &serde_json::Value::Null).unwrap();
+            let (back, _) = gltf_io::read_rig(&glb, None, &Limits::default()).unwrap();
+            assert!(back.skin.shapes.iter().all(
+                |s| s.normal_deltas.is_none() == out.rig.skin.shapes[0].normal_deltas.is_none()
+            ));
+            glb.len()
+        };
+    let normals_bytes = 12 * rig.skin.n_vertices() * rig.skin.shapes.len();
+    let (big, small) = (size(&with), size(&without));
+    // The JSON loses the NORMAL entries and accessors too: a few kilobytes more.
+    assert!(
+        big - small >= normals_bytes && big - small < normals_bytes + 64 * 1024,
+        "{big} → {small}"
+    );
+}
+
 #[test]
 fn a_hundred_times_larger_turned_target_gets_shapes_a_hundred_times_larger_and_turned() {
     let (rig, lm) = source();
