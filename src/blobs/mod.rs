@@ -149,6 +149,7 @@ impl std::io::Write for ChunkWriter {
         Ok(n)
     }
 
+    /// Sends nothing: chunks go whole, and [`ChunkWriter::finish`] sends the last one.
     fn flush(&mut self) -> std::io::Result<()> {
         Ok(())
     }

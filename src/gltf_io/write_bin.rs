@@ -268,8 +268,8 @@ pub(crate) fn write_vec3s<T: Sync, W: Write + Send + ?Sized>(
     let Some((first, rest)) = windows.split_first() else {
         return Ok(0);
     };
-    let size = |w: &[Piece]| w.iter().map(|p| p.len * 12).sum::<usize>();
-    let largest = windows.iter().map(|w| size(w)).max().unwrap_or(0);
+    // Every window but the last is full, so the first is the largest.
+    let largest = first.iter().map(|p| p.len * 12).sum::<usize>();
     let (mut ready, mut spare) = (vec![0u8; largest], vec![0u8; largest]);
     let mut used = fill_window(&mut ready, first, arrays, &map);
     let mut written = 0;

@@ -66,6 +66,11 @@ fn permanent(code: &'static str, detail: impl std::fmt::Display) -> Failure {
     Failure::Permanent { code, detail: detail.to_string() }
 }
 
+/// The failure of a write of the result's stream: the store's side, so transient.
+pub fn streaming_failed(e: std::io::Error) -> Failure {
+    Failure::Transient(anyhow::Error::new(e).context("streaming the result"))
+}
+
 /// Parses the `options` part (JSON; absent means the defaults).
 ///
 /// # Errors
@@ -136,8 +141,7 @@ pub fn transfer(
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
     let glb = gltf_io::prepare_glb(&out.rig, &extras).map_err(|e| permanent("internal", e))?;
     // Streamed to the store as it is encoded: a film-resolution result is never held.
-    glb.write_to(glb_out)
-        .map_err(|e| Failure::Transient(anyhow::Error::new(e).context("streaming the result")))?;
+    glb.write_to(glb_out).map_err(streaming_failed)?;
     let mut report = out.report;
     report.add_io(
         parsed.warnings.clone(),

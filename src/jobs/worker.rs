@@ -351,9 +351,7 @@ impl Worker {
                     let _ = tx.send((stage.to_owned(), fraction));
                 };
                 let produced = pipeline::transfer(&inputs, &progress, &cancel, &mut glb_out)?;
-                let (sha256, size) = glb_out.finish().map_err(|e| {
-                    Failure::Transient(anyhow::Error::new(e).context("streaming the result"))
-                })?;
+                let (sha256, size) = glb_out.finish().map_err(pipeline::streaming_failed)?;
                 Ok::<_, Failure>((produced, sha256, size))
             }),
             blobs.put_chunks(&result_key, chunks),

@@ -184,6 +184,7 @@ pub fn check_on_mesh(
         .filter(|(_, d)| **d > OFF_MESH_WARN_FRACTION * diagonal)
         .map(|(name, d)| (name.as_str(), *d))
         .collect();
+    // A median past the refusal is past the warning too, so nothing here is refused.
     if off.is_empty() {
         return Ok(summary);
     }
