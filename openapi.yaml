@@ -598,10 +598,12 @@ components:
           type: object
           description: |
             `target_per_source` (the landmark TPS's cube root of det A), `declared_target_per_source`
-            (the ratio of the landmark files' units, null unless both declare one), `shapes` (the
-            scale shape deltas were given) and `shapes_from` (`units`, `landmarks` or `linear`),
-            `layer_depths`/`layer_depths_from` (the same for surface-layer depths, `units` or
-            `landmarks`), `shapes_turn` (option `shape_turn`: the rotation shape deltas were
+            (the ratio of the landmark files' units, null unless both declare one),
+            `inferred_target_per_source` (option `infer_units`: where a file declares no unit,
+            the one ratio of units within 25 % of the landmarks' scale; null otherwise), `shapes`
+            (the scale shape deltas were given) and `shapes_from` (`units`, `inferred_units`,
+            `landmarks` or `linear`), `layer_depths`/`layer_depths_from` (the same for
+            surface-layer depths, `units`, `inferred_units` or `landmarks`), `shapes_turn` (option `shape_turn`: the rotation shape deltas were
             turned by, `from` `rigid_skin` (fitted to the dense correspondence on the skin the
             rig's dominant joint carries alone, that joint's name in `joint`, over `pairs`
             target vertices) or `landmarks` (their rigid fit; also the fallback), and
@@ -609,10 +611,11 @@ components:
           properties:
             target_per_source: { type: number }
             declared_target_per_source: { type: [number, 'null'] }
+            inferred_target_per_source: { type: [number, 'null'] }
             shapes: { type: number }
-            shapes_from: { type: string, enum: [units, landmarks, linear] }
+            shapes_from: { type: string, enum: [units, inferred_units, landmarks, linear] }
             layer_depths: { type: number }
-            layer_depths_from: { type: string, enum: [units, landmarks] }
+            layer_depths_from: { type: string, enum: [units, inferred_units, landmarks] }
             shapes_turn:
               type: object
               properties:

@@ -46,6 +46,10 @@ pub enum LengthUnit {
 }
 
 impl LengthUnit {
+    /// Every unit a file may declare.
+    pub const ALL: [Self; 5] =
+        [Self::Metre, Self::Centimetre, Self::Millimetre, Self::Inch, Self::Foot];
+
     /// Reads a unit name: the symbol or the word, singular or plural, either spelling,
     /// any case (`"cm"`, `"Centimeters"`, `"centimetre"`).
     #[must_use]
@@ -61,6 +65,18 @@ impl LengthUnit {
             "ft" | "foot" | "feet" => Self::Foot,
             _ => return None,
         })
+    }
+
+    /// The unit's symbol (`"cm"`), as a file may declare it.
+    #[must_use]
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Self::Metre => "m",
+            Self::Centimetre => "cm",
+            Self::Millimetre => "mm",
+            Self::Inch => "in",
+            Self::Foot => "ft",
+        }
     }
 
     /// How many metres one unit is.

@@ -378,7 +378,7 @@ fn run_on_worker(
 
     clock.enter(Stage::Tps)?;
     let warp =
-        sparse::fit(&pairs, sparse::declared_scale(&input), &source_mesh, options, &mut report)?;
+        sparse::fit(&pairs, sparse::DeclaredUnits::of(&input), &source_mesh, options, &mut report)?;
 
     clock.enter(Stage::Refine)?;
     let (target_mesh, target_bvh) =

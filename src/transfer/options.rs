@@ -295,6 +295,16 @@ pub struct Options {
     /// under every identity's skin); measured: inner-structure error on dev_units
     /// 1.276 → 1.228 mm, within ±0.5 % elsewhere.
     pub layer_depth_scale: ShapeScale,
+    /// Stage `unit_inference` (beyond the paper): when a landmark file declares no
+    /// `units` (an OBJ scan's clicks, say), `units` scaling (`shape_scale`,
+    /// `layer_depth_scale`) takes the unit ratio nearest the landmarks' scale ∛|det A|
+    /// when exactly one ratio of the units a file may declare lies within 25 % of it
+    /// (identities differ in size by 2–13 % on the ICT targets; the nearest two ratios
+    /// once one side is known, 39.37 and 100 for a source in metres, are 2.54× apart),
+    /// and warns naming it. `false`, or no such ratio: the landmarks' scale, as before.
+    /// Measured: dev_sparse in centimetres, turned, with no units in its landmark file:
+    /// shape error 0.2014 → 0.1415 (the declared file's figure).
+    pub infer_units: bool,
     /// How shape deltas are turned into the target (`similarity` mapping, and every
     /// mapping's normal deltas), and the skeleton's frames with them: `rigid_skin`
     /// (default) or `landmarks` (see
@@ -383,6 +393,7 @@ impl Default for Options {
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
             layer_depth_scale: ShapeScale::Units,
+            infer_units: true,
             shape_turn: ShapeTurn::RigidSkin,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,

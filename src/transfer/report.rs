@@ -370,13 +370,17 @@ pub struct ScaleReport {
     /// Target units per source unit by the units both landmark files declare (`null`
     /// unless both do).
     pub declared_target_per_source: Option<f64>,
+    /// Where a file declares no unit, the unit ratio nearest the landmarks' scale (option
+    /// `infer_units`; `null` when both declare one or no ratio is near enough).
+    pub inferred_target_per_source: Option<f64>,
     /// The scale shape deltas were mapped with (see the `shape_scale` option).
     pub shapes: f64,
-    /// Where `shapes` came from: `units` (the declared ratio), `landmarks` (∛|det A|) or
-    /// `linear` (the `linear` mapping's A, as Eq. 5 prints it).
+    /// Where `shapes` came from: `units` (the declared ratio), `inferred_units` (the
+    /// inferred one), `landmarks` (∛|det A|) or `linear` (the `linear` mapping's A, as
+    /// Eq. 5 prints it).
     pub shapes_from: String,
     /// The scale surface-layer depths were given (option `layer_depth_scale`) and where
-    /// it came from (`units` or `landmarks`).
+    /// it came from (`units`, `inferred_units` or `landmarks`).
     pub layer_depths: f64,
     pub layer_depths_from: String,
     /// The turn shape deltas were given (option `shape_turn`).

@@ -19,7 +19,7 @@ use crate::geometry::procrustes::fit_similarity;
 use crate::geometry::smooth::polar_rotation;
 use crate::geometry::tps::{Tps, coincident_pairs, leave_one_out_errors};
 use crate::rig::NamedPoint;
-use crate::rig::landmarks::{LandmarkPairs, Landmarks, pair_by_name};
+use crate::rig::landmarks::{LandmarkPairs, Landmarks, LengthUnit, pair_by_name};
 use crate::transfer::options::ShapeScale;
 use crate::transfer::report::{LandmarkOutlier, OutlierReason, Summary};
 use crate::transfer::{Input, Options, Report, Side, TransferError};
@@ -39,6 +39,9 @@ pub struct SparseWarp {
     pub scale: f64,
     /// Target units per source unit by the units both landmark files declare, if they do.
     pub declared_scale: Option<f64>,
+    /// Where a file declares none: the unit ratio the landmarks' scale points to
+    /// ([`inferred_scale`], option `infer_units`).
+    pub inferred_scale: Option<f64>,
     /// TPS(r) for every skin vertex, in target scene space.
     pub warped: Vec<Point3>,
 }
@@ -472,11 +475,12 @@ impl SparseWarp {
     }
 
     /// The scale of lengths that do not grow with the face (shape deltas, tissue depths)
-    /// by `rule`, and where it came from (`units` or `landmarks`).
+    /// by `rule`, and where it came from (`units`, `inferred_units` or `landmarks`).
     #[must_use]
     pub fn tissue_scale(&self, rule: ShapeScale) -> (f64, &'static str) {
-        match (rule, self.trusted_units()) {
-            (ShapeScale::Units, Some(units)) => (units, "units"),
+        match (rule, self.trusted_units(), self.inferred_scale) {
+            (ShapeScale::Units, Some(units), _) => (units, "units"),
+            (ShapeScale::Units, None, Some(inferred)) => (inferred, "inferred_units"),
             _ => (self.scale, "landmarks"),
         }
     }
@@ -493,23 +497,93 @@ pub fn landmark_spread(landmark_error: f64, warp_scale: f64, source_mesh: &TriMe
     if h_source > 0.0 && landmark_error.is_finite() { landmark_error / h_source } else { 0.0 }
 }
 
-/// Target units per source unit by the units the two landmark files declare; `None`
-/// unless both declare one.
-#[must_use]
-pub fn declared_scale(input: &Input<'_>) -> Option<f64> {
-    let source = input.source_landmarks.units?;
-    let target = input.target_landmarks.units?;
-    Some(source.metres() / target.metres())
+/// The length units the two landmark files declare, each if it does.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeclaredUnits {
+    pub source: Option<LengthUnit>,
+    pub target: Option<LengthUnit>,
 }
 
-/// Fits the landmark TPS and warps the skin; `declared_scale` is [`declared_scale`]'s.
+impl DeclaredUnits {
+    /// The units `input`'s landmark files declare.
+    #[must_use]
+    pub fn of(input: &Input<'_>) -> Self {
+        Self { source: input.source_landmarks.units, target: input.target_landmarks.units }
+    }
+
+    /// Target units per source unit, `None` unless both files declare a unit.
+    #[must_use]
+    pub fn ratio(self) -> Option<f64> {
+        Some(self.source?.metres() / self.target?.metres())
+    }
+}
+
+/// How far (as a factor either way) the landmarks' scale may be from a unit ratio and
+/// still be taken for it ([`inferred_scale`]): identities differ in size by 2–13 % on the
+/// ICT targets, and once one side's unit is known the nearest two candidate ratios are
+/// 2.54× apart (inches and centimetres), so windows of ±25 % never overlap there.
+const UNIT_RATIO_TOLERANCE: f64 = 1.25;
+
+/// The unit ratio (target units per source unit) the landmarks' scale `landmark_scale`
+/// points to, where at least one file declares no unit: every ratio of a unit the
+/// undeclared side(s) may be in ([`LengthUnit::ALL`]) to the other side's, kept when it
+/// is the only one within [`UNIT_RATIO_TOLERANCE`] of the landmarks' scale. `None` when
+/// both files declare units (their ratio is the answer), when no ratio is that near, or
+/// when two are (with neither side declared, 10 and 12 — centimetres to millimetres and
+/// feet to inches — are both candidates for a scale of 11).
+#[must_use]
+pub fn inferred_scale(units: DeclaredUnits, landmark_scale: f64) -> Option<f64> {
+    if units.ratio().is_some() || !(landmark_scale.is_finite() && landmark_scale > 0.0) {
+        return None;
+    }
+    let either = |unit: Option<LengthUnit>| unit.map_or(LengthUnit::ALL.to_vec(), |u| vec![u]);
+    let mut near: Vec<f64> = either(units.source)
+        .into_iter()
+        .flat_map(|s| either(units.target).into_iter().map(move |t| s.metres() / t.metres()))
+        .filter(|ratio| (landmark_scale / ratio).ln().abs() <= UNIT_RATIO_TOLERANCE.ln())
+        .collect();
+    near.sort_by(f64::total_cmp);
+    // Equal ratios of different pairs (every unit to itself) are one candidate.
+    near.dedup_by(|a, b| (*a / *b - 1.0).abs() < 1e-9);
+    match near.as_slice() {
+        [only] => Some(*only),
+        _ => None,
+    }
+}
+
+/// The warning that names an inferred unit ratio.
+fn inferred_units_warning(units: DeclaredUnits, inferred: f64, landmark_scale: f64) -> String {
+    let undeclared = match (units.source, units.target) {
+        (Some(_), None) => "the target landmark file declares",
+        (None, Some(_)) => "the source landmark file declares",
+        _ => "neither landmark file declares",
+    };
+    let named = units
+        .source
+        .and_then(|s| {
+            LengthUnit::ALL
+                .into_iter()
+                .find(|t| (s.metres() / t.metres() / inferred - 1.0).abs() < 1e-9)
+        })
+        .map(|t| format!(" (the target in {})", t.symbol()))
+        .unwrap_or_default();
+    format!(
+        "{undeclared} no units: shapes and layer depths were sized by the unit ratio \
+         {inferred}{named} nearest the landmarks' scale {landmark_scale:.4}; declare \
+         \"units\" to be sure"
+    )
+}
+
+/// Fits the landmark TPS and warps the skin; `units` are what the landmark files declare
+/// (their ratio, or one inferred where a file declares none with `infer_units`, sizes
+/// what does not grow with the face).
 ///
 /// # Errors
 /// Degenerate landmark sets (coincident source landmarks, either side coplanar) from the
 /// TPS fit.
 pub fn fit(
     pairs: &LandmarkPairs,
-    declared_scale: Option<f64>,
+    units: DeclaredUnits,
     source_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
@@ -530,7 +604,13 @@ pub fn fit(
     let rotation = pose_rotation(&p, &q, &linear);
     let scale = det.abs().cbrt();
     report.scale.target_per_source = scale;
+    let declared_scale = units.ratio();
     report.scale.declared_target_per_source = declared_scale;
+    let inferred_scale = inferred_scale(units, scale).filter(|_| options.infer_units);
+    report.scale.inferred_target_per_source = inferred_scale;
+    if let Some(inferred) = inferred_scale {
+        report.warnings.push(inferred_units_warning(units, inferred, scale));
+    }
     let warped = tps.apply_all(source_mesh.positions());
     let folded = warp_folds(source_mesh, &tps, &warped);
     report.landmarks.warp_folds = folded.len();
@@ -542,7 +622,7 @@ pub fn fit(
             nearest_landmarks(source_mesh, &folded, pairs).join(", ")
         ));
     }
-    Ok(SparseWarp { tps, linear, rotation, scale, declared_scale, warped })
+    Ok(SparseWarp { tps, linear, rotation, scale, declared_scale, inferred_scale, warped })
 }
 
 /// A landmark warp that turns more than this fraction of the skin's triangles inside out
@@ -614,6 +694,38 @@ mod tests {
     use super::*;
     use crate::geometry::math::Vector3;
 
+    fn units(source: Option<&str>, target: Option<&str>) -> DeclaredUnits {
+        DeclaredUnits {
+            source: source.and_then(LengthUnit::parse),
+            target: target.and_then(LengthUnit::parse),
+        }
+    }
+
+    #[test]
+    fn an_undeclared_unit_is_the_one_whose_ratio_alone_is_near_the_landmarks_scale() {
+        // A source in metres: the target is in cm, m, mm or inches by its size.
+        assert_eq!(inferred_scale(units(Some("m"), None), 87.1), Some(100.0));
+        assert_eq!(inferred_scale(units(Some("m"), None), 1.12), Some(1.0));
+        assert_eq!(inferred_scale(units(Some("m"), None), 1080.0), Some(1000.0));
+        assert_eq!(inferred_scale(units(Some("m"), None), 36.0), Some(1.0 / 0.0254));
+        // The source undeclared, the target in millimetres: the source was in centimetres.
+        assert_eq!(inferred_scale(units(None, Some("mm")), 9.0), Some(0.01 / 0.001));
+        // Neither: one ratio near 95 (100), two near 11 (10 = cm/mm, 12 = ft/in).
+        assert_eq!(inferred_scale(units(None, None), 95.0), Some(100.0));
+        assert_eq!(inferred_scale(units(None, None), 1.1), Some(1.0));
+        assert_eq!(inferred_scale(units(None, None), 11.0), None);
+    }
+
+    #[test]
+    fn no_unit_is_inferred_when_both_are_declared_or_no_ratio_is_near() {
+        assert_eq!(inferred_scale(units(Some("m"), Some("cm")), 87.1), None);
+        assert_eq!(inferred_scale(units(Some("m"), None), 60.0), None);
+        assert_eq!(inferred_scale(units(Some("m"), None), 1.6), None);
+        for bad in [f64::NAN, 0.0, -100.0, f64::INFINITY] {
+            assert_eq!(inferred_scale(units(Some("m"), None), bad), None);
+        }
+    }
+
     /// Landmarks on a smoothly bent sheet (a face-like dome), 9 × 9 = 81 of them, and the
     /// same points under a smooth non-affine map as the target.
     fn dome_pairs() -> LandmarkPairs {
@@ -670,13 +782,15 @@ mod tests {
             pairs.target.push(Point3::from(p.coords * 2.0) + Vector3::new(1.0, 0.0, 0.0));
         }
         let mut report = Report::default();
-        fit(&pairs, None, &skin, &Options::default(), &mut report).expect("well-posed");
+        fit(&pairs, DeclaredUnits::default(), &skin, &Options::default(), &mut report)
+            .expect("well-posed");
         assert_eq!(report.landmarks.warp_folds, 0);
         assert!(report.warnings.is_empty(), "{:?}", report.warnings);
 
         pairs.target.swap(0, 1);
         let mut report = Report::default();
-        fit(&pairs, None, &skin, &Options::default(), &mut report).expect("well-posed");
+        fit(&pairs, DeclaredUnits::default(), &skin, &Options::default(), &mut report)
+            .expect("well-posed");
         let folds = report.landmarks.warp_folds;
         assert!(folds as f64 > WARP_FOLD_WARNING_FRACTION * skin.n_triangles() as f64, "{folds}");
         let warning = report.warnings.iter().find(|w| w.contains("inside out")).expect("warned");

@@ -245,6 +245,46 @@ fn declared_units_size_the_shapes_not_the_size_of_the_face() {
 }
 
 #[test]
+fn a_target_file_without_units_gets_the_unit_its_landmarks_point_to_and_a_warning() {
+    let (rig, lm) = source();
+    let target = grown_in_centimetres(&rig, 1.1);
+    let undeclared = Landmarks { units: None, ..lm.clone() };
+    let out = run(&rig, &lm, &target, &undeclared);
+    let scale = &out.report.scale;
+    assert_eq!((scale.shapes_from.as_str(), scale.shapes), ("inferred_units", 100.0));
+    assert_eq!((scale.layer_depths_from.as_str(), scale.layer_depths), ("inferred_units", 100.0));
+    assert_eq!(scale.declared_target_per_source, None);
+    assert_eq!(scale.inferred_target_per_source, Some(100.0));
+    assert!(
+        out.report.warnings.iter().any(|w| w.contains("the target in cm") && w.contains("110.")),
+        "{:?}",
+        out.report.warnings
+    );
+    let err = worst_shape_error(&rig, &out, 100.0);
+    assert!(err < 1e-3, "shapes off the inferred 100x by {err} of their size");
+
+    // Switched off, the landmarks' own scale sizes them, as without the stage.
+    let off = Options { infer_units: false, ..options() };
+    let out = run_with(&rig, &lm, &target, &undeclared, &off);
+    assert_eq!(out.report.scale.shapes_from, "landmarks");
+    assert_eq!(out.report.scale.inferred_target_per_source, None);
+    let err = worst_shape_error(&rig, &out, 110.0);
+    assert!(err < 1e-3, "shapes off the landmarks' 110x by {err} of their size");
+}
+
+#[test]
+fn a_size_no_unit_explains_keeps_the_landmarks_scale_without_a_guess() {
+    let (rig, lm) = source();
+    // 1.6 × centimetres: 160 target units per source unit, 1.6× from the nearest ratio
+    // of metres to a unit (100).
+    let target = grown_in_centimetres(&rig, 1.6);
+    let out = run(&rig, &lm, &target, &Landmarks { units: None, ..lm.clone() });
+    assert_eq!(out.report.scale.shapes_from, "landmarks");
+    assert_eq!(out.report.scale.inferred_target_per_source, None);
+    assert!(!out.report.warnings.iter().any(|w| w.contains("declares no units")));
+}
+
+#[test]
 fn units_that_contradict_the_landmarks_are_not_trusted_and_are_reported() {
     let (rig, lm) = source();
     // Centimetres, declared as metres (like the source): a 110x disagreement.
