@@ -721,6 +721,19 @@ components:
                 properties:
                   facing_turned: { type: integer, minimum: 0 }
                   feet: { type: integer, minimum: 0 }
+        denoise:
+          type: object
+          description: |
+            The `target_denoise` stage (option `denoise_target`): the target's measured `noise`
+            (as `shape_smoothing.target_noise`, of the target as given; 0 when off), the Taubin
+            λ|μ `iterations` applied to the surface the transfer matches against (0: none, the
+            target measured clean), the border vertices `held` in place and how far the filter
+            `moved` the others (target units). The output keeps the target's own vertices.
+          properties:
+            noise: { type: number, minimum: 0 }
+            iterations: { type: integer, minimum: 0 }
+            held: { type: integer, minimum: 0 }
+            moved: { type: object, additionalProperties: true }
         shape_smoothing:
           type: object
           description: |

@@ -33,6 +33,7 @@
 pub mod animation;
 pub mod attributes;
 pub mod correspondence;
+pub mod denoise;
 pub mod layers;
 pub mod options;
 pub mod orientation;
@@ -365,6 +366,11 @@ fn run_on_worker(
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
     let target_mesh = TriMesh::new(input.target.positions.clone(), input.target.triangles.clone())
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
+    // The noise filter comes first: every later stage matches against the target's
+    // surface (the output keeps the vertices as given).
+    let target_mesh = denoise::denoised(&target_mesh, options, &mut report)
+        .map_err(|source| TransferError::Mesh { side: Side::Target, source })?
+        .unwrap_or(target_mesh);
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
     let pairs = sparse::drop_outliers(pairs, &source_mesh, options, &mut report);
     // Landmarks that name a vertex or a triangle lie on the skin; only positions can be
@@ -523,7 +529,14 @@ fn run_on_worker(
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
         &corr,
-        shapes::Warps { sparse: &warp, dense: &dense, turn: &turn, delta: &delta, landmark_spread },
+        shapes::Warps {
+            sparse: &warp,
+            dense: &dense,
+            turn: &turn,
+            delta: &delta,
+            landmark_spread,
+            target_noise: options.denoise_target.then_some(report.denoise.noise),
+        },
         &source_mesh,
         &target_mesh,
         options,

@@ -295,6 +295,14 @@ pub struct Options {
     /// under every identity's skin); measured: inner-structure error on dev_units
     /// 1.276 → 1.228 mm, within ±0.5 % elsewhere.
     pub layer_depth_scale: ShapeScale,
+    /// Stage `target_denoise` (beyond the paper): a target whose surface measures noisy
+    /// ([`crate::geometry::noise::surface_noise`] above 0.04; every clean ICT mesh is at
+    /// most 0.033) is filtered by Taubin's λ|μ smoothing, its border held, as much as it
+    /// is noisy, and the transfer matches the skin to and looks the target's vertices up
+    /// on the filtered surface; the output keeps the target's own vertices. See
+    /// [`crate::transfer::denoise`]. Measured (corr / shape, off → on): 0.3 mm of noise
+    /// 1.088 / 0.0575 → 0.986 / 0.0549, 1 mm 1.949 / 0.1067 → 1.331 / 0.0895.
+    pub denoise_target: bool,
     /// Stage `unit_inference` (beyond the paper): when a landmark file declares no
     /// `units` (an OBJ scan's clicks, say), `units` scaling (`shape_scale`,
     /// `layer_depth_scale`) takes the unit ratio nearest the landmarks' scale ∛|det A|
@@ -394,6 +402,7 @@ impl Default for Options {
             shape_scale: ShapeScale::Units,
             layer_depth_scale: ShapeScale::Units,
             infer_units: true,
+            denoise_target: true,
             shape_turn: ShapeTurn::RigidSkin,
             shape_smoothing_iterations: 1,
             shape_smoothing_lambda: 0.5,

@@ -314,6 +314,20 @@ pub struct ShapeReport {
     pub target_max_displacement: f64,
 }
 
+/// Stage `target_denoise`: how noisy the target measured and how much it was filtered.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct DenoiseReport {
+    /// The target's noise level as given ([`crate::geometry::noise::surface_noise`]); 0
+    /// when the stage is off.
+    pub noise: f64,
+    /// Taubin λ|μ iterations applied (0: the target was used as given).
+    pub iterations: usize,
+    /// Border vertices held in place.
+    pub held: usize,
+    /// How far the filter moved each vertex (target units).
+    pub moved: Summary,
+}
+
 /// Stage `shape_smoothing`: how much the transferred shapes were smoothed, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct ShapeSmoothingReport {
@@ -404,6 +418,7 @@ pub struct Report {
     pub weights: WeightReport,
     pub shapes: Vec<ShapeReport>,
     pub shape_smoothing: ShapeSmoothingReport,
+    pub denoise: DenoiseReport,
     pub attributes: Vec<AttributeReport>,
     pub n_clips: usize,
     /// Whether the service reused the source rig a previous job read from the same file

@@ -68,6 +68,12 @@ pub struct Warps<'a> {
     /// The landmarks' median leave-one-out error in source edges
     /// ([`crate::transfer::sparse::landmark_spread`]; 0 when not screened).
     pub landmark_spread: f64,
+    /// The target's [`surface_noise`] as given, when `target_denoise` measured it (else
+    /// it is measured here, on `target_mesh`). The smoothing follows the scan's noise, not
+    /// the filtered copy's: the filter leaves part of the uncertainty of where each vertex
+    /// belongs (shape error with the filtered copy's noise → the scan's: 0.0549 → 0.0537
+    /// at 0.3 mm of noise, 0.0895 → 0.0826 at 1 mm, lower on all five noisy targets).
+    pub target_noise: Option<f64>,
 }
 
 /// How a displacement of the source maps into the target as a whole: `s R` (the
@@ -105,13 +111,19 @@ impl DeltaMap {
 pub fn transfer_shapes(
     shapes: &[Shape],
     corr: &Correspondence,
-    Warps { sparse: warp, dense, turn, delta, landmark_spread }: Warps<'_>,
+    Warps { sparse: warp, dense, turn, delta, landmark_spread, target_noise }: Warps<'_>,
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
     options: &Options,
     report: &mut Report,
 ) -> Vec<Shape> {
-    let smoothing = smoothing_plan(options, warp.scale, landmark_spread, source_mesh, target_mesh);
+    let smoothing = smoothing_plan(
+        options,
+        warp.scale,
+        (landmark_spread, target_noise),
+        source_mesh,
+        target_mesh,
+    );
     report.shape_smoothing = smoothing.clone();
     let adjacency = (smoothing.steps > 0).then(|| target_mesh.vertex_adjacency());
     let (steps, lambda) = (smoothing.steps, smoothing.lambda as f32);
@@ -258,7 +270,7 @@ const MIN_AMOUNT: f64 = 0.05;
 fn smoothing_plan(
     options: &Options,
     scale: f64,
-    landmark_spread: f64,
+    (landmark_spread, target_noise): (f64, Option<f64>),
     source_mesh: &TriMesh,
     target_mesh: &TriMesh,
 ) -> ShapeSmoothingReport {
@@ -271,7 +283,7 @@ fn smoothing_plan(
     // The source's edge length in target units, h = s h_source.
     let h_source = f64::from(source_mesh.mean_edge_length()) * scale;
     let step = if adaptive {
-        plan.target_noise = f64::from(surface_noise(target_mesh));
+        plan.target_noise = target_noise.unwrap_or_else(|| f64::from(surface_noise(target_mesh)));
         plan.landmark_spread = landmark_spread;
         let amount = adaptive_amount(plan.target_noise, plan.landmark_spread);
         plan.steps = (amount / max_step).ceil() as usize;
@@ -339,8 +351,9 @@ mod tests {
         let clean = icosphere(4);
         let noisy = noisy_sphere(0.3);
         let options = Options::default();
-        let plan =
-            |target: &TriMesh, options: &Options| smoothing_plan(options, 1.0, 0.0, &clean, target);
+        let plan = |target: &TriMesh, options: &Options| {
+            smoothing_plan(options, 1.0, (0.0, None), &clean, target)
+        };
         let none = plan(&clean, &options);
         assert_eq!((none.steps, none.amount), (0, 0.0), "{none:?}");
         let some = plan(&noisy, &options);

@@ -84,6 +84,50 @@ fn a_second_transfer_of_a_rig_reuses_what_the_first_found_and_gives_the_same_rig
     assert!(!once(&moved).report.layers.placement_reused);
 }
 
+/// Mean distance from each target vertex's `_SRCPOS` (where on the source it was
+/// matched) to `truth[v]`, the source point it came from.
+fn mean_srcpos_error(out: &transfer::Output, truth: &[Point3]) -> f32 {
+    let srcpos = out.rig.skin.attributes.iter().find(|a| a.name == "_SRCPOS").unwrap();
+    let total: f32 = truth
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            (Vector3::from_column_slice(&srcpos.values[v * 3..v * 3 + 3]) - p.coords).norm()
+        })
+        .sum();
+    total / truth.len() as f32
+}
+
+#[test]
+fn a_noisy_scan_is_matched_through_its_filtered_surface_and_keeps_its_own_vertices() {
+    let (rig, lm) = source();
+    // The source skin with 0.4 mm of noise on every vertex (sums of uniforms, fixed
+    // seed): a scan of the source's own face.
+    let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+    let mut uniform = move || {
+        state =
+            state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let mut gauss = move || (0..12).map(|_| uniform()).sum::<f32>() - 6.0;
+    let mut target = rig.skin.surface.clone();
+    for p in &mut target.positions {
+        *p += Vector3::new(gauss(), gauss(), gauss()) * 0.0004;
+    }
+    target.normals = None;
+    let on = run(&rig, &lm, &target, &lm);
+    let off = run_with(&rig, &lm, &target, &lm, &Options { denoise_target: false, ..options() });
+    let denoise = &on.report.denoise;
+    assert!(denoise.noise > 0.04 && denoise.iterations >= 1, "{denoise:?}");
+    assert!(denoise.held > 0 && denoise.moved.mean > 0.0, "{denoise:?}");
+    assert_eq!(off.report.denoise.iterations, 0);
+    // The output is the scan as given; only the matching used the filtered surface.
+    assert_eq!(on.rig.skin.surface.positions, target.positions);
+    let truth = &rig.skin.surface.positions;
+    let (with, without) = (mean_srcpos_error(&on, truth), mean_srcpos_error(&off, truth));
+    assert!(with < 0.9 * without, "correspondence {without} m unfiltered, {with} m filtered");
+}
+
 #[test]
 fn transfer_onto_itself_reproduces_the_rig() {
     let (rig, lm) = source();
