@@ -9,8 +9,9 @@
 //! correspondence). Taubin's λ|μ filter (Taubin 1995, §4; λ = ½, μ = −0.53) takes out
 //! the high frequencies without shrinking the surface, and on a mesh of even
 //! tessellation the umbrella mean is where a vertex belongs, so it also undoes part of
-//! the noise along the surface. The filtered positions are what the transfer works on;
-//! the output keeps the target's own vertices (its bind pose is the mesh as given).
+//! the noise along the surface. The filtered positions are what the transfer works on
+//! (the report's Fig. 15 distances too: to the scan's surface without its noise); the
+//! output keeps the target's own vertices (its bind pose is the mesh as given).
 //!
 //! How much: `k = round((n − 0.01) / 0.035)` iterations (at most [`MAX_ITERATIONS`]),
 //! none at all when the target's [`surface_noise`] n is at most [`NOISE_GATE`]. The ICT
@@ -25,9 +26,12 @@
 //! openings along (eye joints 0.99 → 1.12 mm on unseen_noisy with the rims free).
 //! Seam copies share their neighbours, so they move alike and stay one point.
 //!
-//! Measured on the noisy targets (corr / shape, off → on): unseen_noisy (0.3 mm) 1.088 /
-//! 0.0575 → 0.986 / 0.0549, 0.6 mm on dev_decimated 1.997 / 0.0951 → 1.874 / 0.0805,
-//! 1 mm on dev_permuted 1.949 / 0.1067 → 1.331 / 0.0895; every clean target unchanged.
+//! Measured on the noisy targets (corr / shape, off → on, with the shape smoothing
+//! following the scan's noise): unseen_noisy (0.3 mm) 1.088 / 0.0575 → 0.986 / 0.0537,
+//! 0.6 mm on dev_decimated 1.997 / 0.0951 → 1.874 / 0.0803, 1 mm on dev_permuted 1.949 /
+//! 0.1067 → 1.331 / 0.0826, 0.3 mm on the 45k subdivision 1.097 / 0.0556 → 0.932 /
+//! 0.0434; the one loss, 0.3 mm on the decimation (noise 0.051, one iteration), shape
+//! 0.0696 → 0.0706 with corr 1.706 → 1.685. Every clean target unchanged.
 
 use rayon::prelude::*;
 

@@ -301,7 +301,7 @@ pub struct Options {
     /// is noisy, and the transfer matches the skin to and looks the target's vertices up
     /// on the filtered surface; the output keeps the target's own vertices. See
     /// [`crate::transfer::denoise`]. Measured (corr / shape, off → on): 0.3 mm of noise
-    /// 1.088 / 0.0575 → 0.986 / 0.0549, 1 mm 1.949 / 0.1067 → 1.331 / 0.0895.
+    /// 1.088 / 0.0575 → 0.986 / 0.0537, 1 mm 1.949 / 0.1067 → 1.331 / 0.0826.
     pub denoise_target: bool,
     /// Stage `unit_inference` (beyond the paper): when a landmark file declares no
     /// `units` (an OBJ scan's clicks, say), `units` scaling (`shape_scale`,
