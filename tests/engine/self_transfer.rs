@@ -271,6 +271,13 @@ fn worst_shape_error(rig: &Rig, out: &transfer::Output, s: f32) -> f32 {
     worst
 }
 
+/// Asserts every shape is the source's turned 15° and scaled by `s` (`by` names where `s`
+/// came from), to 0.1 % of its size.
+fn assert_shapes_sized(rig: &Rig, out: &transfer::Output, s: f32, by: &str) {
+    let err = worst_shape_error(rig, out, s);
+    assert!(err < 1e-3, "shapes off the {by} {s}x by {err} of their size");
+}
+
 #[test]
 fn declared_units_size_the_shapes_not_the_size_of_the_face() {
     let (rig, lm) = source();
@@ -284,8 +291,7 @@ fn declared_units_size_the_shapes_not_the_size_of_the_face() {
         "landmarks say {}",
         scale.target_per_source
     );
-    let err = worst_shape_error(&rig, &out, 100.0);
-    assert!(err < 1e-3, "shapes off the declared 100x by {err} of their size");
+    assert_shapes_sized(&rig, &out, 100.0, "declared");
 }
 
 #[test]
@@ -304,16 +310,14 @@ fn a_target_file_without_units_gets_the_unit_its_landmarks_point_to_and_a_warnin
         "{:?}",
         out.report.warnings
     );
-    let err = worst_shape_error(&rig, &out, 100.0);
-    assert!(err < 1e-3, "shapes off the inferred 100x by {err} of their size");
+    assert_shapes_sized(&rig, &out, 100.0, "inferred");
 
     // Switched off, the landmarks' own scale sizes them, as without the stage.
     let off = Options { infer_units: false, ..options() };
     let out = run_with(&rig, &lm, &target, &undeclared, &off);
     assert_eq!(out.report.scale.shapes_from, "landmarks");
     assert_eq!(out.report.scale.inferred_target_per_source, None);
-    let err = worst_shape_error(&rig, &out, 110.0);
-    assert!(err < 1e-3, "shapes off the landmarks' 110x by {err} of their size");
+    assert_shapes_sized(&rig, &out, 110.0, "landmarks'");
 }
 
 #[test]
@@ -341,8 +345,7 @@ fn units_that_contradict_the_landmarks_are_not_trusted_and_are_reported() {
         "{:?}",
         out.report.warnings
     );
-    let err = worst_shape_error(&rig, &out, 110.0);
-    assert!(err < 1e-3, "shapes off the landmarks' 110x by {err} of their size");
+    assert_shapes_sized(&rig, &out, 110.0, "landmarks'");
 }
 
 /// Median over the surface layers (muscle sheets) of each vertex's depth under the target
