@@ -12,7 +12,8 @@ pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_onl
     "drop_landmark_outliers": false,
     "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
     "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2,
-    "shape_smoothing_adaptive": false, "correspondence_smoothing_steps": 0}"#;
+    "shape_smoothing_adaptive": false, "correspondence_smoothing_steps": 0,
+    "denoise_target": false, "infer_units": false}"#;
 
 /// The figures the default pipeline reaches (README's accuracy table), with about 3 %
 /// headroom for floating-point and thread-count noise. The straight method's figures from

@@ -403,9 +403,15 @@ def dense(ict, out):
     save_set(out, "dense", doc, lms, {"derived": "dev_permuted, one midpoint subdivision"})
 
 
-def caricature12(ict, out):
-    """The identity's offset from the mean face doubled, with 12 landmarks."""
-    factor = 2.0
+CARICATURE12_LANDMARKS = {
+    "eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_bridge_3", "lip_outer_00",
+    "lip_outer_06", "jaw_08", "brow_r_2", "brow_l_2", "jaw_00", "jaw_16"}
+
+
+def caricature12(ict, out, target_name="caricature12", factor=2.0,
+                 keep=CARICATURE12_LANDMARKS):
+    """The identity's offset from the mean face doubled, with 12 landmarks (other
+    factors and landmark sets for make_stress_targets.py)."""
     doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
     src = Doc(os.path.join(ict, "source_rig.glb"))
     lms = load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
@@ -443,13 +449,12 @@ def caricature12(ict, out):
             node.matrix = [float(v) for v in mat.T.reshape(-1)]
         else:
             node.translation = [float(v) for v in local[:3]]
-    keep = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_bridge_3", "lip_outer_00",
-            "lip_outer_06", "jaw_08", "brow_r_2", "brow_l_2", "jaw_00", "jaw_16"}
     world = face_world(doc)
     lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in world[lm["vertex"]]]}
                         for lm in lms["landmarks"] if lm["name"] in keep]
-    save_set(out, "caricature12", doc, lms, {
-        "derived": "dev_permuted identity offset from the mean face x2, 12 landmarks"})
+    save_set(out, target_name, doc, lms, {
+        "derived": "dev_permuted identity offset from the mean face x%g, %d landmarks"
+                   % (factor, len(lms["landmarks"]))})
 
 
 def closest_on_triangles(q, a, b, c):
@@ -524,15 +529,15 @@ def closest_on_mesh(queries, p, tris, k=12):
     return best_t, best_b, best_p
 
 
-def remeshed(ict, out):
-    """A voxel remesh by vertex clustering: a topology unrelated to the source's."""
+def remeshed(ict, out, target_name="remeshed", cell=0.004):
+    """A voxel remesh by vertex clustering: a topology unrelated to the source's (other
+    cell sizes for make_stress_targets.py)."""
     doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
     lms = load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
     if np.abs(doc.world("Face") - np.eye(4)).max() > 1e-9:
         raise SystemExit("remeshed expects the truth's Face at the scene origin")
     p = face_world(doc)
     tris = face_triangles(doc)
-    cell = 0.004
     keys = np.floor(p / cell).astype(np.int64)
     _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     cluster = cluster.reshape(-1)
@@ -557,8 +562,9 @@ def remeshed(ict, out):
     _, _, on_surface = closest_on_mesh(true_points, world, face_triangles(doc))
     lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in q]}
                         for lm, q in zip(lms["landmarks"], on_surface)]
-    save_set(out, "remeshed", doc, lms, {
-        "derived": "dev_permuted remeshed by 4 mm vertex clustering, vertices on the surface"})
+    save_set(out, target_name, doc, lms, {
+        "derived": "dev_permuted remeshed by %g mm vertex clustering, vertices on the surface"
+                   % (cell * 1000)})
 
 
 BUILDERS = {"cropped": cropped, "noisy": noisy, "oblique": oblique, "dense": dense,

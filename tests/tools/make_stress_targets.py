@@ -1,0 +1,221 @@
+#!/usr/bin/env python3
+"""Builds harder variants of the unseen kinds, for probing where the method breaks.
+
+make_unseen_targets.py builds one target of each kind the issue names, and the test suite
+guards their figures. Targets that will judge the work come with other strengths: more
+noise, coarser remeshes, other landmark subsets, wilder caricatures, files that do not
+declare their units, clicks a little off. This script derives such variants the same way
+(exact truth files that ../shared/eval/ict_eval.py scores); they are for measuring, not
+guarded by tests. The README's "Stress variants" table lists what they gave.
+
+| name | from | operation |
+|---|---|---|
+| `noisy_perm015`, `noisy_perm05`, `noisy_perm10` | dev_permuted | Gaussian vertex noise, sigma 0.15 / 0.5 / 1 mm |
+| `noisy_dec03`, `noisy_dec06` | dev_decimated | sigma 0.3 / 0.6 mm |
+| `dense_noisy` | unseen_dense (45k vertices) | sigma 0.3 mm |
+| `upside_in` | dev_units | inches, turned 90 deg about Y and 170 about X |
+| `oblique_sparse_nounits` | dev_sparse | x100 (centimetres), turned, no `units` in the landmark file |
+| `cropped_hard` | dev_permuted | cut at the ears' plane and 1 cm below the chin |
+| `cropped_units` | dev_units | cut 1 cm behind the ears and 2 cm below the chin |
+| `dec_other12` | dev_decimated | 12 landmarks, none on the brows or at the ears |
+| `units_10` | dev_units | 10 landmarks: the eye corners, nose base, lip corners, chin and jaw ends |
+| `car25` | dev_permuted | identity offset x2.5, the caricature12 landmarks |
+| `car2_other12` | dev_permuted | x2, dec_other12's landmarks |
+| `car15_8` | dev_permuted | x1.5, 8 landmarks |
+| `remesh3`, `remesh6` | dev_permuted | vertex clustering with 3 / 6 mm cells |
+| `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
+
+Usage: make_stress_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
+
+Writes OUT_DIR/target_unseen_NAME.glb, ..._landmarks.json and ..._truth.glb (the names
+make_unseen_targets.py uses, so the same scripts run both). Deterministic (fixed seeds).
+Needs numpy, scipy and pygltflib.
+"""
+
+import json
+import os
+import shutil
+import sys
+
+import numpy as np
+import pygltflib
+from scipy.spatial import cKDTree
+
+import make_unseen_targets as base
+
+
+def truth_path(ict, src):
+    return os.path.join(ict, "target_dev_%s_truth.glb" % src)
+
+
+def landmarks_path(ict, src):
+    return os.path.join(ict, "target_dev_%s_landmarks.json" % src)
+
+
+def noisy(ict, out, name, src, sigma, seed, truth=None, landmarks=None):
+    """Gaussian noise of `sigma` metres (world) on every Face vertex; landmarks at their
+    vertices' noisy positions."""
+    doc = base.Doc(truth or truth_path(ict, src))
+    lms = base.load_landmarks(landmarks or landmarks_path(ict, src))
+    rng = np.random.default_rng(seed)
+    pos = doc.attrs(doc.prim("Face"))["POSITION"]
+    world = doc.world("Face")
+    scale = np.cbrt(abs(np.linalg.det(world[:3, :3])))
+    before = base.face_world(doc)
+    doc.arrays[pos] = doc.arrays[pos].astype(float) + rng.normal(0.0, sigma / scale,
+                                                                 doc.arrays[pos].shape)
+    after = base.face_world(doc)
+    nearest = cKDTree(before)
+    for lm in lms["landmarks"]:
+        v = lm.get("vertex")
+        if v is None:
+            v = int(nearest.query(lm["position"])[1])
+        lm["position"] = [float(x) for x in after[v]]
+    base.save_set(out, name, doc, lms, {"derived": "%s with N(0, %g mm) vertex noise"
+                                        % (src, sigma * 1000)})
+
+
+def posed(ict, out, name, src, turns, scale, units, offset):
+    """The truth scene under one similarity (`turns`: (axis, degrees) applied in order),
+    declaring `units` (None: no declaration)."""
+    doc = base.Doc(truth_path(ict, src))
+    lms = base.load_landmarks(landmarks_path(ict, src))
+    r = np.eye(3)
+    for axis, degrees in turns:
+        r = base.rotation(axis, degrees) @ r
+    m = np.eye(4)
+    m[:3, :3] = scale * r
+    m[:3, 3] = offset
+    roots = list(doc.g.scenes[doc.g.scene or 0].nodes)
+    doc.g.nodes.append(pygltflib.Node(name="UnseenPose", children=roots,
+                                      matrix=[float(v) for v in m.T.reshape(-1)]))
+    doc.g.scenes[doc.g.scene or 0].nodes = [len(doc.g.nodes) - 1]
+    for lm in lms["landmarks"]:
+        lm["position"] = [float(v) for v in m[:3, :3] @ np.array(lm["position"]) + m[:3, 3]]
+    if units:
+        lms["units"] = units
+    else:
+        lms.pop("units", None)
+    meta = doc.g.asset.extras["ict_truth"]
+    base.save_set(out, name, doc, lms, {
+        "scale_to_source": float(meta["scale_to_source"]) / scale,
+        "derived": "%s x%g, turned %s, units %s" % (src, scale, turns, units)})
+
+
+def cropped(ict, out, name, src, behind_ears, below_chin):
+    """A front scan: everything `behind_ears` metres behind the ears' plane and
+    `below_chin` below the chin cut away."""
+    doc = base.Doc(truth_path(ict, src))
+    lms = base.load_landmarks(landmarks_path(ict, src))
+    p = base.face_world(doc)
+    tree = cKDTree(p)
+    at = {lm["name"]: p[int(tree.query(lm["position"])[1])] for lm in lms["landmarks"]}
+    ears = 0.5 * (at["jaw_00"][2] + at["jaw_16"][2])
+    inside = (p[:, 2] > ears - behind_ears) & (p[:, 1] > at["jaw_08"][1] - below_chin)
+    new_index = base.keep_inside(doc, inside)
+    _, nearest = tree.query([lm["position"] for lm in lms["landmarks"]])
+    kept = []
+    for lm, v in zip(lms["landmarks"], nearest):
+        if new_index[v] >= 0:
+            lm = dict(lm)
+            if "vertex" in lm:
+                lm["vertex"] = int(new_index[lm["vertex"]])
+            kept.append(lm)
+    lms["landmarks"] = kept
+    base.save_set(out, name, doc, lms, {"derived": "%s cropped %g m behind the ears, %g m "
+                                        "below the chin" % (src, behind_ears, below_chin)})
+
+
+def landmark_subset(ict, out, name, src, keep):
+    """A development target with only the landmarks named in `keep`."""
+    for suffix in (".glb", "_truth.glb"):
+        shutil.copy(os.path.join(ict, "target_dev_%s%s" % (src, suffix)),
+                    os.path.join(out, "target_unseen_%s%s" % (name, suffix)))
+    lms = base.load_landmarks(landmarks_path(ict, src))
+    lms["landmarks"] = [lm for lm in lms["landmarks"] if lm["name"] in keep]
+    with open(os.path.join(out, "target_unseen_%s_landmarks.json" % name), "w") as f:
+        json.dump(lms, f, indent=1)
+
+
+def clicked_off(ict, out, name, src, sigma, seed):
+    """Every target landmark moved by Gaussian noise of `sigma` metres and snapped back to
+    its closest point on the surface: a clicking error along the face."""
+    doc = base.Doc(truth_path(ict, src))
+    lms = base.load_landmarks(landmarks_path(ict, src))
+    p, tris = base.face_world(doc), base.face_triangles(doc)
+    rng = np.random.default_rng(seed)
+    q = np.array([lm["position"] for lm in lms["landmarks"]])
+    _, _, on = base.closest_on_mesh(q + rng.normal(0.0, sigma, q.shape), p, tris)
+    lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in x]}
+                        for lm, x in zip(lms["landmarks"], on)]
+    for suffix in (".glb", "_truth.glb"):
+        shutil.copy(os.path.join(ict, "target_dev_%s%s" % (src, suffix)),
+                    os.path.join(out, "target_unseen_%s%s" % (name, suffix)))
+    with open(os.path.join(out, "target_unseen_%s_landmarks.json" % name), "w") as f:
+        json.dump(lms, f, indent=1)
+
+
+def dense_noisy(ict, out):
+    """unseen_dense with 0.3 mm of vertex noise."""
+    scratch = os.path.join(out, "dense_base")
+    os.makedirs(scratch, exist_ok=True)
+    base.dense(ict, scratch)
+    noisy(ict, out, "dense_noisy", "dense", 0.0003, 21,
+          truth=os.path.join(scratch, "target_unseen_dense_truth.glb"),
+          landmarks=os.path.join(scratch, "target_unseen_dense_landmarks.json"))
+    shutil.rmtree(scratch)
+
+
+NO_BROWS_OR_EARS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "nose_bridge_0",
+                    "lip_outer_00", "lip_outer_06", "lip_outer_03", "lip_outer_09", "jaw_08",
+                    "jaw_04"}
+TEN_WITH_JAW_ENDS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "lip_outer_00",
+                     "lip_outer_06", "jaw_08", "jaw_00", "jaw_16"}
+EIGHT = {"eye_r_0", "eye_l_3", "nose_bridge_3", "lip_outer_00", "lip_outer_06", "jaw_08",
+         "jaw_00", "jaw_16"}
+
+BUILDERS = {
+    "noisy_perm015": lambda i, o: noisy(i, o, "noisy_perm015", "permuted", 0.00015, 9),
+    "noisy_perm05": lambda i, o: noisy(i, o, "noisy_perm05", "permuted", 0.0005, 10),
+    "noisy_perm10": lambda i, o: noisy(i, o, "noisy_perm10", "permuted", 0.001, 8),
+    "noisy_dec03": lambda i, o: noisy(i, o, "noisy_dec03", "decimated", 0.0003, 12),
+    "noisy_dec06": lambda i, o: noisy(i, o, "noisy_dec06", "decimated", 0.0006, 7),
+    "dense_noisy": dense_noisy,
+    "upside_in": lambda i, o: posed(i, o, "upside_in", "units", [((0, 1, 0), 90), ((1, 0, 0), 170)],
+                                    1 / 2.54, "in", [3.0, -2.0, 10.0]),
+    "oblique_sparse_nounits": lambda i, o: posed(i, o, "oblique_sparse_nounits", "sparse",
+                                                 [((0, 0, 1), -30), ((0, 1, 0), 60)], 100.0,
+                                                 None, [5.0, 5.0, -50.0]),
+    "cropped_hard": lambda i, o: cropped(i, o, "cropped_hard", "permuted", 0.0, 0.01),
+    "cropped_units": lambda i, o: cropped(i, o, "cropped_units", "units", 0.01, 0.02),
+    "dec_other12": lambda i, o: landmark_subset(i, o, "dec_other12", "decimated", NO_BROWS_OR_EARS),
+    "units_10": lambda i, o: landmark_subset(i, o, "units_10", "units", TEN_WITH_JAW_ENDS),
+    "car25": lambda i, o: base.caricature12(i, o, "car25", 2.5),
+    "car2_other12": lambda i, o: base.caricature12(i, o, "car2_other12", 2.0, NO_BROWS_OR_EARS),
+    "car15_8": lambda i, o: base.caricature12(i, o, "car15_8", 1.5, EIGHT),
+    "remesh3": lambda i, o: base.remeshed(i, o, "remesh3", 0.003),
+    "remesh6": lambda i, o: base.remeshed(i, o, "remesh6", 0.006),
+    "lm_permuted_15": lambda i, o: clicked_off(i, o, "lm_permuted_15", "permuted", 0.0015, 31),
+    "lm_permuted_30": lambda i, o: clicked_off(i, o, "lm_permuted_30", "permuted", 0.003, 33),
+    "lm_decimated_15": lambda i, o: clicked_off(i, o, "lm_decimated_15", "decimated", 0.0015, 32),
+}
+
+
+def main(argv):
+    if len(argv) < 3:
+        sys.stderr.write(__doc__)
+        return 2
+    ict, out = argv[1], argv[2]
+    names = argv[3:] or list(BUILDERS)
+    os.makedirs(out, exist_ok=True)
+    for name in names:
+        if name not in BUILDERS:
+            sys.stderr.write("unknown target %s (known: %s)\n" % (name, ", ".join(BUILDERS)))
+            return 2
+        BUILDERS[name](ict, out)
+        print("wrote target_unseen_%s" % name)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
