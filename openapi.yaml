@@ -727,12 +727,13 @@ components:
             The `target_denoise` stage (option `denoise_target`): the target's measured `noise`
             (as `shape_smoothing.target_noise`, of the target as given; 0 when off), the Taubin
             λ|μ `iterations` applied to the surface the transfer matches against (0: none, the
-            target measured clean), the border vertices `held` in place and how far the filter
-            `moved` the others (target units). The output keeps the target's own vertices.
+            target measured clean), the border vertices smoothed `along_border` (by their
+            neighbours on it, so the rim is not pulled inwards) and how far the filter `moved`
+            the vertices (target units). The output keeps the target's own vertices.
           properties:
             noise: { type: number, minimum: 0 }
             iterations: { type: integer, minimum: 0 }
-            held: { type: integer, minimum: 0 }
+            along_border: { type: integer, minimum: 0 }
             moved: { type: object, additionalProperties: true }
         shape_smoothing:
           type: object

@@ -152,6 +152,31 @@ impl Adjacency {
         Self { offsets, neighbours }
     }
 
+    /// The adjacency of `n` vertices whose row `v` is what `row(v, buffer)` appends to the
+    /// buffer (entries below `n`), sorted and made distinct: a smoothing over other
+    /// neighbours than the triangles' (a border vertex's along its border, say).
+    #[must_use]
+    pub fn from_rows(n: usize, mut row: impl FnMut(usize, &mut Vec<u32>)) -> Self {
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut neighbours = Vec::new();
+        offsets.push(0u32);
+        for v in 0..n {
+            let start = neighbours.len();
+            row(v, &mut neighbours);
+            neighbours[start..].sort_unstable();
+            let mut kept = start;
+            for k in start..neighbours.len() {
+                if kept == start || neighbours[k] != neighbours[kept - 1] {
+                    neighbours[kept] = neighbours[k];
+                    kept += 1;
+                }
+            }
+            neighbours.truncate(kept);
+            offsets.push(u32::try_from(neighbours.len()).unwrap_or(u32::MAX));
+        }
+        Self { offsets, neighbours }
+    }
+
     /// Number of vertices the adjacency covers.
     #[must_use]
     pub fn n_vertices(&self) -> usize {

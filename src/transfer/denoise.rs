@@ -20,23 +20,22 @@
 //! 1.149 → 1.162 mm on dev_units); Gaussian vertex noise of 0.15 / 0.3 / 0.5 / 1 mm on
 //! the 11k face measures 0.044 / 0.085 / 0.131 / 0.216, whose best iteration counts for
 //! the correspondence were 1 / 2 / 3–4 / 6, as for 0.6 mm on the 4.5k decimation (0.093:
-//! 2). Border vertices (the neck cut, eye and mouth openings) are held: every neighbour
-//! of a border vertex lies on one side, so the filter would pull the rim inwards along
+//! 2). Border vertices (the neck cut, eye and mouth openings) are smoothed along their
+//! border, by their neighbours on it, in the same steps: every surface neighbour of a
+//! border vertex lies on one side, so the plain filter would pull the rim inwards along
 //! the surface, and the rim is what the border hold in `relax` slides the skin's
-//! openings along (eye joints 0.99 → 1.12 mm on unseen_noisy with the rims free).
-//! Seam copies share their neighbours, so they move alike and stay one point.
+//! openings along (eye joints 0.99 → 1.12 mm on unseen_noisy with the rims filtered as
+//! the rest; 0.988 held in place, 0.928 smoothed along themselves). Seam copies share
+//! their neighbours, so they move alike and stay one point.
 //!
 //! Measured on the noisy targets (corr / shape, off → on, with the shape smoothing
-//! following the scan's noise): unseen_noisy (0.3 mm) 1.088 / 0.0575 → 0.986 / 0.0537,
-//! 0.6 mm on dev_decimated 1.997 / 0.0951 → 1.874 / 0.0803, 1 mm on dev_permuted 1.949 /
-//! 0.1067 → 1.331 / 0.0826, 0.3 mm on the 45k subdivision 1.097 / 0.0556 → 0.932 /
-//! 0.0434; the one loss, 0.3 mm on the decimation (noise 0.051, one iteration), shape
-//! 0.0696 → 0.0706 with corr 1.706 → 1.685. Every clean target unchanged.
+//! following the scan's noise): see the README's effects table. Every clean target is
+//! unchanged.
 
 use rayon::prelude::*;
 
 use crate::geometry::math::{Point3, Vector3};
-use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::mesh::{Adjacency, MeshError, TriMesh};
 use crate::geometry::noise::surface_noise;
 use crate::geometry::smooth::taubin_smooth_vector_field;
 use crate::transfer::report::{DenoiseReport, Summary};
@@ -87,18 +86,9 @@ pub fn denoised(
     if iterations == 0 {
         return Ok(None);
     }
-    let held = target_mesh.boundary_vertices();
+    let (neighbours, along_border) = rims_along_themselves(target_mesh);
     let mut field: Vec<Vector3> = target_mesh.positions().iter().map(|p| p.coords).collect();
-    if taubin_smooth_vector_field(
-        target_mesh.vertex_adjacency(),
-        &mut field,
-        iterations,
-        LAMBDA,
-        MU,
-        Some(&held),
-    )
-    .is_err()
-    {
+    if taubin_smooth_vector_field(&neighbours, &mut field, iterations, LAMBDA, MU, None).is_err() {
         // A non-finite position (the mesh checks refuse those first): leave it as it is.
         return Ok(None);
     }
@@ -108,9 +98,40 @@ pub fn denoised(
         .zip(target_mesh.positions())
         .map(|(a, b)| f64::from((a - b).norm()))
         .collect();
-    report.denoise.held = held.iter().filter(|&&h| h).count();
+    report.denoise.along_border = along_border;
     report.denoise.moved = Summary::of(&moved);
     target_mesh.with_positions(positions).map(Some)
+}
+
+/// The target's vertex adjacency with every border vertex's row replaced by its
+/// neighbours along the border (over the surface: copies of one point have one row), and
+/// how many vertices that is.
+fn rims_along_themselves(mesh: &TriMesh) -> (Adjacency, usize) {
+    let surface = mesh.vertex_adjacency();
+    let mut along: Vec<(u32, u32)> = Vec::new();
+    for (tri, &edges) in mesh.triangles().iter().zip(&mesh.boundary_edges()) {
+        for k in 0..3 {
+            if edges & (1 << k) != 0 {
+                let at = |c: usize| mesh.representative(tri[c] as usize) as u32;
+                let (a, b) = (at(k), at((k + 1) % 3));
+                along.extend([(a, b), (b, a)]);
+            }
+        }
+    }
+    along.sort_unstable();
+    let mut on_border = 0;
+    let adjacency = Adjacency::from_rows(mesh.n_vertices(), |v, row| {
+        let r = mesh.representative(v) as u32;
+        let from = along.partition_point(|&(a, _)| a < r);
+        let to = along.partition_point(|&(a, _)| a <= r);
+        if from == to {
+            row.extend_from_slice(surface.neighbours(v));
+        } else {
+            on_border += 1;
+            row.extend(along[from..to].iter().map(|&(_, b)| b));
+        }
+    });
+    (adjacency, on_border)
 }
 
 #[cfg(test)]
@@ -159,7 +180,7 @@ mod tests {
     }
 
     #[test]
-    fn noise_is_pulled_back_towards_the_surface_and_the_border_is_held() {
+    fn noise_is_pulled_back_towards_the_surface_and_the_rim_along_itself() {
         let (mesh, clean) = noisy_sheet(0.15);
         let mut report = Report::default();
         let out = denoised(&mesh, &Options::default(), &mut report).expect("sized").expect("noisy");
@@ -169,10 +190,21 @@ mod tests {
         let before = mean_distance(mesh.positions(), &clean, &interior);
         let after = mean_distance(out.positions(), &clean, &interior);
         assert!(after < 0.8 * before, "mean distance to the clean sheet {before} → {after}");
-        assert_eq!(report.denoise.held, border.iter().filter(|&&b| b).count());
-        for (v, _) in border.iter().enumerate().filter(|&(_, &b)| b) {
-            assert_eq!(out.positions()[v], mesh.positions()[v], "border vertex {v} moved");
-        }
+        assert_eq!(report.denoise.along_border, border.iter().filter(|&&b| b).count());
+        let before = mean_distance(mesh.positions(), &clean, &border);
+        let after = mean_distance(out.positions(), &clean, &border);
+        assert!(after < 0.9 * before, "the rim's distance to the clean one {before} → {after}");
+        // The rim is not pulled inwards: the edge at y = 0 keeps its mean y (noise has
+        // mean 0), where averaging over surface neighbours would raise it towards h/2.
+        let h = mesh.mean_edge_length();
+        let edge: Vec<bool> = clean.iter().map(|p| p.y == 0.0).collect();
+        let mean_y = |at: &[Point3]| {
+            let ys: Vec<f32> =
+                at.iter().zip(&edge).filter(|&(_, &e)| e).map(|(p, _)| p.y).collect();
+            ys.iter().sum::<f32>() / ys.len() as f32
+        };
+        let shift = mean_y(out.positions()) - mean_y(mesh.positions());
+        assert!(shift.abs() < 0.05 * h, "the rim moved {shift} inwards (edge {h})");
         // Off: nothing is filtered.
         let off = Options { denoise_target: false, ..Options::default() };
         assert!(denoised(&mesh, &off, &mut Report::default()).expect("sized").is_none());

@@ -297,11 +297,11 @@ pub struct Options {
     pub layer_depth_scale: ShapeScale,
     /// Stage `target_denoise` (beyond the paper): a target whose surface measures noisy
     /// ([`crate::geometry::noise::surface_noise`] above 0.04; every clean ICT mesh is at
-    /// most 0.033) is filtered by Taubin's λ|μ smoothing, its border held, as much as it
+    /// most 0.033) is filtered by Taubin's λ|μ smoothing (its border along itself) as much as it
     /// is noisy, and the transfer matches the skin to and looks the target's vertices up
     /// on the filtered surface; the output keeps the target's own vertices. See
     /// [`crate::transfer::denoise`]. Measured (corr / shape, off → on): 0.3 mm of noise
-    /// 1.088 / 0.0575 → 0.986 / 0.0537, 1 mm 1.949 / 0.1067 → 1.331 / 0.0826.
+    /// 1.088 / 0.0575 → 0.985 / 0.0533, 1 mm 1.949 / 0.1067 → 1.316 / 0.0813.
     pub denoise_target: bool,
     /// Stage `unit_inference` (beyond the paper): when a landmark file declares no
     /// `units` (an OBJ scan's clicks, say), `units` scaling (`shape_scale`,

@@ -322,8 +322,8 @@ pub struct DenoiseReport {
     pub noise: f64,
     /// Taubin λ|μ iterations applied (0: the target was used as given).
     pub iterations: usize,
-    /// Border vertices held in place.
-    pub held: usize,
+    /// Border vertices smoothed along their border instead of over the surface.
+    pub along_border: usize,
     /// How far the filter moved each vertex (target units).
     pub moved: Summary,
 }

@@ -119,7 +119,7 @@ fn a_noisy_scan_is_matched_through_its_filtered_surface_and_keeps_its_own_vertic
     let off = run_with(&rig, &lm, &target, &lm, &Options { denoise_target: false, ..options() });
     let denoise = &on.report.denoise;
     assert!(denoise.noise > 0.04 && denoise.iterations >= 1, "{denoise:?}");
-    assert!(denoise.held > 0 && denoise.moved.mean > 0.0, "{denoise:?}");
+    assert!(denoise.along_border > 0 && denoise.moved.mean > 0.0, "{denoise:?}");
     assert_eq!(off.report.denoise.iterations, 0);
     // The output is the scan as given; only the matching used the filtered surface.
     assert_eq!(on.rig.skin.surface.positions, target.positions);

@@ -14,9 +14,9 @@ use crate::ict::{Guard, check_guards_on};
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
     Guard { name: "cropped", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 2.40, eye_joint_mm: 1.19 },
-    // Measured 0.986 / 0.0537 / 1.612 / 0.988 (without `denoise_target` 1.088 / 0.0575 /
+    // Measured 0.985 / 0.0533 / 1.601 / 0.928 (without `denoise_target` 1.088 / 0.0575 /
     // 1.659 / 0.987); straight 2.50 / 0.103 / 2.23 / 1.22.
-    Guard { name: "noisy", corr_mm: 1.03, shape_rel: 0.056, inner_mm: 1.66, eye_joint_mm: 1.02 },
+    Guard { name: "noisy", corr_mm: 1.02, shape_rel: 0.055, inner_mm: 1.65, eye_joint_mm: 0.96 },
     Guard { name: "oblique", corr_mm: 1.60, shape_rel: 0.055, inner_mm: 2.38, eye_joint_mm: 1.07 },
     Guard { name: "dense", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.59, eye_joint_mm: 0.94 },
     // Measured 1.198 / 0.0409 / 1.743 / 1.237 (1.811 with `surface_layer_anchor: nearest`,
@@ -90,11 +90,11 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             ),
             _ => assert_eq!(steps, 0, "{}: {smoothing}", guard.name),
         }
-        // The noise filter runs on the noisy scan alone (and holds its border).
+        // The noise filter runs on the noisy scan alone (its border along itself).
         let denoise = &report["denoise"];
         let iterations = denoise["iterations"].as_u64().unwrap();
         if guard.name == "noisy" {
-            assert!(iterations == 2 && denoise["held"].as_u64().unwrap() > 0, "{denoise}");
+            assert!(iterations == 2 && denoise["along_border"].as_u64().unwrap() > 0, "{denoise}");
         } else {
             assert_eq!(iterations, 0, "{}: {denoise}", guard.name);
         }
