@@ -1127,6 +1127,26 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn rows_given_in_any_order_with_repeats_are_sorted_and_distinct() {
+        let rows: [&[u32]; 4] = [&[2, 1, 2], &[], &[0, 3, 0, 1], &[3]];
+        let adjacency = Adjacency::from_rows(4, |v, row| row.extend_from_slice(rows[v]));
+        assert_eq!(adjacency.n_vertices(), 4);
+        assert_eq!(adjacency.neighbours(0), &[1, 2]);
+        assert!(adjacency.neighbours(1).is_empty());
+        assert_eq!(adjacency.neighbours(2), &[0, 1, 3]);
+        assert_eq!(adjacency.neighbours(3), &[3]);
+        assert_eq!(adjacency.offsets(), &[0, 2, 2, 5, 6]);
+        // A mesh's own rows give its adjacency back.
+        let grid = face_grid(3, 2);
+        let own = grid.vertex_adjacency();
+        let copy = Adjacency::from_rows(grid.n_vertices(), |v, row| {
+            row.extend(own.neighbours(v).iter().rev());
+        });
+        assert_eq!(copy.offsets(), own.offsets());
+        assert_eq!(copy.all_neighbours(), own.all_neighbours());
+    }
+
+    #[test]
     fn hops_within_are_breadth_first_edge_counts_up_to_the_limit() {
         let grid = face_grid(8, 8);
         let adjacency = grid.vertex_adjacency();
