@@ -614,39 +614,129 @@ impl BorderMatch {
         }
         self.vertices
             .par_iter()
-            .filter_map(|&v| {
+            .filter_map(|&v| self.pair_of(v, warped, normals, filter, 0..self.segments.len()))
+            .collect()
+    }
+
+    /// [`BorderMatch::pairs`] for a caller that asks again and again while the points move
+    /// little (`relax`, every round): each border vertex keeps the segments that can hold
+    /// its nearest point while it stays within `near.margin` of where they were listed, so
+    /// a round tests a few segments per vertex instead of the whole target border. The
+    /// answers are the ones `pairs` gives (see [`NearSegments`]).
+    #[must_use]
+    pub fn pairs_near(
+        &self,
+        warped: &[Point3],
+        normals: &[Vector3],
+        filter: &MatchFilter<'_>,
+        near: &mut NearSegments,
+    ) -> Vec<(u32, Point3)> {
+        if self.segments.is_empty() {
+            return Vec::new();
+        }
+        near.lists.resize_with(self.vertices.len(), || (Point3::origin(), None));
+        let margin = near.margin;
+        self.vertices
+            .par_iter()
+            .zip(near.lists.par_iter_mut())
+            .filter_map(|(&v, (anchor, list))| {
                 let p = warped[v as usize];
-                let normal = normals[v as usize];
-                let faces = |n: &Vector3| {
-                    normal.norm_squared() == 0.0
-                        || n.norm_squared() == 0.0
-                        || normal.dot(n) >= filter.min_cos
-                };
-                // No point of a segment is further from p than |p − c| + r, none nearer
-                // than |p − c| − r: segments whose nearest possible point is beyond the
-                // best farthest one (with a margin for rounding) are skipped, which leaves
-                // the answer as it was.
-                let bound = 1.0001
-                    * self
-                        .spheres
-                        .iter()
-                        .map(|(c, r)| (p - c).norm() + r)
-                        .fold(f32::INFINITY, f32::min);
-                let mut best = (f32::INFINITY, p, false);
-                for ((a, b, [n, m]), (c, r)) in self.segments.iter().zip(&self.spheres) {
-                    if (p - c).norm() - r > bound {
-                        continue;
-                    }
-                    let (t, d2) = closest_on_segment(&p, a, b);
-                    if d2 < best.0 {
-                        let on = Point3::from(a.coords * (1.0 - t) + b.coords * t);
-                        best = (d2, on, faces(n) || faces(m));
-                    }
+                if list.is_none() || (p - *anchor).norm() > margin {
+                    *anchor = p;
+                    *list = Some(self.segments_near(&p, margin));
                 }
-                let (d2, point, facing) = best;
-                (d2.sqrt() <= filter.max_distance && facing).then_some((v, point))
+                let listed = list.as_deref().unwrap_or_default();
+                self.pair_of(v, warped, normals, filter, listed.iter().map(|&k| k as usize))
             })
             .collect()
+    }
+
+    /// The segments a point within `margin` of `p` may find nearest, in index order: by
+    /// the triangle inequality (module docs of [`NearSegments`]) every segment whose
+    /// nearest possible point from p is within the skip bound plus 2·margin (with slack
+    /// for rounding).
+    fn segments_near(&self, p: &Point3, margin: f32) -> Vec<u32> {
+        let bound = 2.01f32.mul_add(margin, self.skip_bound(p, 0..self.spheres.len()));
+        (0..self.spheres.len())
+            .filter(|&k| {
+                let (c, r) = &self.spheres[k];
+                (p - c).norm() - r <= bound
+            })
+            .map(|k| k as u32)
+            .collect()
+    }
+
+    /// No point of a segment is further from p than |p − c| + r, none nearer than
+    /// |p − c| − r: segments whose nearest possible point is beyond the best farthest one
+    /// (with a margin for rounding) cannot hold the answer.
+    fn skip_bound(&self, p: &Point3, segments: impl Iterator<Item = usize>) -> f32 {
+        1.0001
+            * segments
+                .map(|k| {
+                    let (c, r) = &self.spheres[k];
+                    (p - c).norm() + r
+                })
+                .fold(f32::INFINITY, f32::min)
+    }
+
+    /// Border vertex `v`'s trusted target border point among `segments` (ascending), if
+    /// any.
+    fn pair_of(
+        &self,
+        v: u32,
+        warped: &[Point3],
+        normals: &[Vector3],
+        filter: &MatchFilter<'_>,
+        segments: impl Iterator<Item = usize> + Clone,
+    ) -> Option<(u32, Point3)> {
+        let p = warped[v as usize];
+        let normal = normals[v as usize];
+        let faces = |n: &Vector3| {
+            normal.norm_squared() == 0.0
+                || n.norm_squared() == 0.0
+                || normal.dot(n) >= filter.min_cos
+        };
+        let bound = self.skip_bound(&p, segments.clone());
+        let mut best = (f32::INFINITY, p, false);
+        for k in segments {
+            let ((a, b, [n, m]), (c, r)) = (&self.segments[k], &self.spheres[k]);
+            if (p - c).norm() - r > bound {
+                continue;
+            }
+            let (t, d2) = closest_on_segment(&p, a, b);
+            if d2 < best.0 {
+                let on = Point3::from(a.coords * (1.0 - t) + b.coords * t);
+                best = (d2, on, faces(n) || faces(m));
+            }
+        }
+        let (d2, point, facing) = best;
+        (d2.sqrt() <= filter.max_distance && facing).then_some((v, point))
+    }
+}
+
+/// Per source border vertex, the target border segments that can hold its nearest point
+/// while it stays within `margin` of where they were listed ([`BorderMatch::pairs_near`]).
+///
+/// Why the list is enough: with `m` the margin, `p₀` the listing point and `p` the
+/// vertex now (`|p − p₀| ≤ m`), each segment's distance bounds `|p − c| ∓ r` move by at
+/// most `m`, so the skip bound at p (1.0001 × the least `|p − c| + r`) is at most the
+/// one at p₀ plus 1.0001·m, and a segment that passes the skip test at p has
+/// `|p₀ − c| − r ≤ bound(p₀) + 2.0001·m`: it is listed. The segment giving the least
+/// bound at p is listed too, so the bound over the list is the bound over all, and the
+/// list in index order meets the same candidates in the same order: the same answer.
+#[derive(Debug, Clone)]
+pub struct NearSegments {
+    margin: f32,
+    /// Per border vertex (in `BorderMatch` order): where its list was made, and the list.
+    lists: Vec<(Point3, Option<Vec<u32>>)>,
+}
+
+impl NearSegments {
+    /// Lists kept while their vertex moves at most `margin` (target units): a larger one
+    /// lists more segments and renews them less often.
+    #[must_use]
+    pub fn new(margin: f32) -> Self {
+        Self { margin: margin.max(0.0), lists: Vec::new() }
     }
 }
 

@@ -122,7 +122,7 @@ use crate::geometry::rings::{mean_ring_distortion, similar_rest_offsets, umbrell
 use crate::geometry::smooth::{smooth_vector_field_towards, smooth_vector_field_weighted};
 use crate::geometry::walk::SurfaceWalk;
 use crate::transfer::options::SkinLaplacian;
-use crate::transfer::refine::{BorderMatch, MatchFilter, Verdict, skin_normals};
+use crate::transfer::refine::{BorderMatch, MatchFilter, NearSegments, Verdict, skin_normals};
 use crate::transfer::report::{RelaxReport, Summary};
 use crate::transfer::stick::{Search, Stuck, count_folds, find_matches};
 use crate::transfer::{Options, Report};
@@ -134,6 +134,11 @@ const RELAX_LAMBDA: f32 = 0.5;
 /// rings turn little from one round to the next (every round, every 2nd, 4th and 8th
 /// gave the same figures on the ICT targets to within 0.4 %; every 4th costs a quarter).
 const REST_SHAPE_EVERY: usize = 4;
+
+/// How far (of the target's bounding-box diagonal) a held border vertex moves before its
+/// candidate target border segments are listed again ([`NearSegments`]): a round moves
+/// the skin by about 10⁻⁵ of the target's size, the whole flow by about 10⁻³.
+const NEAR_SEGMENTS_MARGIN: f32 = 0.002;
 
 /// Every this many rounds, and in the last, the matches are the global nearest points
 /// (a BVH search); the rounds between walk the target from the last matches.
@@ -304,6 +309,8 @@ pub fn relax(
     let mut on_border: Vec<Option<Point3>> =
         vec![None; if borders.is_some() { warped.len() } else { 0 }];
     let mut held = 0;
+    // Each border vertex's candidate target border segments, kept across rounds.
+    let mut near_segments = NearSegments::new(NEAR_SEGMENTS_MARGIN * target_mesh.diagonal());
     let mut rest_shape = RestShape::new(source_mesh, weights, warped, options.relax_rest_shape);
     let mut near_pins = PinFalloff::new(source_mesh, pins, options.relax_pin_falloff);
     // Round 0 fits every ring of the stuck skin by SVD, which is what the distortion
@@ -348,7 +355,8 @@ pub fn relax(
         let hits = find_matches(&moved, target_mesh, &stuck.target_bvh, search);
         if let Some(hold) = borders {
             on_border.fill(None);
-            let pairs = hold.matching.pairs(&moved, &stuck.judged_by, hold.filter);
+            let pairs =
+                hold.matching.pairs_near(&moved, &stuck.judged_by, hold.filter, &mut near_segments);
             held = pairs.len();
             for (v, point) in pairs {
                 on_border[v as usize] = Some(point);
@@ -831,6 +839,42 @@ mod tests {
         // The interior lies on the target either way.
         for v in (0..source.n_vertices()).filter(|v| !rim.contains(v)) {
             assert!(held[v].z.abs() < 1e-5 && loose[v].z.abs() < 1e-5, "vertex {v} off the target");
+        }
+    }
+
+    #[test]
+    fn kept_candidate_segments_give_the_pairs_the_whole_target_border_gives() {
+        let source = face_grid(12, 12);
+        // Target border segments of 0.01, shorter than the lists' margin: a list made
+        // without it would miss the segment a vertex reaches before its list is renewed.
+        let target = face_grid(100, 100);
+        let options = Options::default();
+        let filter = MatchFilter::new(&target, &options);
+        let matching =
+            BorderMatch::new(&source, &crate::geometry::mesh::Border::of(&source), &filter, false);
+        let normals = vec![Vector3::z(); source.n_vertices()];
+        // The skin drifts and turns a little each round, beyond the lists' margin every
+        // ten rounds, so lists are both reused and renewed.
+        let mut near = NearSegments::new(0.03);
+        for round in 0..30 {
+            let t = round as f32;
+            let (s, c) = (0.002 * t).sin_cos();
+            let turn = nalgebra::Matrix2::new(c, -s, s, c);
+            let at: Vec<Point3> = source
+                .positions()
+                .iter()
+                .map(|p| {
+                    let q = turn * nalgebra::Vector2::new(p.x - 0.5, p.y - 0.5);
+                    Point3::new(t.mul_add(0.003, q.x + 0.5), q.y + 0.5, t * 0.001)
+                })
+                .collect();
+            let whole = matching.pairs(&at, &normals, &filter);
+            assert!(!whole.is_empty());
+            assert_eq!(
+                matching.pairs_near(&at, &normals, &filter, &mut near),
+                whole,
+                "round {round}"
+            );
         }
     }
 
