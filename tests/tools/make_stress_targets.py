@@ -38,7 +38,6 @@ import shutil
 import sys
 
 import numpy as np
-import pygltflib
 from scipy.spatial import cKDTree
 
 import make_unseen_targets as base
@@ -83,15 +82,7 @@ def posed(ict, out, name, src, turns, scale, units, offset):
     r = np.eye(3)
     for axis, degrees in turns:
         r = base.rotation(axis, degrees) @ r
-    m = np.eye(4)
-    m[:3, :3] = scale * r
-    m[:3, 3] = offset
-    roots = list(doc.g.scenes[doc.g.scene or 0].nodes)
-    doc.g.nodes.append(pygltflib.Node(name="UnseenPose", children=roots,
-                                      matrix=[float(v) for v in m.T.reshape(-1)]))
-    doc.g.scenes[doc.g.scene or 0].nodes = [len(doc.g.nodes) - 1]
-    for lm in lms["landmarks"]:
-        lm["position"] = [float(v) for v in m[:3, :3] @ np.array(lm["position"]) + m[:3, 3]]
+    base.pose_scene(doc, lms, scale * r, offset)
     if units:
         lms["units"] = units
     else:
@@ -201,21 +192,5 @@ BUILDERS = {
 }
 
 
-def main(argv):
-    if len(argv) < 3:
-        sys.stderr.write(__doc__)
-        return 2
-    ict, out = argv[1], argv[2]
-    names = argv[3:] or list(BUILDERS)
-    os.makedirs(out, exist_ok=True)
-    for name in names:
-        if name not in BUILDERS:
-            sys.stderr.write("unknown target %s (known: %s)\n" % (name, ", ".join(BUILDERS)))
-            return 2
-        BUILDERS[name](ict, out)
-        print("wrote target_unseen_%s" % name)
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main(sys.argv))
+    sys.exit(base.main(sys.argv, BUILDERS, __doc__))

@@ -359,21 +359,27 @@ def rotation(axis, degrees):
     ])
 
 
-def oblique(ict, out):
-    """Millimetres, in a pose no landmark-free alignment would guess."""
-    doc = Doc(os.path.join(ict, "target_dev_decimated_truth.glb"))
-    lms = load_landmarks(os.path.join(ict, "target_dev_decimated_landmarks.json"))
-    scale = 1000.0
-    r = rotation((0, 0, 1), 10) @ rotation((0, 1, 0), -25) @ rotation((1, 0, 0), 35)
+def pose_scene(doc, lms, linear, offset):
+    """Puts the whole truth scene under one new root node x -> linear x + offset, and the
+    landmarks with it."""
     m = np.eye(4)
-    m[:3, :3] = scale * r
-    m[:3, 3] = [120.0, -40.0, 300.0]
+    m[:3, :3] = linear
+    m[:3, 3] = offset
     roots = list(doc.g.scenes[doc.g.scene or 0].nodes)
     doc.g.nodes.append(pygltflib.Node(name="UnseenPose", children=roots,
                                       matrix=[float(v) for v in m.T.reshape(-1)]))
     doc.g.scenes[doc.g.scene or 0].nodes = [len(doc.g.nodes) - 1]
     for lm in lms["landmarks"]:
         lm["position"] = [float(v) for v in m[:3, :3] @ np.array(lm["position"]) + m[:3, 3]]
+
+
+def oblique(ict, out):
+    """Millimetres, in a pose no landmark-free alignment would guess."""
+    doc = Doc(os.path.join(ict, "target_dev_decimated_truth.glb"))
+    lms = load_landmarks(os.path.join(ict, "target_dev_decimated_landmarks.json"))
+    scale = 1000.0
+    r = rotation((0, 0, 1), 10) @ rotation((0, 1, 0), -25) @ rotation((1, 0, 0), 35)
+    pose_scene(doc, lms, scale * r, [120.0, -40.0, 300.0])
     lms["units"] = "mm"
     meta = doc.g.asset.extras["ict_truth"]
     save_set(out, "oblique", doc, lms, {
@@ -572,18 +578,21 @@ BUILDERS = {"cropped": cropped, "noisy": noisy, "oblique": oblique, "dense": den
             "seams": seams}
 
 
-def main(argv):
+def main(argv, builders=None, usage=__doc__):
+    """Builds the targets argv names (all of `builders` when none), each by its
+    `builder(ict, out)`; make_stress_targets.py passes its own."""
+    builders = builders or BUILDERS
     if len(argv) < 3:
-        sys.stderr.write(__doc__)
+        sys.stderr.write(usage)
         return 2
     ict, out = argv[1], argv[2]
-    names = argv[3:] or list(BUILDERS)
+    names = argv[3:] or list(builders)
     os.makedirs(out, exist_ok=True)
     for name in names:
-        if name not in BUILDERS:
-            sys.stderr.write("unknown target %s (known: %s)\n" % (name, ", ".join(BUILDERS)))
+        if name not in builders:
+            sys.stderr.write("unknown target %s (known: %s)\n" % (name, ", ".join(builders)))
             return 2
-        BUILDERS[name](ict, out)
+        builders[name](ict, out)
         print("wrote target_unseen_%s" % name)
     return 0
 
