@@ -67,30 +67,38 @@ pub fn iterations_for(noise: f32) -> usize {
     (k as usize).clamp(1, MAX_ITERATIONS)
 }
 
-/// The target with its noise filtered (module docs), or `None` where it is left as it is
-/// (option `denoise_target` off, or no noise measured). Fills the report's `denoise`.
+/// What the stage gives the transfer: the surface to match against and, when measured,
+/// the target's noise as given (which the shape smoothing follows).
+pub struct Denoised {
+    pub target_mesh: TriMesh,
+    pub noise: Option<f64>,
+}
+
+/// The target with its noise filtered (module docs), or as it is where the option is off
+/// or no noise is measured. Fills the report's `denoise`.
 ///
 /// # Errors
 /// None in practice: the filtered positions are as many as the mesh's.
 pub fn denoised(
-    target_mesh: &TriMesh,
+    target_mesh: TriMesh,
     options: &Options,
     report: &mut Report,
-) -> Result<Option<TriMesh>, MeshError> {
+) -> Result<Denoised, MeshError> {
     if !options.denoise_target {
-        return Ok(None);
+        return Ok(Denoised { target_mesh, noise: None });
     }
-    let noise = surface_noise(target_mesh);
-    let iterations = iterations_for(noise);
-    report.denoise = DenoiseReport { noise: f64::from(noise), iterations, ..Default::default() };
+    let noise = f64::from(surface_noise(&target_mesh));
+    let iterations = iterations_for(noise as f32);
+    report.denoise = DenoiseReport { noise, iterations, ..Default::default() };
+    let as_given = |target_mesh| Ok(Denoised { target_mesh, noise: Some(noise) });
     if iterations == 0 {
-        return Ok(None);
+        return as_given(target_mesh);
     }
-    let (neighbours, along_border) = rims_along_themselves(target_mesh);
+    let (neighbours, along_border) = rims_along_themselves(&target_mesh);
     let mut field: Vec<Vector3> = target_mesh.positions().iter().map(|p| p.coords).collect();
     if taubin_smooth_vector_field(&neighbours, &mut field, iterations, LAMBDA, MU, None).is_err() {
         // A non-finite position (the mesh checks refuse those first): leave it as it is.
-        return Ok(None);
+        return as_given(target_mesh);
     }
     let positions: Vec<Point3> = field.into_par_iter().map(Point3::from).collect();
     let moved: Vec<f64> = positions
@@ -100,7 +108,8 @@ pub fn denoised(
         .collect();
     report.denoise.along_border = along_border;
     report.denoise.moved = Summary::of(&moved);
-    target_mesh.with_positions(positions).map(Some)
+    let filtered = target_mesh.with_positions(positions)?;
+    Ok(Denoised { target_mesh: filtered, noise: Some(noise) })
 }
 
 /// The target's vertex adjacency with every border vertex's row replaced by its
@@ -173,8 +182,9 @@ mod tests {
     fn a_clean_surface_is_left_as_it_is() {
         let (mesh, _) = noisy_sheet(0.0);
         let mut report = Report::default();
-        let out = denoised(&mesh, &Options::default(), &mut report).expect("sized");
-        assert!(out.is_none());
+        let out = denoised(mesh.clone(), &Options::default(), &mut report).expect("sized");
+        assert_eq!(out.target_mesh.positions(), mesh.positions());
+        assert_eq!(out.noise, Some(report.denoise.noise));
         assert_eq!(report.denoise.iterations, 0);
         assert!(report.denoise.noise <= f64::from(NOISE_GATE), "{}", report.denoise.noise);
     }
@@ -183,7 +193,9 @@ mod tests {
     fn noise_is_pulled_back_towards_the_surface_and_the_rim_along_itself() {
         let (mesh, clean) = noisy_sheet(0.15);
         let mut report = Report::default();
-        let out = denoised(&mesh, &Options::default(), &mut report).expect("sized").expect("noisy");
+        let out = denoised(mesh.clone(), &Options::default(), &mut report).expect("sized");
+        assert_eq!(out.noise, Some(report.denoise.noise));
+        let out = out.target_mesh;
         assert!(report.denoise.iterations >= 1, "{:?}", report.denoise);
         let border = mesh.boundary_vertices();
         let interior: Vec<bool> = border.iter().map(|&b| !b).collect();
@@ -207,7 +219,8 @@ mod tests {
         assert!(shift.abs() < 0.05 * h, "the rim moved {shift} inwards (edge {h})");
         // Off: nothing is filtered.
         let off = Options { denoise_target: false, ..Options::default() };
-        assert!(denoised(&mesh, &off, &mut Report::default()).expect("sized").is_none());
+        let off = denoised(mesh.clone(), &off, &mut Report::default()).expect("sized");
+        assert_eq!((off.target_mesh.positions(), off.noise), (mesh.positions(), None));
     }
 
     #[test]

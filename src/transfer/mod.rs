@@ -368,9 +368,9 @@ fn run_on_worker(
         .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
     // The noise filter comes first: every later stage matches against the target's
     // surface (the output keeps the vertices as given).
-    let target_mesh = denoise::denoised(&target_mesh, options, &mut report)
-        .map_err(|source| TransferError::Mesh { side: Side::Target, source })?
-        .unwrap_or(target_mesh);
+    let denoise::Denoised { target_mesh, noise: target_noise } =
+        denoise::denoised(target_mesh, options, &mut report)
+            .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
     let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
     let pairs = sparse::drop_outliers(pairs, &source_mesh, options, &mut report);
     // Landmarks that name a vertex or a triangle lie on the skin; only positions can be
@@ -535,7 +535,7 @@ fn run_on_worker(
             turn: &turn,
             delta: &delta,
             landmark_spread,
-            target_noise: options.denoise_target.then_some(report.denoise.noise),
+            target_noise,
         },
         &source_mesh,
         &target_mesh,

@@ -311,7 +311,7 @@ pub struct Options {
     /// once one side is known, 39.37 and 100 for a source in metres, are 2.54× apart),
     /// and warns naming it. `false`, or no such ratio: the landmarks' scale, as before.
     /// Measured: dev_sparse in centimetres, turned, with no units in its landmark file:
-    /// shape error 0.2014 → 0.1415 (the declared file's figure).
+    /// shape error 0.2014 → 0.1414 (the declared file's 0.1415).
     pub infer_units: bool,
     /// How shape deltas are turned into the target (`similarity` mapping, and every
     /// mapping's normal deltas), and the skeleton's frames with them: `rigid_skin`

@@ -568,9 +568,9 @@ fn inferred_units_warning(units: DeclaredUnits, inferred: f64, landmark_scale: f
         .map(|t| format!(" (the target in {})", t.symbol()))
         .unwrap_or_default();
     format!(
-        "{undeclared} no units: shapes and layer depths were sized by the unit ratio \
-         {inferred}{named} nearest the landmarks' scale {landmark_scale:.4}; declare \
-         \"units\" to be sure"
+        "{undeclared} no units: what is scaled by the units (shape deltas and layer depths \
+         with `shape_scale`/`layer_depth_scale` `units`) takes the unit ratio {inferred}{named} \
+         nearest the landmarks' scale {landmark_scale:.4}; declare \"units\" to be sure"
     )
 }
 
