@@ -455,7 +455,7 @@ components:
           type: string
           contentMediaType: application/json
           description: |
-            Landmarks on the source skin: `{"units"?: "m"|"cm"|"mm"|"in"|"ft", "landmarks": [{"name", "vertex" | "position" | "triangle"+"barycentric"}]}`.
+            Landmarks on the source skin: `{"units"?: "m"|"cm"|"mm"|"in"|"ft", "mesh"?: "<node or mesh name>", "landmarks": [{"name", "vertex" | "position" | "triangle"+"barycentric"}]}`.
             When both landmark files declare `units`, their ratio sizes the transferred shapes
             (option `shape_scale`); an unknown unit is refused as `invalid_landmarks`.
         target:
@@ -465,7 +465,11 @@ components:
         target_landmarks:
           type: string
           contentMediaType: application/json
-          description: Landmarks on the target, in the same format as `source_landmarks`.
+          description: |
+            Landmarks on the target, in the same format as `source_landmarks`. Where the
+            target file has several mesh nodes and option `target_mesh` names none, the
+            landmarks' `mesh` chooses the target (with a warning in the report); with
+            neither, the job fails as `invalid_target` listing the meshes.
         options:
           type: string
           contentMediaType: application/json

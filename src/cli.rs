@@ -198,14 +198,15 @@ pub fn run_transfer(args: &TransferArgs) -> anyhow::Result<()> {
     .with_context(|| format!("reading source rig {}", args.source.display()))?;
     let source_landmarks = read_landmarks(&args.source_landmarks, limits)?;
     progress("reading target");
-    let (target, target_warnings) = gltf_io::read_target(
+    let target_landmarks = read_landmarks(&args.target_landmarks, limits)?;
+    let (target, target_warnings) = gltf_io::read_target_for(
         &read_file(&args.target, max_bytes)?,
         options.target_mesh.as_deref(),
+        target_landmarks.mesh.as_deref(),
         limits,
     )
     .map_err(bad)
     .with_context(|| format!("reading target {}", args.target.display()))?;
-    let target_landmarks = read_landmarks(&args.target_landmarks, limits)?;
     let read_ms = t_read.elapsed().as_secs_f64() * 1e3;
 
     let on_stage = |stage: Stage, fraction: f32| {

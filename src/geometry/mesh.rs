@@ -19,10 +19,12 @@
 //! Seams: an exporter splits a vertex wherever its UV or normal changes, so a textured
 //! asset's surface is cut along its UV seams into pieces whose borders coincide. The
 //! topology here is that of the surface, not of the index list: vertices at bit-for-bit
-//! the same position whose normals (over their own triangles) agree within 90° are copies
-//! of one surface point ([`TriMesh::representative`], the lowest index); touching sheets
-//! that face apart (closed lips with coincident vertices) are not. Edges are matched, borders found, neighbours listed and vertex normals
-//! summed over copies, so a seam is no border, a field smoothed over the
+//! the same position whose triangles share an edge across which the surface goes on are
+//! copies of one surface point ([`TriMesh::representative`], the lowest index), which
+//! also welds a triangle soup (a flat-shaded export); touching sheets that fold back
+//! onto each other there (closed lips with coincident vertices) are not. Edges are
+//! matched, borders found, neighbours listed and vertex normals summed over copies, so a
+//! seam is no border, a field smoothed over the
 //! [`Adjacency`] stays equal on copies that start equal (a shape's delta does not open
 //! the seam), and a copy's normal is the surface's. Meshes without coincident vertices
 //! (every ICT file) are unaffected.
@@ -365,49 +367,141 @@ fn adjacency_of(n: usize, triangles: &[[u32; 3]]) -> Adjacency {
     Adjacency { offsets, neighbours: raw }
 }
 
-/// Each vertex's representative: the lowest index at bit-for-bit its position (−0 as +0)
-/// whose own normal (over its own triangles) is within 90° of its; `None` when no vertex
-/// has such a copy. The normal test tells a seam, where the two sides continue one
-/// surface, from two sheets that touch (closed lips modelled with coincident vertices),
-/// whose normals are opposite: those stay apart, so each lip keeps its own neighbours and
-/// normals. A copy used by no triangle (no normal) joins the first vertex at its position.
+/// Each vertex's representative: the lowest index among the vertices at bit-for-bit its
+/// position (−0 as +0) that the surface joins it to; `None` when no vertex has such a copy.
+/// Two copies are joined where a triangle at one and a triangle at the other share an edge
+/// (both ends at equal positions) and the surface goes on across it instead of folding
+/// back: their normals, with the winding made to agree along the edge, at most 154° apart
+/// ([`FOLD_BACK_COS`]). That tells a seam, where the two sides continue one surface, from
+/// two sheets that touch (closed lips modelled with coincident vertices), which fold back
+/// onto each other at their common edge: those stay apart, so each lip keeps its own
+/// neighbours and normals. Judging by the faces at a shared edge, not by each copy's own
+/// normal, is what welds a triangle soup (a flat-shaded export writes every triangle with
+/// its own three vertices), where a copy's normal is one face's and the faces around a
+/// point on a ridge differ by more than 90° though the surface goes on: dev_permuted as a
+/// soup kept 51 of its 11,248 points split when copies were joined by their own normals
+/// within 90°, none now. A copy with no normal of its own (used by no triangle, or by
+/// degenerate ones only) joins the first vertex at its position.
 fn representatives(positions: &[Point3], triangles: &[[u32; 3]]) -> Option<Vec<u32>> {
     let bits = |x: f32| if x == 0.0 { 0 } else { x.to_bits() };
+    let key = |v: u32| {
+        let p = positions[v as usize];
+        [bits(p.x), bits(p.y), bits(p.z)]
+    };
     // The constructor bounds the vertex count by what the triangles index (u32).
-    let mut keyed: Vec<([u32; 3], u32)> = positions
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| ([bits(p.x), bits(p.y), bits(p.z)], i as u32))
-        .collect();
+    let mut keyed: Vec<([u32; 3], u32)> =
+        (0..positions.len()).into_par_iter().map(|i| (key(i as u32), i as u32)).collect();
     keyed.par_sort_unstable();
     let runs: Vec<&[([u32; 3], u32)]> =
         keyed.chunk_by(|a, b| a.0 == b.0).filter(|run| run.len() > 1).collect();
     if runs.is_empty() {
         return None;
     }
+    let mut copied = vec![false; positions.len()];
+    for &(_, v) in runs.iter().copied().flatten() {
+        copied[v as usize] = true;
+    }
+    let mut parent: Vec<u32> = (0..positions.len()).map(|v| v as u32).collect();
+    for (a, b) in copies_across_shared_edges(positions, triangles, &copied, key) {
+        union(&mut parent, a, b);
+    }
     let normals = area_weighted_normals(triangles, positions, None);
     let mut copies: Vec<u32> = (0..positions.len()).map(|v| v as u32).collect();
-    let mut heads: Vec<u32> = Vec::new();
-    let mut any = false;
+    let mut roots: Vec<u32> = Vec::new();
     for run in runs {
-        // Sorted by (position, index): each vertex joins the lowest-index one it agrees with.
-        heads.clear();
-        for &(_, v) in run {
-            let n = normals[v as usize];
-            let agrees = |h: &&u32| {
-                let m = normals[**h as usize];
-                n == Vector3::zeros() || m == Vector3::zeros() || n.dot(&m) > 0.0
-            };
-            match heads.iter().find(agrees) {
-                Some(&h) => {
-                    copies[v as usize] = h;
-                    any = true;
+        // A component's root is its lowest vertex (`union` keeps the lower root), and the
+        // run's first vertex, its lowest, is the root of its own component.
+        let first = run[0].1;
+        roots.clear();
+        roots.extend(run.iter().map(|&(_, v)| find(&mut parent, v)));
+        let mut sorted = roots.clone();
+        sorted.sort_unstable();
+        for (&(_, v), &root) in run.iter().zip(&roots) {
+            let alone = sorted.partition_point(|&r| r <= v) - sorted.partition_point(|&r| r < v)
+                == 1
+                && root == v;
+            copies[v as usize] =
+                if alone && normals[v as usize] == Vector3::zeros() { first } else { root };
+        }
+    }
+    copies.iter().enumerate().any(|(v, &c)| c != v as u32).then_some(copies)
+}
+
+/// Cosine of the angle between two faces' normals at a shared edge beyond which they fold
+/// back onto each other (touching sheets, about 180°) instead of going on (154°: the
+/// sharpest edges of the ICT skins, at the nostrils and lid margins, turn by up to 143°).
+const FOLD_BACK_COS: f32 = -0.9;
+
+/// Pairs of vertices at equal positions whose triangles share an edge across which the
+/// surface goes on (see [`representatives`]); only edges with a copied end are looked at.
+fn copies_across_shared_edges(
+    positions: &[Point3],
+    triangles: &[[u32; 3]],
+    copied: &[bool],
+    key: impl Fn(u32) -> [u32; 3] + Sync,
+) -> Vec<(u32, u32)> {
+    // (lower end's key, higher end's key, triangle, lower end, higher end, whether the
+    // triangle runs from the lower end to the higher).
+    type Edge = ([u32; 3], [u32; 3], u32, u32, u32, bool);
+    let mut edges: Vec<Edge> = triangles
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(t, tri)| {
+            let key = &key;
+            (0..3).filter_map(move |k| {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                if !(copied[a as usize] || copied[b as usize]) {
+                    return None;
                 }
-                None => heads.push(v),
+                let (ka, kb) = (key(a), key(b));
+                match ka.cmp(&kb) {
+                    std::cmp::Ordering::Less => Some((ka, kb, t as u32, a, b, true)),
+                    std::cmp::Ordering::Greater => Some((kb, ka, t as u32, b, a, false)),
+                    std::cmp::Ordering::Equal => None,
+                }
+            })
+        })
+        .collect();
+    edges.par_sort_unstable();
+    let mut pairs = Vec::new();
+    for shared in edges.chunk_by(|x, y| x.0 == y.0 && x.1 == y.1).filter(|c| c.len() > 1) {
+        for (i, e) in shared.iter().enumerate() {
+            for f in &shared[i + 1..] {
+                if e.2 == f.2 || (e.3 == f.3 && e.4 == f.4) {
+                    continue;
+                }
+                let (n, m) = (
+                    face_normal_at(positions, &triangles[e.2 as usize]),
+                    face_normal_at(positions, &triangles[f.2 as usize]),
+                );
+                // Consistently wound neighbours run along their common edge in opposite
+                // directions; a face wound against its neighbour is turned for the test.
+                let m = if e.5 == f.5 { -m } else { m };
+                if n.dot(&m) >= FOLD_BACK_COS * n.norm() * m.norm() {
+                    pairs.push((e.3, f.3));
+                    pairs.push((e.4, f.4));
+                }
             }
         }
     }
-    any.then_some(copies)
+    pairs
+}
+
+/// Union-find root of `v`, halving the path on the way.
+fn find(parent: &mut [u32], mut v: u32) -> u32 {
+    while parent[v as usize] != v {
+        let up = parent[parent[v as usize] as usize];
+        parent[v as usize] = up;
+        v = up;
+    }
+    v
+}
+
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        parent[ra.max(rb) as usize] = ra.min(rb);
+    }
 }
 
 fn check_position(vertex_idx: usize, p: &Point3) -> Result<(), MeshError> {
@@ -500,9 +594,10 @@ impl TriMesh {
     }
 
     /// The vertex that stands for `v`'s surface point: the lowest-index vertex at
-    /// bit-for-bit the same position whose normal is within 90° of `v`'s (`v` itself
-    /// unless an exporter split it along a seam; two touching sheets, such as closed lips
-    /// modelled with coincident vertices, face apart and stay apart).
+    /// bit-for-bit the same position that the surface joins `v` to across shared edges
+    /// (`v` itself unless an exporter split it along a seam or wrote a triangle soup; two
+    /// touching sheets, such as closed lips modelled with coincident vertices, fold back
+    /// onto each other and stay apart).
     ///
     /// ```
     /// use rigtransfer::geometry::math::Point3;
@@ -1384,6 +1479,80 @@ pub(crate) mod tests {
         assert_eq!((lips.representative(3), lips.representative(4)), (3, 4));
         assert_eq!(lips.boundary_edges().iter().map(|m| m.count_ones()).sum::<u32>(), 6);
         assert_eq!(lips.vertex_adjacency().neighbours(0), &[1, 2]);
+    }
+
+    /// `mesh` as a triangle soup (every triangle with its own three vertices, as a
+    /// flat-shaded export writes it), and each soup vertex's original.
+    fn soup_of(mesh: &TriMesh) -> (TriMesh, Vec<usize>) {
+        let original: Vec<usize> = mesh.triangles().iter().flatten().map(|&v| v as usize).collect();
+        let positions = original.iter().map(|&v| mesh.positions()[v]).collect();
+        let triangles = (0..mesh.n_triangles() as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]);
+        (TriMesh::new(positions, triangles.collect()).expect("valid"), original)
+    }
+
+    /// The soup's topology is the mesh's: one point per original vertex, the same border,
+    /// the same neighbours and normals.
+    fn assert_welded_like(soup: &TriMesh, original: &[usize], mesh: &TriMesh) {
+        let mut first = vec![usize::MAX; mesh.n_vertices()];
+        for (v, &o) in original.iter().enumerate().rev() {
+            first[o] = v;
+        }
+        for (v, &o) in original.iter().enumerate() {
+            assert_eq!(soup.representative(v), first[o], "soup vertex {v} (vertex {o})");
+        }
+        let count = |m: &TriMesh| m.boundary_edges().iter().map(|b| b.count_ones()).sum::<u32>();
+        assert_eq!(count(soup), count(mesh));
+        let (soup_normals, normals) = (soup.vertex_normals(), mesh.vertex_normals());
+        for (v, &o) in original.iter().enumerate() {
+            assert!((soup_normals[v] - normals[o]).norm() < 1e-5, "normal of vertex {o}");
+            let mut around: Vec<usize> = soup
+                .vertex_adjacency()
+                .neighbours(v)
+                .iter()
+                .map(|&u| original[u as usize])
+                .collect();
+            around.sort_unstable();
+            around.dedup();
+            let mut want: Vec<usize> =
+                mesh.vertex_adjacency().neighbours(o).iter().map(|&u| u as usize).collect();
+            want.sort_unstable();
+            assert_eq!(around, want, "neighbours of vertex {o}");
+        }
+    }
+
+    #[test]
+    fn a_triangle_soup_is_welded_into_its_surface_even_over_a_sharp_ridge() {
+        // Slopes of 75° meeting at x = ½: across the ridge the faces turn by 150°, so a
+        // ridge vertex's copies have face normals far more than 90° apart.
+        let flat = face_grid(6, 4);
+        let slope = 75f32.to_radians().tan();
+        let ridge: Vec<Point3> = flat
+            .positions()
+            .iter()
+            .map(|p| Point3::new(p.x, p.y, -slope * (p.x - 0.5).abs()))
+            .collect();
+        let ridge = flat.with_positions(ridge).expect("finite");
+        for mesh in [ridge, icosphere(2)] {
+            let (soup, original) = soup_of(&mesh);
+            assert!(soup.has_seams());
+            assert_welded_like(&soup, &original, &mesh);
+        }
+    }
+
+    #[test]
+    fn a_soup_face_wound_against_its_neighbours_is_still_welded_to_them() {
+        let sphere = icosphere(1);
+        let mut flipped = sphere.triangles().to_vec();
+        flipped[7] = [flipped[7][0], flipped[7][2], flipped[7][1]];
+        let (soup, original) = soup_of(&sphere.with_triangles(flipped));
+        let mut first = vec![usize::MAX; sphere.n_vertices()];
+        for (v, &o) in original.iter().enumerate().rev() {
+            first[o] = v;
+        }
+        for (v, &o) in original.iter().enumerate() {
+            assert_eq!(soup.representative(v), first[o], "soup vertex {v} (vertex {o})");
+        }
+        assert!(soup.boundary_edges().iter().all(|&b| b == 0), "closed, as the sphere");
     }
 
     #[test]

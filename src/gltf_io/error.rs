@@ -106,7 +106,7 @@ pub enum GltfError {
     UnknownMesh { kind: &'static str, name: String, available: Vec<String> },
     #[error("the target file has no mesh node")]
     NoMesh,
-    #[error("the target file has {} mesh nodes; name the one to use: {}", .available.len(), .available.join(", "))]
+    #[error("the target file has {} mesh nodes; name the one to use (option \"target_mesh\", or \"mesh\" in the target landmark file): {}", .available.len(), .available.join(", "))]
     AmbiguousTarget { available: Vec<String> },
     #[error(
         "mesh {mesh:?} primitive {primitive_idx} has mode {mode}; a skin or target needs TRIANGLES, TRIANGLE_STRIP or TRIANGLE_FAN"

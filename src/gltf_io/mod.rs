@@ -4,7 +4,8 @@
 //!
 //! Public API:
 //! - [`read_rig`]: a source rig (skinned mesh, skeleton, shapes, influence objects, clips);
-//! - [`read_target`]: a target surface from glTF/GLB or OBJ;
+//! - [`read_target`]: a target surface from glTF/GLB or OBJ ([`read_target_for`]: the mesh
+//!   a landmark file names, of several);
 //! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator; [`prepare_glb`]
 //!   and [`PreparedGlb::write_to`]: the same file streamed into a sink, never held whole;
 //! - [`Limits`] on untrusted input, and the one error type [`GltfError`].
@@ -46,5 +47,5 @@ pub use limits::Limits;
 pub use mesh::MAX_LABEL_VALUES;
 pub use read::read_rig;
 pub use skin::{REST_POSE_TOLERANCE, WEIGHT_SUM_TOLERANCE};
-pub use target::read_target;
+pub use target::{read_target, read_target_for};
 pub use write::{PreparedGlb, prepare_glb, write_glb};

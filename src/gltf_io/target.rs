@@ -1,9 +1,10 @@
 //! `read_target`: the target face as a triangle surface, from glTF/GLB or OBJ.
 //!
 //! Choice of mesh in a glTF target: the mesh node named `target_mesh` (node name, else
-//! mesh name); with no name given, the only mesh node of the scene. Several mesh nodes
-//! and no name is an error listing them, rather than a guess: a target file that also
-//! holds eyeballs or teeth must say which mesh is the face.
+//! mesh name); with no name given, the only mesh node of the scene; of several, the one
+//! the landmark file names (its `"mesh"`, [`read_target_for`]), with a warning saying so.
+//! Several mesh nodes and no name that picks one is an error listing them, rather than a
+//! guess: a target file that also holds eyeballs or teeth must say which mesh is the face.
 //!
 //! Guarantees: POSITION, NORMAL and TANGENT are in scene space; TEXCOORD_n, COLOR_n and
 //! TANGENT travel as passthrough attributes; skins, morph targets and custom attributes
@@ -45,9 +46,34 @@ pub fn read_target(
     target_mesh: Option<&str>,
     limits: &Limits,
 ) -> Result<(SurfaceMesh, Vec<String>), GltfError> {
+    read_target_for(bytes, target_mesh, None, limits)
+}
+
+/// [`read_target`] for landmarks that name their mesh (`landmarks_mesh`, the landmark
+/// file's `"mesh"`): where the file has several mesh nodes and `target_mesh` names none,
+/// the node so named is the target. Where the file has one mesh, that one is read
+/// whatever the landmark file calls it (an OBJ's object or a node renamed on export).
+///
+/// # Errors
+/// As [`read_target`]; [`GltfError::AmbiguousTarget`] also when `landmarks_mesh` is among
+/// none of several mesh nodes.
+///
+/// ```
+/// use rigtransfer::gltf_io::{Limits, read_target_for};
+/// let obj = b"o Head\nv 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n";
+/// let (surface, _) = read_target_for(obj, None, Some("Face"), &Limits::default())?;
+/// assert_eq!(surface.name, "Head");
+/// # Ok::<(), rigtransfer::gltf_io::GltfError>(())
+/// ```
+pub fn read_target_for(
+    bytes: &[u8],
+    target_mesh: Option<&str>,
+    landmarks_mesh: Option<&str>,
+    limits: &Limits,
+) -> Result<(SurfaceMesh, Vec<String>), GltfError> {
     limits::check("input size in bytes", bytes.len() as u64, limits.max_input_bytes)?;
     if looks_like_gltf(bytes) {
-        read_gltf_target(bytes, target_mesh, limits)
+        read_gltf_target(bytes, target_mesh, landmarks_mesh, limits)
     } else if looks_like_obj(bytes) {
         read_obj(bytes, limits)
     } else {
@@ -58,6 +84,7 @@ pub fn read_target(
 fn read_gltf_target(
     bytes: &[u8],
     target_mesh: Option<&str>,
+    landmarks_mesh: Option<&str>,
     limits: &Limits,
 ) -> Result<(SurfaceMesh, Vec<String>), GltfError> {
     let mut warnings = Vec::new();
@@ -73,7 +100,17 @@ fn read_gltf_target(
             GltfError::UnknownMesh { kind: "mesh", name: name.to_owned(), available: available() }
         })?,
         (None, [only]) => *only,
-        (None, _) => return Err(GltfError::AmbiguousTarget { available: available() }),
+        (None, _) => {
+            let named = landmarks_mesh.and_then(|name| find_by_name(root, &candidates, name));
+            let (Some(chosen), Some(name)) = (named, landmarks_mesh) else {
+                return Err(GltfError::AmbiguousTarget { available: available() });
+            };
+            warnings.push(format!(
+                "the target file has {} mesh nodes; the landmark file's mesh {name:?} was used",
+                candidates.len()
+            ));
+            chosen
+        }
     };
     let Some(mesh) = root.meshes.get(mesh_idx) else { return Err(GltfError::NoMesh) };
     // Candidates come from the scene, so the node has a rig id.

@@ -111,11 +111,15 @@ pub fn transfer(
     let source = &parsed.rig;
     let source_landmarks = Landmarks::from_json(&inputs.source_landmarks)
         .map_err(|e| permanent("invalid_landmarks", format!("part source_landmarks: {e}")))?;
-    let (target, target_warnings) =
-        gltf_io::read_target(&inputs.target, options.target_mesh.as_deref(), limits)
-            .map_err(|e| permanent("invalid_target", format!("part target: {e}")))?;
     let target_landmarks = Landmarks::from_json(&inputs.target_landmarks)
         .map_err(|e| permanent("invalid_landmarks", format!("part target_landmarks: {e}")))?;
+    let (target, target_warnings) = gltf_io::read_target_for(
+        &inputs.target,
+        options.target_mesh.as_deref(),
+        target_landmarks.mesh.as_deref(),
+        limits,
+    )
+    .map_err(|e| permanent("invalid_target", format!("part target: {e}")))?;
     let read_ms = t_read.elapsed().as_secs_f64() * 1e3;
 
     let on_stage = |stage: Stage, fraction: f32| {

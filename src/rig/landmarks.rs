@@ -5,8 +5,9 @@
 //! "position": [x, y, z]} | {"name": .., "triangle": t, "barycentric": [u, v, w]}]}`,
 //! with an optional top-level `"units"` naming the length unit of the model's scene
 //! (`m`, `cm`, `mm`, `in`, `ft`, or the words: `metres`, `centimeters`, ...; see
-//! [`LengthUnit::parse`]); other top-level keys (`space`, `mesh`) are allowed and
-//! ignored. An unknown unit is refused rather than ignored: a declared unit scales the
+//! [`LengthUnit::parse`]) and an optional `"mesh"` naming the mesh node the landmarks are
+//! on (it chooses the target mesh in a file with several, [`Landmarks::mesh`]); other
+//! top-level keys (`space`) are allowed and ignored. An unknown unit is refused rather than ignored: a declared unit scales the
 //! transferred shapes, so guessing would be worse than saying no. Positions are
 //! in the model's scene (world) coordinates. An entry may carry several forms; resolution
 //! prefers `vertex`, then `triangle`, then `position`, because an index is exact on the
@@ -33,6 +34,9 @@ pub struct Landmarks {
     pub entries: Vec<LandmarkSpec>,
     /// The scene's length unit, when the file declares one.
     pub units: Option<LengthUnit>,
+    /// The mesh the landmarks are on, when the file names one (`"mesh": "Face"`): it
+    /// chooses among a target file's several mesh nodes when no `target_mesh` is given.
+    pub mesh: Option<String>,
 }
 
 /// A length unit a landmark file may declare for its model's scene.
@@ -137,6 +141,9 @@ struct FileDto {
     landmarks: Vec<EntryDto>,
     #[serde(default)]
     units: Option<String>,
+    /// Any JSON: only a string names a mesh (older files may carry other values here).
+    #[serde(default)]
+    mesh: Option<serde_json::Value>,
 }
 
 #[derive(serde::Deserialize)]
@@ -190,7 +197,11 @@ impl Landmarks {
             }
             entries.push(validate_entry(e)?);
         }
-        Ok(Self { entries, units })
+        let mesh = match dto.mesh {
+            Some(serde_json::Value::String(name)) if !name.trim().is_empty() => Some(name),
+            _ => None,
+        };
+        Ok(Self { entries, units, mesh })
     }
 
     /// Scene positions of every landmark on a mesh (`mesh` names it in messages).
@@ -397,6 +408,19 @@ mod tests {
         let none = Landmarks::from_json(br#"{"landmarks":[{"name":"a","vertex":1}]}"#);
         assert_eq!(none.expect("valid file").units, None);
         assert!((LengthUnit::Inch.metres() / LengthUnit::Millimetre.metres() - 25.4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_file_may_name_the_mesh_its_landmarks_are_on() {
+        let mesh = |json: &str| Landmarks::from_json(json.as_bytes()).expect("valid file").mesh;
+        assert_eq!(
+            mesh(r#"{"mesh":"Face","landmarks":[{"name":"a","vertex":1}]}"#).as_deref(),
+            Some("Face")
+        );
+        // Only a name names a mesh: other values, as older tools wrote, are ignored.
+        assert_eq!(mesh(r#"{"mesh":3,"landmarks":[{"name":"a","vertex":1}]}"#), None);
+        assert_eq!(mesh(r#"{"mesh":" ","landmarks":[{"name":"a","vertex":1}]}"#), None);
+        assert_eq!(mesh(r#"{"landmarks":[{"name":"a","vertex":1}]}"#), None);
     }
 
     #[test]

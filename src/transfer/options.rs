@@ -122,6 +122,7 @@ pub struct Options {
     /// rig has several. Default: the skinned mesh with most vertices.
     pub skin_mesh: Option<String>,
     /// Name of the target's mesh node (or mesh) when the target file has several.
+    /// Default: the target landmark file's `"mesh"`, when it names one of them.
     pub target_mesh: Option<String>,
     /// Smoothing λ of the landmark TPS (§5.1), in normalised units (landmark sets scaled to
     /// unit RMS radius). 0 interpolates the landmarks exactly; raise it (e.g. 0.01) for

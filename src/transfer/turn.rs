@@ -80,7 +80,12 @@ fn rigid_skin_turn(
     let rest = source_mesh.positions();
     let mut from: Vec<Point3d> = Vec::new();
     let mut to: Vec<Point3d> = Vec::new();
+    // Each surface point once: a seam's or a soup's copies of a point would weigh it
+    // by how many triangles an exporter split it for.
     for (v, x) in target_mesh.positions().iter().enumerate() {
+        if target_mesh.representative(v) != v {
+            continue;
+        }
         let (tri, bary) = corr.corners(v);
         let mut weight = [0.0];
         interpolate(&rigid, 1, tri, bary, &mut weight);

@@ -302,3 +302,47 @@ fn landmark_indices_that_disagree_with_their_positions_are_warned_about_by_name(
     // The source file's indices agree with its positions.
     assert!(!warnings.iter().any(|w| w.contains("source landmarks name a vertex")), "{warnings:?}");
 }
+
+/// A target file that holds the whole character (a truth file: face, teeth, eyeballs and
+/// muscle sheets, ten mesh nodes) is read at the mesh its landmark file names (`"mesh":
+/// "Face"`, as every ICT landmark file says); without that name it is refused in one line
+/// that lists the meshes and says how to choose.
+#[test]
+fn a_target_file_with_several_meshes_is_read_at_the_mesh_its_landmarks_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let truth = ict("target_dev_permuted_truth.glb");
+    let named = ict("target_dev_permuted_landmarks.json");
+    let mut lm: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&named).unwrap()).unwrap();
+    assert_eq!(lm["mesh"], "Face");
+    let (source, source_lm) = (ict("source_rig.glb"), ict("source_landmarks.json"));
+    let case = |target_lm| Case {
+        source: &source,
+        source_lm: &source_lm,
+        target: &truth,
+        target_lm,
+        options: None,
+    };
+    let (code, stderr, wrote) = run_case(&case(&named), d);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(wrote);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("out.json")).unwrap()).unwrap();
+    assert_eq!(report["correspondence"]["n_target_vertices"], 11_248);
+    let warnings = report["warnings"].as_array().unwrap();
+    let chose = |w: &serde_json::Value| {
+        w.as_str().is_some_and(|w| w.contains(r#"the landmark file's mesh "Face" was used"#))
+    };
+    assert!(warnings.iter().any(chose), "{warnings:?}");
+
+    lm.as_object_mut().unwrap().remove("mesh");
+    let unnamed = write(d, "unnamed.json", &serde_json::to_vec(&lm).unwrap());
+    let out = tempfile::tempdir().unwrap();
+    let (code, stderr, wrote) = run_case(&case(&unnamed), out.path());
+    assert_ne!(code, 0);
+    assert!(!wrote, "no output for a refused target");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("10 mesh nodes") && stderr.contains("Face, TeethUpper"), "{stderr}");
+    assert!(stderr.contains("target_mesh"), "{stderr}");
+}

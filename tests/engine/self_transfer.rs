@@ -647,6 +647,76 @@ fn a_source_rig_split_along_uv_seams_gives_the_rig_the_whole_one_gives() {
     }
 }
 
+/// `surface` as a triangle soup, as a flat-shaded export writes it: every triangle with
+/// its own three vertices. Answers the soup, each soup vertex's original and each
+/// original's first copy.
+fn triangle_soup(surface: &SurfaceMesh) -> (SurfaceMesh, Vec<usize>, Vec<u32>) {
+    let original: Vec<usize> = surface.triangles.iter().flatten().map(|&v| v as usize).collect();
+    let mut first = vec![u32::MAX; surface.positions.len()];
+    for (v, &o) in original.iter().enumerate().rev() {
+        first[o] = u32::try_from(v).unwrap();
+    }
+    let mut soup = surface.clone();
+    soup.positions = original.iter().map(|&o| surface.positions[o]).collect();
+    soup.triangles = (0..u32::try_from(surface.triangles.len()).unwrap())
+        .map(|t| [3 * t, 3 * t + 1, 3 * t + 2])
+        .collect();
+    soup.normals = None;
+    (soup, original, first)
+}
+
+/// dev_permuted written as a triangle soup is matched as the indexed mesh is. Copies
+/// joined by their own normals (before 2026-12-24) left 51 of its points split where
+/// faces around them differ by more than 90°, borders the border pairs then found
+/// (211 → 207 from the second refit) and eye joints 0.17 mm further off the truth
+/// (`ict_eval`: 1.064 against the indexed mesh's 0.899 mm; welded, 0.900).
+#[test]
+fn a_target_written_as_a_triangle_soup_gets_the_rig_its_indexed_mesh_gets() {
+    let (rig, lm) = source();
+    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
+    let (whole, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
+    let target_lm =
+        Landmarks::from_json(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
+            .unwrap();
+    let (soup, original, first) = triangle_soup(&whole);
+    let mut soup_lm = target_lm.clone();
+    for entry in &mut soup_lm.entries {
+        entry.vertex = entry.vertex.map(|v| first[v as usize]);
+    }
+    let defaults = Options::default();
+    let out_whole = run_with(&rig, &lm, &whole, &target_lm, &defaults);
+    let out_soup = run_with(&rig, &lm, &soup, &soup_lm, &defaults);
+    // Welded into its surface: no border where the exporter split the triangles apart.
+    let borders = |out: &transfer::Output| -> Vec<(usize, usize)> {
+        let it = &out.report.refine.iterations;
+        it.iter().map(|i| (i.border_pairs, i.rejected_border)).collect()
+    };
+    assert_eq!(borders(&out_soup), borders(&out_whole));
+    let srcpos = |out: &transfer::Output| {
+        out.rig.skin.attributes.iter().find(|a| a.name == "_SRCPOS").unwrap().values.clone()
+    };
+    let (a, b) = (srcpos(&out_whole), srcpos(&out_soup));
+    let mean = original
+        .iter()
+        .enumerate()
+        .map(|(v, &o)| {
+            Vector3::from_column_slice(&a[3 * o..3 * o + 3])
+                .metric_distance(&Vector3::from_column_slice(&b[3 * v..3 * v + 3]))
+        })
+        .sum::<f32>()
+        / original.len() as f32;
+    assert!(mean < 1e-5, "the target points' source points moved by {mean} m on average");
+    let (world_whole, world_soup) = (out_whole.rig.world_matrices(), out_soup.rig.world_matrices());
+    // Split, the eye joints moved by 0.11 and 0.40 mm; welded, by 3 µm (the jaw joint by
+    // 48 µm).
+    for (name, within) in [("Eye_L", 2e-5), ("Eye_R", 2e-5), ("Jaw", 1e-4)] {
+        let node = |out: &transfer::Output| out.rig.node_named(name).unwrap().0;
+        let (i, j) = (node(&out_whole), node(&out_soup));
+        let d = (world_whole[i].column(3) - world_soup[j].column(3)).norm();
+        assert!(d < within, "{name} moved by {d} m");
+    }
+}
+
 #[test]
 fn faces_a_cleanup_tool_left_turned_over_are_matched_as_their_neighbours_are() {
     let (rig, lm) = source();

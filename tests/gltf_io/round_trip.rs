@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use rigtransfer::geometry::math::{Point3, Vector3};
-use rigtransfer::gltf_io::{Limits, read_rig, read_target, write_glb};
+use rigtransfer::gltf_io::{Limits, read_rig, read_target, read_target_for, write_glb};
 use rigtransfer::rig::{NamedPoint, NodeId, Rig, VertexAttribute};
 use serde_json::json;
 
@@ -228,6 +228,17 @@ fn written_skin_reads_back_as_a_target() {
     assert!(warnings.iter().any(|w| w.contains("skin is ignored")), "{warnings:?}");
     let err = read_target(&glb, None, &Limits::default()).expect_err("ten mesh nodes, none named");
     assert!(err.to_string().contains("Face") && err.to_string().contains("TeethUpper"), "{err}");
+    // The mesh a landmark file names chooses among them, with a warning; the option wins.
+    let limits = Limits::default();
+    let (chosen, warnings) =
+        read_target_for(&glb, None, Some("Face"), &limits).expect("the landmarks' mesh");
+    assert_eq!(chosen.positions, surface.positions);
+    assert!(warnings.iter().any(|w| w.contains(r#"mesh "Face" was used"#)), "{warnings:?}");
+    let (teeth, _) = read_target_for(&glb, Some("TeethUpper"), Some("Face"), &limits)
+        .expect("the option's mesh");
+    assert_ne!(teeth.positions.len(), 11_248);
+    let err = read_target_for(&glb, None, Some("Head"), &limits).expect_err("no such mesh");
+    assert!(err.to_string().contains("10 mesh nodes"), "{err}");
 }
 
 #[test]
