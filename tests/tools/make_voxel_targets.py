@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Builds voxel remeshes of dev_permuted made by Blender's own voxel remesher, with truths.
+
+make_unseen_targets.py's `remeshed` clusters vertices on a voxel grid, which keeps the
+face an open surface. A modelling tool's voxel remesher (Blender's Remesh modifier in
+Voxel mode, ZBrush's DynaMesh) needs a closed volume: an open face scan is given a
+thickness first (Solidify), and the remesh is then a closed shell, its outer sheet on
+the face, an inner sheet the thickness below it, the eye and mouth openings and the neck
+cut closed by rounded rims. This script builds such targets with Blender (3.4, run
+headless) and derives their truths as make_unseen_targets.py does for `remeshed`: every
+target vertex takes the attributes of its closest point on the identity's skin (so an
+inner-sheet vertex those of the skin above it). They are for measuring, not guarded by
+tests; the README's stress section lists what they gave.
+
+| name | Solidify | voxel | what it is |
+|---|---|---|---|
+| `voxel_shell3` | 6 mm inwards | 3 mm | a closed shell (59,660 vertices) |
+| `voxel_outer3` | 6 mm inwards | 3 mm | `voxel_shell3`'s outer sheet alone (faces whose corners lie within 1.5 mm of the skin) |
+| `voxel_thin4` | 3 mm inwards | 4 mm | a voxel larger than the shell is thick: 31,030 vertices, rough, creases everywhere |
+
+Usage: make_voxel_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
+
+Writes OUT_DIR/target_unseen_NAME.glb, ..._landmarks.json and ..._truth.glb (the names
+make_unseen_targets.py uses, so the same scripts run both). Needs numpy, scipy,
+pygltflib and Blender (`blender` on PATH, or RIGTRANSFER_BLENDER naming it).
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import make_unseen_targets as base  # noqa: E402
+
+# Run inside Blender: import the target GLB, solidify it inwards, voxel-remesh it, and save
+# the triangulated result's positions (glTF axes: Blender imports Y-up as Z-up) and faces.
+BLENDER_SCRIPT = r'''
+import sys
+import numpy
+numpy.bool = bool  # Blender 3.4's glTF importer still uses it; Debian's numpy 1.24 has not
+import bmesh
+import bpy
+src, out, thickness, voxel = sys.argv[sys.argv.index("--") + 1:]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=src)
+obj = [o for o in bpy.context.scene.objects if o.type == "MESH"][0]
+solid = obj.modifiers.new("solidify", "SOLIDIFY")
+solid.thickness = float(thickness)
+solid.offset = -1.0
+remesh = obj.modifiers.new("remesh", "REMESH")
+remesh.mode = "VOXEL"
+remesh.voxel_size = float(voxel)
+remesh.adaptivity = 0.0
+mesh = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+bm = bmesh.new()
+bm.from_mesh(mesh)
+bmesh.ops.triangulate(bm, faces=bm.faces[:])
+world = obj.matrix_world
+p = numpy.array([list(world @ v.co) for v in bm.verts])
+t = numpy.array([[v.index for v in f.verts] for f in bm.faces])
+numpy.savez(out, p=p[:, [0, 2, 1]] * [1.0, 1.0, -1.0], t=t)
+'''
+
+
+def blender():
+    exe = os.environ.get("RIGTRANSFER_BLENDER") or shutil.which("blender")
+    if not exe:
+        raise SystemExit("make_voxel_targets.py needs Blender: put blender on PATH or set RIGTRANSFER_BLENDER")
+    return exe
+
+
+def voxel_remesh(glb, thickness, voxel):
+    """Blender's voxel remesh of the target in `glb`: (positions, triangles)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        script = os.path.join(tmp, "remesh.py")
+        out = os.path.join(tmp, "remesh.npz")
+        with open(script, "w") as f:
+            f.write(BLENDER_SCRIPT)
+        exe = blender()
+        # Blender's embedded Python takes its standard library from the first python3.11
+        # on PATH: its own folder must come first (see README.md here).
+        env = dict(os.environ, PATH=os.path.dirname(os.path.realpath(exe)) + os.pathsep + os.environ.get("PATH", ""))
+        subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "2", "--python", script,
+                        "--", glb, out, str(thickness), str(voxel)],
+                       check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        data = np.load(out)
+        return data["p"].astype(float), data["t"].astype(np.int64)
+
+
+def outer_sheet(q, t, skin_p, skin_t, within=0.0015):
+    """The faces of (q, t) whose corners all lie within `within` of the skin, and the
+    vertices they use."""
+    _, _, foot = base.closest_on_mesh(q, skin_p, skin_t)
+    near = np.linalg.norm(q - foot, axis=1) < within
+    kept = t[near[t].all(1)]
+    used = np.unique(kept)
+    renumber = -np.ones(len(q), np.int64)
+    renumber[used] = np.arange(len(used))
+    return q[used], renumber[kept]
+
+
+def save_voxel_target(ict, out, name, thickness, voxel, outer_only=False):
+    doc = base.Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
+    lms = base.load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
+    if np.abs(doc.world("Face") - np.eye(4)).max() > 1e-9:
+        raise SystemExit("make_voxel_targets expects the truth's Face at the scene origin")
+    p, tris = base.face_world(doc), base.face_triangles(doc)
+    q, t = voxel_remesh(os.path.join(ict, "target_dev_permuted.glb"), thickness, voxel)
+    if outer_only:
+        q, t = outer_sheet(q, t, p, tris)
+    tri_of, bary, _ = base.closest_on_mesh(q, p, tris)
+    base.resample_face(doc, tris[tri_of], bary, t)
+    # The remesh's own positions (resample_face put each vertex at its foot on the skin).
+    doc.arrays[doc.attrs(doc.prim("Face"))["POSITION"]] = q.astype(np.float32)
+    true_points = np.array([p[lm["vertex"]] for lm in lms["landmarks"]])
+    _, _, on_surface = base.closest_on_mesh(true_points, q, t)
+    lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in s]}
+                        for lm, s in zip(lms["landmarks"], on_surface)]
+    what = "outer sheet of " if outer_only else ""
+    base.save_set(out, name, doc, lms, {
+        "derived": "%sdev_permuted solidified %g mm inwards and voxel-remeshed at %g mm by Blender"
+                   % (what, thickness * 1000, voxel * 1000)})
+
+
+BUILDERS = {
+    "voxel_shell3": lambda i, o: save_voxel_target(i, o, "voxel_shell3", 0.006, 0.003),
+    "voxel_outer3": lambda i, o: save_voxel_target(i, o, "voxel_outer3", 0.006, 0.003, True),
+    "voxel_thin4": lambda i, o: save_voxel_target(i, o, "voxel_thin4", 0.003, 0.004),
+}
+
+
+if __name__ == "__main__":
+    sys.exit(base.main(sys.argv, BUILDERS, __doc__))
