@@ -228,6 +228,45 @@ async fn target_landmarks_in_another_unit_than_the_mesh_fail_the_job_naming_them
     assert!(job["result"].is_null());
 }
 
+/// A target file that holds several meshes (here the rig itself: the face, its teeth,
+/// eyeballs and muscle sheets) is read at the mesh its landmark file names; without that
+/// name the job fails as `invalid_target`, listing the meshes.
+#[tokio::test]
+async fn a_target_with_several_meshes_is_read_at_the_mesh_its_landmark_file_names() {
+    let app = spawn_app().await;
+    let named: serde_json::Value =
+        serde_json::from_slice(&example("source_landmarks.json")).unwrap();
+    assert_eq!(named["mesh"], "Face");
+    let mut parts = Parts::example();
+    parts.target = file("whole_character.glb", &example("source_rig.glb"));
+    parts.target_landmarks = file("target_landmarks.json", &example("source_landmarks.json"));
+    let resp = app.submit(TOKEN_A, parts.form()).await;
+    assert_eq!(resp.status(), 202);
+    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
+    app.run_pending_jobs().await;
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let report: serde_json::Value =
+        app.get(&format!("/v1/jobs/{id}/report"), TOKEN_A).await.json().await.unwrap();
+    assert_eq!(report["correspondence"]["n_target_vertices"], 11_248);
+    let chose = |w: &serde_json::Value| {
+        w.as_str().is_some_and(|w| w.contains(r#"the landmark file's mesh "Face" was used"#))
+    };
+    assert!(report["warnings"].as_array().unwrap().iter().any(chose), "{}", report["warnings"]);
+
+    let mut unnamed = named;
+    unnamed.as_object_mut().unwrap().remove("mesh");
+    let mut parts = Parts::example();
+    parts.target = file("whole_character.glb", &example("source_rig.glb"));
+    parts.target_landmarks = file("target_landmarks.json", &serde_json::to_vec(&unnamed).unwrap());
+    let (_, job) = failed_job(&app, parts).await;
+    let error = &job["error"];
+    assert_eq!(error["code"], "invalid_target", "{job}");
+    let detail = error["detail"].as_str().unwrap();
+    assert!(detail.contains("10 mesh nodes"), "{detail}");
+    assert!(detail.contains("Face") && detail.contains("TeethUpper"), "{detail}");
+}
+
 #[tokio::test]
 async fn a_corrupt_glb_that_passes_the_cheap_checks_fails_as_invalid_source() {
     let app = spawn_app().await;
