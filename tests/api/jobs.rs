@@ -170,14 +170,20 @@ async fn bad_parts_are_refused_at_submission_naming_the_part() {
 
 /// Submits `parts`, which the API accepts (202), runs the job and returns its id and its
 /// state, which must be `failed`.
-async fn failed_job(app: &TestApp, parts: Parts) -> (String, serde_json::Value) {
+/// Submits `parts`, runs the queue and answers the job's id and its view, which must be
+/// in `state`.
+async fn job_run_to(app: &TestApp, parts: Parts, state: &str) -> (String, serde_json::Value) {
     let resp = app.submit(TOKEN_A, parts.form()).await;
     assert_eq!(resp.status(), 202);
     let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
     app.run_pending_jobs().await;
     let job = app.job(&id).await;
-    assert_eq!(job["state"], "failed", "{job}");
+    assert_eq!(job["state"], state, "{job}");
     (id, job)
+}
+
+async fn failed_job(app: &TestApp, parts: Parts) -> (String, serde_json::Value) {
+    job_run_to(app, parts, "failed").await
 }
 
 #[tokio::test]
@@ -240,12 +246,7 @@ async fn a_target_with_several_meshes_is_read_at_the_mesh_its_landmark_file_name
     let mut parts = Parts::example();
     parts.target = file("whole_character.glb", &example("source_rig.glb"));
     parts.target_landmarks = file("target_landmarks.json", &example("source_landmarks.json"));
-    let resp = app.submit(TOKEN_A, parts.form()).await;
-    assert_eq!(resp.status(), 202);
-    let id = resp.json::<serde_json::Value>().await.unwrap()["id"].as_str().unwrap().to_owned();
-    app.run_pending_jobs().await;
-    let job = app.job(&id).await;
-    assert_eq!(job["state"], "succeeded", "{job}");
+    let (id, _) = job_run_to(&app, parts, "succeeded").await;
     let report: serde_json::Value =
         app.get(&format!("/v1/jobs/{id}/report"), TOKEN_A).await.json().await.unwrap();
     assert_eq!(report["correspondence"]["n_target_vertices"], 11_248);
