@@ -370,11 +370,12 @@ fn adjacency_of(n: usize, triangles: &[[u32; 3]]) -> Adjacency {
 /// Each vertex's representative: the lowest index among the vertices at bit-for-bit its
 /// position (−0 as +0) that the surface joins it to; `None` when no vertex has such a copy.
 /// Two copies are joined where a triangle at one and a triangle at the other share an edge
-/// (both ends at equal positions) and the surface goes on across it instead of folding
-/// back: their normals, with the winding made to agree along the edge, at most 154° apart
+/// (both ends at equal positions) that is open in the index list on both sides (as every
+/// edge of a split is) and the surface goes on across it instead of folding back: their normals, with the winding made to agree along the edge, at most 154° apart
 /// ([`FOLD_BACK_COS`]). That tells a seam, where the two sides continue one surface, from
 /// two sheets that touch (closed lips modelled with coincident vertices), which fold back
-/// onto each other at their common edge: those stay apart, so each lip keeps its own
+/// onto each other at their common edge or each have their own faces on both sides of it
+/// (a lip's outer skin and its lining): those stay apart, so each lip keeps its own
 /// neighbours and normals. Judging by the faces at a shared edge, not by each copy's own
 /// normal, is what welds a triangle soup (a flat-shaded export writes every triangle with
 /// its own three vertices), where a copy's normal is one face's and the faces around a
@@ -416,10 +417,10 @@ fn representatives(positions: &[Point3], triangles: &[[u32; 3]]) -> Option<Vec<u
         roots.extend(run.iter().map(|&(_, v)| find(&mut parent, v)));
         let mut sorted = roots.clone();
         sorted.sort_unstable();
+        let members =
+            |r: u32| sorted.partition_point(|&x| x <= r) - sorted.partition_point(|&x| x < r);
         for (&(_, v), &root) in run.iter().zip(&roots) {
-            let alone = sorted.partition_point(|&r| r <= v) - sorted.partition_point(|&r| r < v)
-                == 1
-                && root == v;
+            let alone = root == v && members(v) == 1;
             copies[v as usize] =
                 if alone && normals[v as usize] == Vector3::zeros() { first } else { root };
         }
@@ -431,6 +432,10 @@ fn representatives(positions: &[Point3], triangles: &[[u32; 3]]) -> Option<Vec<u
 /// back onto each other (touching sheets, about 180°) instead of going on (154°: the
 /// sharpest edges of the ICT skins, at the nostrils and lid margins, turn by up to 143°).
 const FOLD_BACK_COS: f32 = -0.9;
+
+/// Faces on one geometric edge beyond which [`copies_across_shared_edges`] compares each
+/// with the next only (a non-manifold remesh has three or four).
+const MAX_FACES_PER_EDGE: usize = 8;
 
 /// Pairs of vertices at equal positions whose triangles share an edge across which the
 /// surface goes on (see [`representatives`]); only edges with a copied end are looked at.
@@ -462,12 +467,27 @@ fn copies_across_shared_edges(
             })
         })
         .collect();
+    // Only edges open in the index list join copies: a seam's and a soup's are (each side
+    // of the split has its own), while where two modelled sheets meet along coincident
+    // vertices each sheet's edge has its own two faces (a lip's outer skin and its
+    // lining), so the sheets are not welded through it.
+    let mut by_index: Vec<(u32, u32)> =
+        edges.iter().map(|e| (e.3.min(e.4), e.3.max(e.4))).collect();
+    by_index.par_sort_unstable();
+    let open = |e: &Edge| {
+        let pair = (e.3.min(e.4), e.3.max(e.4));
+        by_index.partition_point(|&p| p <= pair) - by_index.partition_point(|&p| p < pair) == 1
+    };
+    edges.retain(|e| open(e));
     edges.par_sort_unstable();
     let mut pairs = Vec::new();
     for shared in edges.chunk_by(|x, y| x.0 == y.0 && x.1 == y.1).filter(|c| c.len() > 1) {
+        // More faces on one edge than a surface has is malformed input: comparing each with
+        // the next keeps the work linear.
+        let reach = if shared.len() > MAX_FACES_PER_EDGE { 2 } else { shared.len() };
         for (i, e) in shared.iter().enumerate() {
-            for f in &shared[i + 1..] {
-                if e.2 == f.2 || (e.3 == f.3 && e.4 == f.4) {
+            for f in shared.iter().skip(i + 1).take(reach - 1) {
+                if e.2 == f.2 {
                     continue;
                 }
                 let (n, m) = (
@@ -1479,6 +1499,31 @@ pub(crate) mod tests {
         assert_eq!((lips.representative(3), lips.representative(4)), (3, 4));
         assert_eq!(lips.boundary_edges().iter().map(|m| m.count_ones()).sum::<u32>(), 6);
         assert_eq!(lips.vertex_adjacency().neighbours(0), &[1, 2]);
+    }
+
+    #[test]
+    fn closed_lips_with_their_linings_stay_two_lips() {
+        // Each lip is its outer skin and its lining, indexed as one sheet along the lip's
+        // edge (0–1 above, 2–3 below); the lips meet along it at coincident vertices, and
+        // their outer skins go on across it, so only the index list tells them apart.
+        let positions = vec![
+            p(0.0, 0.0, 0.0),
+            p(1.0, 0.0, 0.0),
+            p(0.0, 0.0, 0.0),
+            p(1.0, 0.0, 0.0),
+            p(0.5, 1.0, 0.3),
+            p(0.5, 0.2, -1.0),
+            p(0.5, -1.0, 0.3),
+            p(0.5, -0.2, -1.0),
+        ];
+        let upper = [[0, 1, 4], [1, 0, 5]];
+        let lower = [[3, 2, 6], [2, 3, 7]];
+        let lips = TriMesh::new(positions, [upper, lower].concat()).expect("valid");
+        let n = lips.vertex_normals();
+        assert!(n[4].dot(&n[6]) > 0.5, "the outer skins face alike: {n:?}");
+        assert!(!lips.has_seams());
+        assert_eq!((lips.representative(2), lips.representative(3)), (2, 3));
+        assert_eq!(lips.vertex_adjacency().neighbours(0), &[1, 4, 5]);
     }
 
     /// `mesh` as a triangle soup (every triangle with its own three vertices, as a
