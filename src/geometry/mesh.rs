@@ -1589,14 +1589,9 @@ pub(crate) mod tests {
         let sphere = icosphere(1);
         let mut flipped = sphere.triangles().to_vec();
         flipped[7] = [flipped[7][0], flipped[7][2], flipped[7][1]];
-        let (soup, original) = soup_of(&sphere.with_triangles(flipped));
-        let mut first = vec![usize::MAX; sphere.n_vertices()];
-        for (v, &o) in original.iter().enumerate().rev() {
-            first[o] = v;
-        }
-        for (v, &o) in original.iter().enumerate() {
-            assert_eq!(soup.representative(v), first[o], "soup vertex {v} (vertex {o})");
-        }
+        let flipped = sphere.with_triangles(flipped);
+        let (soup, original) = soup_of(&flipped);
+        assert_welded_like(&soup, &original, &flipped);
         assert!(soup.boundary_edges().iter().all(|&b| b == 0), "closed, as the sphere");
     }
 

@@ -101,8 +101,9 @@ fn read_gltf_target(
         })?,
         (None, [only]) => *only,
         (None, _) => {
-            let named = landmarks_mesh.and_then(|name| find_by_name(root, &candidates, name));
-            let (Some(chosen), Some(name)) = (named, landmarks_mesh) else {
+            let named = landmarks_mesh
+                .and_then(|name| Some((name, find_by_name(root, &candidates, name)?)));
+            let Some((name, chosen)) = named else {
                 return Err(GltfError::AmbiguousTarget { available: available() });
             };
             warnings.push(format!(

@@ -7,8 +7,9 @@
 //! (`m`, `cm`, `mm`, `in`, `ft`, or the words: `metres`, `centimeters`, ...; see
 //! [`LengthUnit::parse`]) and an optional `"mesh"` naming the mesh node the landmarks are
 //! on (it chooses the target mesh in a file with several, [`Landmarks::mesh`]); other
-//! top-level keys (`space`) are allowed and ignored. An unknown unit is refused rather than ignored: a declared unit scales the
-//! transferred shapes, so guessing would be worse than saying no. Positions are
+//! top-level keys (`space`) are allowed and ignored. An unknown unit is refused rather
+//! than ignored: a declared unit scales the transferred shapes, so guessing would be
+//! worse than saying no. Positions are
 //! in the model's scene (world) coordinates. An entry may carry several forms; resolution
 //! prefers `vertex`, then `triangle`, then `position`, because an index is exact on the
 //! mesh while a position may have been rounded by the tool that wrote it.

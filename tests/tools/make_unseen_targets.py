@@ -535,6 +535,23 @@ def closest_on_mesh(queries, p, tris, k=12):
     return best_t, best_b, best_p
 
 
+def remesh_face(doc, lms, points, triangles, keep_points=False):
+    """Replaces the truth's `Face` (at the scene origin) by a new mesh over the same
+    surface: each of `points` takes the attributes of its closest point on the identity's
+    skin and, unless `keep_points`, that point's position too. The landmarks (`lms`, with
+    vertex indices into the old Face) become positions, as for the decimated targets: the
+    closest point on the new surface to the identity's landmark vertex."""
+    p, tris = face_world(doc), face_triangles(doc)
+    tri_of, bary, _ = closest_on_mesh(points, p, tris)
+    resample_face(doc, tris[tri_of], bary, triangles)
+    if keep_points:
+        doc.arrays[doc.attrs(doc.prim("Face"))["POSITION"]] = points.astype(np.float32)
+    true_points = np.array([p[lm["vertex"]] for lm in lms["landmarks"]])
+    _, _, on_surface = closest_on_mesh(true_points, face_world(doc), face_triangles(doc))
+    lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in q]}
+                        for lm, q in zip(lms["landmarks"], on_surface)]
+
+
 def remeshed(ict, out, target_name="remeshed", cell=0.004):
     """A voxel remesh by vertex clustering: a topology unrelated to the source's (other
     cell sizes for make_stress_targets.py)."""
@@ -559,15 +576,7 @@ def remeshed(ict, out, target_name="remeshed", cell=0.004):
     used = np.unique(new_tris)
     renumber = -np.ones(len(means), np.int64)
     renumber[used] = np.arange(len(used))
-    tri_of, bary, _ = closest_on_mesh(means[used], p, tris)
-    resample_face(doc, tris[tri_of], bary, renumber[new_tris])
-    # Landmarks as for the decimated targets: the closest point on the new surface to the
-    # identity's landmark vertex.
-    world = face_world(doc)
-    true_points = np.array([p[lm["vertex"]] for lm in lms["landmarks"]])
-    _, _, on_surface = closest_on_mesh(true_points, world, face_triangles(doc))
-    lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in q]}
-                        for lm, q in zip(lms["landmarks"], on_surface)]
+    remesh_face(doc, lms, means[used], renumber[new_tris])
     save_set(out, target_name, doc, lms, {
         "derived": "dev_permuted remeshed by %g mm vertex clustering, vertices on the surface"
                    % (cell * 1000)})

@@ -113,14 +113,8 @@ def save_voxel_target(ict, out, name, thickness, voxel, outer_only=False):
     q, t = voxel_remesh(os.path.join(ict, "target_dev_permuted.glb"), thickness, voxel)
     if outer_only:
         q, t = outer_sheet(q, t, p, tris)
-    tri_of, bary, _ = base.closest_on_mesh(q, p, tris)
-    base.resample_face(doc, tris[tri_of], bary, t)
-    # The remesh's own positions (resample_face put each vertex at its foot on the skin).
-    doc.arrays[doc.attrs(doc.prim("Face"))["POSITION"]] = q.astype(np.float32)
-    true_points = np.array([p[lm["vertex"]] for lm in lms["landmarks"]])
-    _, _, on_surface = base.closest_on_mesh(true_points, q, t)
-    lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in s]}
-                        for lm, s in zip(lms["landmarks"], on_surface)]
+    # The remesh's own positions: its vertices lie off the skin (an inner sheet, rims).
+    base.remesh_face(doc, lms, q, t, keep_points=True)
     what = "outer sheet of " if outer_only else ""
     base.save_set(out, name, doc, lms, {
         "derived": "%sdev_permuted solidified %g mm inwards and voxel-remeshed at %g mm by Blender"
