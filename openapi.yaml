@@ -203,7 +203,7 @@ paths:
     get:
       tags: [jobs]
       operationId: getJobResult
-      summary: The rigged target (GLB).
+      summary: The rigged target (GLB; morph targets sparse where that is smaller).
       description: &download |
         Outputs are immutable once the job has succeeded: strong `ETag` (the quoted SHA-256
         of the bytes), `Cache-Control: private, max-age=31536000, immutable`,
@@ -457,7 +457,10 @@ components:
           description: |
             Landmarks on the source skin: `{"units"?: "m"|"cm"|"mm"|"in"|"ft", "mesh"?: "<node or mesh name>", "landmarks": [{"name", "vertex" | "position" | "triangle"+"barycentric"}]}`.
             When both landmark files declare `units`, their ratio sizes the transferred shapes
-            (option `shape_scale`); an unknown unit is refused as `invalid_landmarks`.
+            (option `shape_scale`); an unknown unit is refused as `invalid_landmarks`. Where the
+            source has several skinned meshes and option `skin_mesh` names none, the one `mesh`
+            names is the skin (a warning says so when it is not the largest, or when it names
+            none of them and the largest is used).
         target:
           type: string
           contentMediaType: model/gltf-binary
@@ -739,6 +742,35 @@ components:
             iterations: { type: integer, minimum: 0 }
             along_border: { type: integer, minimum: 0 }
             moved: { type: object, additionalProperties: true }
+        shapes:
+          type: array
+          description: |
+            One entry per transferred shape: its `name`, its largest vertex displacement on
+            the source (`source_max_displacement`, source units) and on the target
+            (`target_max_displacement`, target units), the target vertices it moves
+            (`moved_vertices`) and its position and normal deltas stage `shape_floor` set to
+            zero (`floored_deltas`).
+          items:
+            type: object
+            properties:
+              name: { type: string }
+              source_max_displacement: { type: number, minimum: 0 }
+              target_max_displacement: { type: number, minimum: 0 }
+              moved_vertices: { type: integer, minimum: 0 }
+              floored_deltas: { type: integer, minimum: 0 }
+        shape_floor:
+          type: object
+          description: |
+            The `shape_floor` stage (option `shape_delta_floor`, the `floor`: the fraction of a
+            shape's largest delta below which a delta becomes exactly zero): the position and
+            normal deltas it set to zero (`floored_deltas`), all deltas written (`deltas`,
+            vertices × arrays) and how many of them are zero (`zero_deltas`), which the GLB's
+            sparse morph targets leave out.
+          properties:
+            floor: { type: number, minimum: 0, maximum: 1 }
+            floored_deltas: { type: integer, minimum: 0 }
+            deltas: { type: integer, minimum: 0 }
+            zero_deltas: { type: integer, minimum: 0 }
         shape_smoothing:
           type: object
           description: |
@@ -758,7 +790,7 @@ components:
         warnings: { type: array, items: { type: string } }
         source_from_cache:
           type: boolean
-          description: The worker reused the source rig a previous job read from the same bytes with the same skin_mesh and limits options.
+          description: The worker reused the source rig a previous job read from the same bytes with the same skin_mesh and limits options and, without skin_mesh, a source landmark file naming the same mesh.
         timings:
           type: array
           description: Wall time per stage in order. `read` (first) parses the inputs; `write` (last) encodes the GLB and streams it to blob storage as it goes, so it includes the upload of the result.

@@ -149,7 +149,8 @@ fn read_source(dir: &Path) -> Rig {
 }
 
 /// One end-to-end run from the target's bytes; returns (stage, ms) pairs.
-fn run_once(dir: &Path, name: &str, target_bytes: &[u8]) -> Vec<(String, f64)> {
+/// One end-to-end run: each stage's time, and the GLB's length in bytes.
+fn run_once(dir: &Path, name: &str, target_bytes: &[u8]) -> (Vec<(String, f64)>, u64) {
     let (base, keep) = row(name);
     let t0 = Instant::now();
     let limits = Limits::default();
@@ -180,13 +181,13 @@ fn run_once(dir: &Path, name: &str, target_bytes: &[u8]) -> Vec<(String, f64)> {
     // window (here into a sink, so the host's disk does not enter the figure).
     let glb = gltf_io::prepare_glb(&out.rig, &serde_json::Value::Null).unwrap();
     glb.write_to(&mut std::io::sink()).unwrap();
-    std::hint::black_box(glb.len());
+    let glb_bytes = std::hint::black_box(glb.len());
     let write_ms = t1.elapsed().as_secs_f64() * 1e3;
     let mut stages = vec![("read".to_owned(), read_ms)];
     stages.extend(out.report.timings.iter().map(|t| (t.stage.clone(), t.ms)));
     stages.push(("write".into(), write_ms));
     stages.push(("total".into(), t0.elapsed().as_secs_f64() * 1e3));
-    stages
+    (stages, glb_bytes)
 }
 
 fn peak_rss_mib() -> f64 {
@@ -204,8 +205,8 @@ fn main() {
         let bytes = target_bytes(&dir, &name);
         // Resets the high-water mark, so making the subdivided target does not count.
         let _ = std::fs::write("/proc/self/clear_refs", "5");
-        run_once(&dir, &name, &bytes);
-        println!("{}", peak_rss_mib());
+        let (_, glb_bytes) = run_once(&dir, &name, &bytes);
+        println!("{} {glb_bytes}", peak_rss_mib());
         return;
     }
     let runs: usize =
@@ -245,24 +246,27 @@ fn table(dir: &Path, rows: &[String], runs: usize) -> Vec<(usize, f64)> {
             run_once(dir, name, &bytes);
         }
         let mut samples: Vec<Vec<(String, f64)>> =
-            (0..runs).map(|_| run_once(dir, name, &bytes)).collect();
+            (0..runs).map(|_| run_once(dir, name, &bytes).0).collect();
         drop(bytes);
         let stages: Vec<String> = samples[0].iter().map(|s| s.0.clone()).collect();
         if !header_done {
-            print!("| target | vertices | peak MiB |");
+            print!("| target | vertices | peak MiB | output MB |");
             for s in &stages {
                 print!(" {s} ms |");
             }
             println!();
-            println!("|---|---|---|{}", "---|".repeat(stages.len()));
+            println!("|---|---|---|---|{}", "---|".repeat(stages.len()));
             header_done = true;
         }
         let child = std::process::Command::new(std::env::current_exe().unwrap())
             .env("RIGTRANSFER_BENCH_CHILD", name)
             .output()
             .unwrap();
-        let peak = String::from_utf8_lossy(&child.stdout).trim().to_owned();
-        print!("| {name} | {n_vertices} | {peak:.6} |");
+        // The child prints its peak memory (MiB) and the GLB's length (bytes).
+        let answer = String::from_utf8_lossy(&child.stdout).trim().to_owned();
+        let (peak, glb_bytes) = answer.split_once(' ').unwrap_or((&answer, "nan"));
+        let output_mb = glb_bytes.parse::<f64>().map_or(f64::NAN, |b| b / 1e6);
+        print!("| {name} | {n_vertices} | {peak:.6} | {output_mb:.1} |");
         for (i, stage) in stages.iter().enumerate() {
             let mut v: Vec<f64> = samples.iter_mut().map(|s| s[i].1).collect();
             v.sort_by(f64::total_cmp);

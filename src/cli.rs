@@ -189,14 +189,16 @@ pub fn run_transfer(args: &TransferArgs) -> anyhow::Result<()> {
 
     progress("reading source rig");
     let t_read = Instant::now();
-    let (source, source_warnings) = gltf_io::read_rig(
+    // Landmarks first: their file's "mesh" may choose the skin (or the target) of several.
+    let source_landmarks = read_landmarks(&args.source_landmarks, limits)?;
+    let (source, source_warnings) = gltf_io::read_rig_for(
         &read_file(&args.source, max_bytes)?,
         options.skin_mesh.as_deref(),
+        source_landmarks.mesh.as_deref(),
         limits,
     )
     .map_err(bad)
     .with_context(|| format!("reading source rig {}", args.source.display()))?;
-    let source_landmarks = read_landmarks(&args.source_landmarks, limits)?;
     progress("reading target");
     let target_landmarks = read_landmarks(&args.target_landmarks, limits)?;
     let (target, target_warnings) = gltf_io::read_target_for(

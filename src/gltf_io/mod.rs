@@ -3,7 +3,8 @@
 //! a file or the network (the streaming writer writes to a sink its caller opened).
 //!
 //! Public API:
-//! - [`read_rig`]: a source rig (skinned mesh, skeleton, shapes, influence objects, clips);
+//! - [`read_rig`]: a source rig (skinned mesh, skeleton, shapes, influence objects, clips;
+//!   [`read_rig_for`]: the skinned mesh a landmark file names, of several);
 //! - [`read_target`]: a target surface from glTF/GLB or OBJ ([`read_target_for`]: the mesh
 //!   a landmark file names, of several);
 //! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator; [`prepare_glb`]
@@ -45,7 +46,7 @@ mod write_mesh;
 pub use error::GltfError;
 pub use limits::Limits;
 pub use mesh::MAX_LABEL_VALUES;
-pub use read::read_rig;
+pub use read::{read_rig, read_rig_for};
 pub use skin::{REST_POSE_TOLERANCE, WEIGHT_SUM_TOLERANCE};
 pub use target::{read_target, read_target_for};
 pub use write::{PreparedGlb, prepare_glb, write_glb};

@@ -60,13 +60,32 @@ pub fn read_rig(
     skin_mesh: Option<&str>,
     limits: &Limits,
 ) -> Result<(Rig, Vec<String>), GltfError> {
+    read_rig_for(bytes, skin_mesh, None, limits)
+}
+
+/// [`read_rig`] for landmarks that name their mesh (`landmarks_mesh`, the source landmark
+/// file's `"mesh"`): where the file has several skinned meshes and `skin_mesh` names
+/// none, the one so named is the skin rather than the largest (a full-body character's
+/// body outweighs its face), with a warning when that is not the largest. Where it names
+/// none of several, the largest is read and a warning says so. A file with one skinned
+/// mesh is read at it whatever the landmark file calls it.
+///
+/// # Errors
+/// As [`read_rig`].
+pub fn read_rig_for(
+    bytes: &[u8],
+    skin_mesh: Option<&str>,
+    landmarks_mesh: Option<&str>,
+    limits: &Limits,
+) -> Result<(Rig, Vec<String>), GltfError> {
     limits::check("input size in bytes", bytes.len() as u64, limits.max_input_bytes)?;
     let mut warnings = Vec::new();
     let doc = Document::parse(parse_container(bytes)?, limits, &mut warnings)?;
     let reader = AccessorReader::new(&doc, limits);
     let scene = read_scene(&doc.root, &mut warnings)?;
     let world = world_matrices(&scene.nodes);
-    let skin_node = choose_skinned_node(&reader, &scene, skin_mesh)?;
+    let wanted = Wanted { option: skin_mesh, landmarks: landmarks_mesh };
+    let skin_node = choose_skinned_node(&reader, &scene, wanted, &mut warnings)?;
     let (skin, inverse_bind) = read_skin(&reader, &scene, &world, skin_node, &mut warnings)?;
     let influences = read_influences(&reader, &scene, &world, skin_node, &mut warnings)?;
     let ctx = ClipContext { scene: &scene, skin_node, n_shapes: skin.shapes.len() };
@@ -78,38 +97,66 @@ pub fn read_rig(
     Ok((rig, warnings))
 }
 
+/// Which skinned mesh a caller asked for: the `skin_mesh` option, else the landmark
+/// file's mesh.
+#[derive(Clone, Copy)]
+struct Wanted<'a> {
+    option: Option<&'a str>,
+    landmarks: Option<&'a str>,
+}
+
 fn choose_skinned_node(
     reader: &AccessorReader<'_>,
     scene: &Scene,
-    wanted: Option<&str>,
+    wanted: Wanted<'_>,
+    warnings: &mut Vec<String>,
 ) -> Result<usize, GltfError> {
     let root = reader.root();
     let skinned: Vec<(usize, usize)> = mesh_nodes(root, scene)
         .into_iter()
         .filter(|(n, _)| root.nodes[*n].skin.is_some())
         .collect();
+    let names = || skinned.iter().map(|(n, _)| node_name(root, *n)).collect::<Vec<_>>();
     if skinned.is_empty() {
         return Err(GltfError::NoSkinnedMesh);
     }
-    match wanted {
-        Some(name) => find_by_name(root, &skinned, name).map(|(n, _)| n).ok_or_else(|| {
+    if let Some(name) = wanted.option {
+        return find_by_name(root, &skinned, name).map(|(n, _)| n).ok_or_else(|| {
             GltfError::UnknownMesh {
                 kind: "skinned mesh",
                 name: name.to_owned(),
-                available: skinned.iter().map(|(n, _)| node_name(root, *n)).collect(),
+                available: names(),
             }
-        }),
+        });
+    }
+    let size = |(_, m): (usize, usize)| {
+        root.meshes.get(m).map_or(0, |mesh| mesh_vertex_count(reader, mesh))
+    };
+    // The first of the largest, in scene order.
+    let largest =
+        skinned.iter().copied().reduce(|best, c| if size(c) > size(best) { c } else { best });
+    let largest = largest.unwrap_or(skinned[0]);
+    let Some(name) = wanted.landmarks.filter(|_| skinned.len() > 1) else {
+        return Ok(largest.0);
+    };
+    let largest_name = node_name(root, largest.0);
+    match find_by_name(root, &skinned, name) {
+        Some(named) if named.0 == largest.0 => Ok(named.0),
+        Some(named) => {
+            warnings.push(format!(
+                "the source file has {} skinned meshes; the landmark file's mesh {name:?} was used \
+                 as the skin, not the largest ({largest_name:?})",
+                skinned.len()
+            ));
+            Ok(named.0)
+        }
         None => {
-            let mut best = skinned[0];
-            let size = |(_, m): (usize, usize)| {
-                root.meshes.get(m).map_or(0, |mesh| mesh_vertex_count(reader, mesh))
-            };
-            for &candidate in &skinned[1..] {
-                if size(candidate) > size(best) {
-                    best = candidate;
-                }
-            }
-            Ok(best.0)
+            warnings.push(format!(
+                "the source landmark file's mesh {name:?} is none of the skinned meshes {:?}; \
+                 the largest ({largest_name:?}) was used as the skin (option skin_mesh chooses)",
+                names()
+            ));
+            Ok(largest.0)
         }
     }
 }

@@ -31,7 +31,7 @@ use super::GltfError;
 use super::frame::Frame;
 use super::glb::glb_prefix;
 use super::write_animation::animations;
-use super::write_bin::BinWriter;
+use super::write_bin::{BinWriter, TailPlan};
 use super::write_mesh::{influence_mesh, skin_mesh, write_morphs};
 use crate::geometry::math::{Matrix4d, Quaternion, Vector3d};
 use crate::rig::{Node, NodeId, Rig, Trs, world_matrices};
@@ -45,6 +45,7 @@ pub struct PreparedGlb<'a> {
     prefix: Vec<u8>,
     head: Vec<u8>,
     tail: usize,
+    plan: TailPlan,
     total: u64,
 }
 
@@ -69,7 +70,7 @@ impl PreparedGlb<'_> {
     pub fn write_to<W: Write + Send + ?Sized>(&self, out: &mut W) -> std::io::Result<()> {
         out.write_all(&self.prefix)?;
         out.write_all(&self.head)?;
-        let streamed = write_morphs(&self.rig.skin, &self.skin_frame, out)?;
+        let streamed = write_morphs(&self.rig.skin, &self.skin_frame, &self.plan, out)?;
         if streamed != self.tail {
             return Err(std::io::Error::other(format!(
                 "the morph data came to {streamed} bytes where {} were described",
@@ -193,7 +194,15 @@ pub fn prepare_glb<'a>(rig: &'a Rig, extras: &Value) -> Result<PreparedGlb<'a>, 
         problem: e.to_string(),
     })?;
     let (prefix, total) = glb_prefix(&json, bin_len)?;
-    Ok(PreparedGlb { rig, skin_frame, prefix, head: bin.head, tail: bin.tail, total })
+    Ok(PreparedGlb {
+        rig,
+        skin_frame,
+        prefix,
+        head: bin.head,
+        tail: bin.tail,
+        plan: bin.plan,
+        total,
+    })
 }
 
 /// An upper bound, in the common case, of the buffer bytes held (all but the morph

@@ -2,14 +2,17 @@
 //!
 //! Guarantees: little-endian data; every buffer view starts on a 4-byte boundary and is
 //! used by exactly one accessor, so no `byteStride` is needed; vertex data views carry
-//! target ARRAY_BUFFER and index views ELEMENT_ARRAY_BUFFER; `min`/`max` are the exact
-//! `f32` bounds of the data, written as the `f64` of each `f32` so that a reader
-//! compares equal values.
+//! target ARRAY_BUFFER, index views ELEMENT_ARRAY_BUFFER and the views of sparse
+//! accessors none; `min`/`max` are the exact `f32` bounds of the data (zeros included for
+//! a sparse accessor), written as the `f64` of each `f32` so that a reader compares equal
+//! values.
 //!
 //! The big arrays (a skin's morph targets: 1.5 GB of a film-resolution output) are not
 //! held: [`BinWriter::deferred_vec3_batch`] describes them and checks them, and
 //! [`write_vec3s`] encodes them window by window straight into the output after the rest
-//! of the buffer, so a GLB is streamed to its file without a copy of it in memory.
+//! of the buffer, so a GLB is streamed to its file without a copy of it in memory. A morph
+//! target that moves part of a face is mostly zeros, so it is written sparse when that is
+//! smaller: the values a reader decodes are the same, bit for bit up to the sign of zero.
 
 use std::io::Write;
 
@@ -53,6 +56,8 @@ pub(crate) struct BinWriter {
     tail: usize,
     /// Each deferred view's index and its byte offset within the tail.
     deferred: Vec<(usize, usize)>,
+    /// How the deferred arrays are laid out in the tail, in order.
+    plan: TailPlan,
     pub views: Vec<Value>,
     pub accessors: Vec<Value>,
 }
@@ -63,6 +68,7 @@ pub(crate) struct BinWriter {
 pub(crate) struct FinishedBin {
     pub head: Vec<u8>,
     pub tail: usize,
+    pub plan: TailPlan,
     pub views: Vec<Value>,
     pub accessors: Vec<Value>,
 }
@@ -90,6 +96,7 @@ impl BinWriter {
         FinishedBin {
             head: self.bin,
             tail: self.tail,
+            plan: self.plan,
             views: self.views,
             accessors: self.accessors,
         }
@@ -149,47 +156,76 @@ impl BinWriter {
 
     /// Several VEC3 float arrays `(values, bounds)`, described (views and accessors in
     /// order, as consecutive arrays) but not held: their bytes follow the held buffer, and
-    /// the caller streams them with [`write_vec3s`] and the same `map`. Their bounds and
-    /// finiteness are measured here, in parallel across the arrays as well as within each
-    /// (an 11k skin's 53 morph targets are one chunk each). `map(k, value)` gives the
-    /// floats of a value of array `k`. Answers each array's accessor and whether all its
-    /// values are finite.
-    pub fn deferred_vec3_batch<T: Sync>(
+    /// the caller streams them with [`write_vec3s`], the same `map` and the finished
+    /// buffer's [`TailPlan`]. Their bounds, finiteness and zero elements are measured here,
+    /// in parallel across the arrays as well as within each (an 11k skin's 53 morph
+    /// targets are one chunk each). `map(k, value)` gives the floats of a value of array
+    /// `k`, and must take `T::default()` (zero) to `[0, 0, 0]`, as every linear map does.
+    /// Answers each array's accessor and whether all its values are finite.
+    ///
+    /// With [`Storage::SparseWhenSmaller`] an array is written as a sparse accessor over
+    /// zeros (glTF 2.0 §3.6.2.3) when that takes fewer bytes: only its elements that are
+    /// not zero, after their indices (an array of zeros stores its first). Either way a
+    /// reader decodes the same values, and zeros are never mapped.
+    pub fn deferred_vec3_batch<T: Sync + PartialEq + Default>(
         &mut self,
         arrays: &[(&[T], bool)],
         map: impl Fn(usize, &T) -> [f32; 3] + Sync,
         target: Option<u32>,
+        storage: Storage,
     ) -> Vec<(usize, bool)> {
-        let extents: Vec<Extent> = arrays
+        let surveys: Vec<Survey> = arrays
             .par_iter()
             .enumerate()
-            .map(|(k, (values, _))| extent_of(values, |v| map(k, v)))
+            .map(|(k, (values, _))| survey(values, |v| map(k, v)))
             .collect();
         let mut answers = Vec::with_capacity(arrays.len());
-        for ((values, bounds), extent) in arrays.iter().zip(extents) {
-            // 12 bytes per value keeps every view on a 4-byte boundary without padding.
-            let length = values.len() * 12;
-            // The offset is known once the held bytes are: see `finish`.
-            let mut view = json!({"buffer": 0, "byteOffset": 0, "byteLength": length});
-            if let Some(target) = target {
-                view["target"] = json!(target);
-            }
-            self.views.push(view);
-            self.deferred.push((self.views.len() - 1, self.tail));
-            self.tail += length;
+        for ((values, bounds), survey) in arrays.iter().zip(surveys) {
+            let layout = Layout::choose(values.len(), survey.nonzero, storage);
             let mut accessor = json!({
-                "bufferView": self.views.len() - 1,
                 "componentType": FLOAT,
                 "count": values.len(),
                 "type": "VEC3",
             });
-            if *bounds {
-                accessor["min"] = json!(extent.min.map(f64::from));
-                accessor["max"] = json!(extent.max.map(f64::from));
+            match &layout {
+                // 12 bytes per value keeps every view on a 4-byte boundary without padding.
+                Layout::Dense => {
+                    accessor["bufferView"] = json!(self.deferred_view(values.len() * 12, target));
+                }
+                Layout::Sparse { .. } | Layout::Zeros { .. } => {
+                    let (count, index_bytes) = layout.stored();
+                    // Sparse views carry no target: they are not vertex data as they stand.
+                    let indices = self.deferred_view(count * index_bytes, None);
+                    self.tail = self.tail.next_multiple_of(4);
+                    let values = self.deferred_view(count * 12, None);
+                    accessor["sparse"] = json!({
+                        "count": count,
+                        "indices": {"bufferView": indices, "componentType": index_type(index_bytes)},
+                        "values": {"bufferView": values},
+                    });
+                }
             }
-            answers.push((self.accessor(accessor), extent.finite));
+            if *bounds {
+                accessor["min"] = json!(survey.extent.min.map(f64::from));
+                accessor["max"] = json!(survey.extent.max.map(f64::from));
+            }
+            self.plan.arrays.push(layout);
+            answers.push((self.accessor(accessor), survey.extent.finite));
         }
         answers
+    }
+
+    /// A view of `length` bytes at the end of the tail; its offset is known once the held
+    /// bytes are (see `finish`).
+    fn deferred_view(&mut self, length: usize, target: Option<u32>) -> usize {
+        let mut view = json!({"buffer": 0, "byteOffset": 0, "byteLength": length});
+        if let Some(target) = target {
+            view["target"] = json!(target);
+        }
+        self.views.push(view);
+        self.deferred.push((self.views.len() - 1, self.tail));
+        self.tail += length;
+        self.views.len() - 1
     }
 
     /// Triangle or primitive indices as UNSIGNED_INT.
@@ -229,47 +265,161 @@ impl BinWriter {
     }
 }
 
-/// Elements per parallel chunk of [`extent_of`] and [`write_vec3s`].
+/// Whether [`BinWriter::deferred_vec3_batch`] may write arrays as sparse accessors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Storage {
+    Dense,
+    SparseWhenSmaller,
+}
+
+/// How one deferred array's elements lie in the tail.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Layout {
+    /// Every element, 12 bytes each.
+    Dense,
+    /// The indices of the elements that are not zero (`index_bytes` each), padding to a
+    /// 4-byte boundary, then those elements; `per_chunk` counts them per
+    /// [`VEC3_CHUNK`] elements, so that chunks can be encoded in parallel in place.
+    Sparse { index_bytes: usize, per_chunk: Vec<usize> },
+    /// Every element is zero: a sparse accessor that stores one, the first, as zero. glTF
+    /// lets an accessor with neither data nor `sparse` stand for zeros, but readers built
+    /// on the `gltf` crate (this one's, Bevy's) refuse it, and `sparse.count` must be ≥ 1.
+    Zeros { index_bytes: usize },
+}
+
+impl Layout {
+    /// The smaller of the storages `storage` allows, for `len` elements of which
+    /// `nonzero` (per chunk) are not zero; dense on a tie, which every reader handles.
+    fn choose(len: usize, nonzero: Vec<usize>, storage: Storage) -> Self {
+        let count: usize = nonzero.iter().sum();
+        if storage == Storage::Dense || len == 0 {
+            return Self::Dense;
+        }
+        let index_bytes = index_bytes_for(len);
+        let sparse = if count == 0 {
+            Self::Zeros { index_bytes }
+        } else {
+            Self::Sparse { index_bytes, per_chunk: nonzero }
+        };
+        let (stored, _) = sparse.stored();
+        let sparse_bytes = (stored * index_bytes).next_multiple_of(4) + stored * 12;
+        if sparse_bytes < len * 12 { sparse } else { Self::Dense }
+    }
+}
+
+impl Layout {
+    /// A sparse layout's stored elements and index size (dense: `(0, 0)`).
+    fn stored(&self) -> (usize, usize) {
+        match self {
+            Layout::Dense => (0, 0),
+            Layout::Sparse { index_bytes, per_chunk } => (per_chunk.iter().sum(), *index_bytes),
+            Layout::Zeros { index_bytes } => (1, *index_bytes),
+        }
+    }
+}
+
+/// The layouts of a buffer's deferred arrays, in order: what [`write_vec3s`] streams.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub(crate) struct TailPlan {
+    arrays: Vec<Layout>,
+}
+
+/// The smallest index type that holds every index below `len`: 1, 2 or 4 bytes.
+fn index_bytes_for(len: usize) -> usize {
+    if len <= 1 << 8 {
+        1
+    } else if len <= 1 << 16 {
+        2
+    } else {
+        4
+    }
+}
+
+/// The glTF component type of `bytes`-byte indices.
+fn index_type(bytes: usize) -> u32 {
+    match bytes {
+        1 => UNSIGNED_BYTE,
+        2 => UNSIGNED_SHORT,
+        _ => UNSIGNED_INT,
+    }
+}
+
+/// Elements per parallel chunk of [`survey`] and [`write_vec3s`].
 const VEC3_CHUNK: usize = 16 * 1024;
 
 /// Bytes [`write_vec3s`] encodes before each write: large enough that the arrays of an
 /// 11k skin's shapes go in one parallel batch, small enough not to matter beside them.
 const WINDOW_BYTES: usize = 12 * VEC3_CHUNK * 128;
 
-/// The bounds and finiteness of `map(value)` over `values`, in parallel chunks.
-fn extent_of<T: Sync>(values: &[T], map: impl Fn(&T) -> [f32; 3] + Sync) -> Extent {
-    values
+/// What [`BinWriter::deferred_vec3_batch`] measures of one array.
+struct Survey {
+    extent: Extent,
+    /// Elements that are not zero, per chunk of [`VEC3_CHUNK`].
+    nonzero: Vec<usize>,
+}
+
+/// An element a sparse accessor must store: one that is not `T::default()` (zero; for
+/// floats `-0.0` counts as zero, it decodes equal). Decided on the input, so that
+/// neither the survey nor the stream maps a zero.
+fn is_stored<T: PartialEq + Default>(value: &T) -> bool {
+    *value != T::default()
+}
+
+/// The bounds, finiteness and nonzero counts of `map(value)` over `values`, in parallel
+/// chunks. `map` must take zero to `[0, 0, 0]` (every linear map does).
+fn survey<T: Sync + PartialEq + Default>(
+    values: &[T],
+    map: impl Fn(&T) -> [f32; 3] + Sync,
+) -> Survey {
+    let chunks: Vec<(Extent, usize)> = values
         .par_chunks(VEC3_CHUNK)
         .map(|chunk| {
             let mut extent = Extent::EMPTY;
-            for value in chunk {
+            let mut nonzero = 0;
+            for value in chunk.iter().filter(|v| is_stored(*v)) {
                 extent.add(&map(value));
+                nonzero += 1;
             }
-            extent
+            if nonzero < chunk.len() {
+                extent.add(&[0.0; 3]);
+            }
+            (extent, nonzero)
         })
-        .reduce(|| Extent::EMPTY, Extent::merge)
+        .collect();
+    Survey {
+        extent: chunks.iter().map(|c| c.0).fold(Extent::EMPTY, Extent::merge),
+        nonzero: chunks.into_iter().map(|c| c.1).collect(),
+    }
 }
 
-/// Writes `map(k, value)` of every value of `arrays`, array after array, as
-/// little-endian `f32` triples: the bytes [`BinWriter::deferred_vec3_batch`] described.
-/// The values are encoded a window at a time, each window's pieces (parts of one array
-/// or whole small arrays) in parallel, into one of two reused buffers while the other is
-/// written: the output is never held whole, and the sink's copy overlaps the encoding.
-/// Answers the bytes written.
+/// Writes `map(k, value)` of the arrays, array after array, as `plan` lays them out
+/// (little-endian `f32` triples and index integers): the bytes
+/// [`BinWriter::deferred_vec3_batch`] described. The pieces (a chunk of an array's
+/// elements or of its sparse indices or values) are encoded a window at a time, in
+/// parallel, into one of two reused buffers while the other is written: the output is
+/// never held whole, and the sink's copy overlaps the encoding. Answers the bytes
+/// written.
 ///
 /// # Errors
-/// The sink's.
-pub(crate) fn write_vec3s<T: Sync, W: Write + Send + ?Sized>(
+/// The sink's; a plan that does not fit the arrays is `InvalidInput`.
+pub(crate) fn write_vec3s<T: Sync + PartialEq + Default, W: Write + Send + ?Sized>(
     out: &mut W,
     arrays: &[&[T]],
+    plan: &TailPlan,
     map: impl Fn(usize, &T) -> [f32; 3] + Sync,
 ) -> std::io::Result<usize> {
-    let windows = windows(arrays, WINDOW_BYTES / 12);
+    if plan.arrays.len() != arrays.len() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{} arrays to stream where {} were described", arrays.len(), plan.arrays.len()),
+        ));
+    }
+    let windows = windows(&pieces(arrays, plan), WINDOW_BYTES);
     let Some((first, rest)) = windows.split_first() else {
         return Ok(0);
     };
-    // Every window but the last is full, so the first is the largest.
-    let largest = first.iter().map(|p| p.len * 12).sum::<usize>();
+    let largest = windows.iter().map(|w| w.iter().map(|p| p.bytes).sum::<usize>()).max();
+    let largest = largest.unwrap_or(0);
     let (mut ready, mut spare) = (vec![0u8; largest], vec![0u8; largest]);
     let mut used = fill_window(&mut ready, first, arrays, &map);
     let mut written = 0;
@@ -287,62 +437,127 @@ pub(crate) fn write_vec3s<T: Sync, W: Write + Send + ?Sized>(
     Ok(written + used)
 }
 
-/// A run of `len` values of array `k` from `start`.
-#[derive(Clone, Copy)]
-struct Piece {
-    k: usize,
-    start: usize,
-    len: usize,
+/// What a [`Piece`] holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Part {
+    /// Every element of the chunk.
+    Dense,
+    /// The indices (of `bytes` bytes each) of the chunk's stored elements.
+    Indices(usize),
+    /// The chunk's stored elements.
+    Values,
+    /// Zero bytes that align what follows.
+    Padding,
 }
 
-/// The arrays' values cut into windows of at most `per_window` values each, in order.
-fn windows<T>(arrays: &[&[T]], per_window: usize) -> Vec<Vec<Piece>> {
-    let mut windows = Vec::new();
-    let mut window = Vec::new();
-    let mut room = per_window;
-    for (k, values) in arrays.iter().enumerate() {
-        let mut start = 0;
-        while start < values.len() {
-            let len = (values.len() - start).min(room);
-            window.push(Piece { k, start, len });
-            (start, room) = (start + len, room - len);
-            if room == 0 {
-                windows.push(std::mem::take(&mut window));
-                room = per_window;
+/// `bytes` bytes of the tail: one part of chunk `chunk` of array `k`.
+#[derive(Clone, Copy, Debug)]
+struct Piece {
+    k: usize,
+    chunk: usize,
+    part: Part,
+    bytes: usize,
+}
+
+/// The pieces of the tail in order, empty ones left out.
+fn pieces<T>(arrays: &[&[T]], plan: &TailPlan) -> Vec<Piece> {
+    let mut pieces = Vec::new();
+    for (k, (values, layout)) in arrays.iter().zip(&plan.arrays).enumerate() {
+        let chunks = values.len().div_ceil(VEC3_CHUNK);
+        match layout {
+            Layout::Dense => pieces.extend((0..chunks).map(|chunk| {
+                let len = (values.len() - chunk * VEC3_CHUNK).min(VEC3_CHUNK);
+                Piece { k, chunk, part: Part::Dense, bytes: len * 12 }
+            })),
+            Layout::Sparse { index_bytes, per_chunk } => {
+                let part = Part::Indices(*index_bytes);
+                let indices = per_chunk.iter().enumerate();
+                pieces.extend(indices.map(|(chunk, &n)| Piece {
+                    k,
+                    chunk,
+                    part,
+                    bytes: n * index_bytes,
+                }));
+                let count: usize = per_chunk.iter().sum();
+                let padding = (count * index_bytes).next_multiple_of(4) - count * index_bytes;
+                pieces.push(Piece { k, chunk: 0, part: Part::Padding, bytes: padding });
+                let values = per_chunk.iter().enumerate();
+                pieces.extend(values.map(|(chunk, &n)| Piece {
+                    k,
+                    chunk,
+                    part: Part::Values,
+                    bytes: n * 12,
+                }));
+            }
+            // Index 0, padding and the value [0, 0, 0]: zero bytes.
+            Layout::Zeros { .. } => {
+                pieces.push(Piece { k, chunk: 0, part: Part::Padding, bytes: 16 })
             }
         }
     }
-    if !window.is_empty() {
-        windows.push(window);
+    pieces.retain(|p| p.bytes > 0);
+    pieces
+}
+
+/// The pieces grouped into windows of at most `per_window` bytes each (or one piece, when
+/// it is larger), in order.
+fn windows(pieces: &[Piece], per_window: usize) -> Vec<Vec<Piece>> {
+    let mut windows: Vec<Vec<Piece>> = Vec::new();
+    let mut room = 0;
+    for piece in pieces {
+        match windows.last_mut() {
+            Some(window) if piece.bytes <= room => window.push(*piece),
+            _ => {
+                windows.push(vec![*piece]);
+                room = per_window;
+            }
+        }
+        room = room.saturating_sub(piece.bytes);
     }
     windows
 }
 
 /// Encodes a window's pieces one after the other at the start of `buffer`, in
 /// parallel; answers the bytes used.
-fn fill_window<T: Sync>(
+fn fill_window<T: Sync + PartialEq + Default>(
     buffer: &mut [u8],
     window: &[Piece],
     arrays: &[&[T]],
     map: &(impl Fn(usize, &T) -> [f32; 3] + Sync),
 ) -> usize {
-    let used: usize = window.iter().map(|p| p.len * 12).sum();
+    let used: usize = window.iter().map(|p| p.bytes).sum();
     let mut rest = &mut buffer[..used];
     let mut regions = Vec::with_capacity(window.len());
     for piece in window {
-        let (region, tail) = std::mem::take(&mut rest).split_at_mut(piece.len * 12);
+        let (region, tail) = std::mem::take(&mut rest).split_at_mut(piece.bytes);
         regions.push(region);
         rest = tail;
     }
     regions.into_par_iter().zip(window).for_each(|(region, piece)| {
-        let values = &arrays[piece.k][piece.start..piece.start + piece.len];
-        region.par_chunks_mut(12 * VEC3_CHUNK).zip(values.par_chunks(VEC3_CHUNK)).for_each(
-            |(bytes, chunk)| {
-                for (o, value) in bytes.chunks_exact_mut(12).zip(chunk) {
+        let all = arrays[piece.k];
+        let first = piece.chunk * VEC3_CHUNK;
+        let values = &all[first..all.len().min(first + VEC3_CHUNK)];
+        match piece.part {
+            Part::Dense => {
+                for (o, value) in region.chunks_exact_mut(12).zip(values) {
                     put_le(o, &map(piece.k, value), f32::to_le_bytes);
                 }
-            },
-        );
+            }
+            Part::Values => {
+                let stored = values.iter().filter(|v| is_stored(*v));
+                for (o, value) in region.chunks_exact_mut(12).zip(stored) {
+                    put_le(o, &map(piece.k, value), f32::to_le_bytes);
+                }
+            }
+            Part::Indices(bytes) => {
+                let stored = values.iter().enumerate().filter(|(_, v)| is_stored(*v));
+                for (o, (i, _)) in region.chunks_exact_mut(bytes).zip(stored) {
+                    // The index fits in `bytes`: `index_bytes_for` chose them for the length.
+                    o.copy_from_slice(&((first + i) as u32).to_le_bytes()[..bytes]);
+                }
+            }
+            Part::Padding => region.fill(0),
+        }
     });
     used
 }
@@ -422,7 +637,8 @@ mod tests {
         let negated = |k: usize, v: &[f32; 3]| if k == 1 { v.map(|x| -x) } else { *v };
         let mut w = BinWriter::with_capacity(4);
         w.joints(&[1, 2, 3, 4], 3);
-        let answers = w.deferred_vec3_batch(&[(&a, true), (&b, false)], negated, Some(1));
+        let answers =
+            w.deferred_vec3_batch(&[(&a, true), (&b, false)], negated, Some(1), Storage::Dense);
         // Held data described after the deferred arrays still comes first in the buffer.
         let indices = w.indices(&[0, 1, 2]);
         assert_eq!(answers, vec![(1, true), (2, false)]);
@@ -436,12 +652,68 @@ mod tests {
         assert_eq!(done.accessors[1]["min"], json!([0.5, -2.0, -1.0]));
         assert!(done.accessors[2].get("min").is_none());
         let mut streamed = Vec::new();
-        let n = write_vec3s(&mut streamed, &[&a[..], &b[..]], negated).expect("in memory");
+        let n =
+            write_vec3s(&mut streamed, &[&a[..], &b[..]], &done.plan, negated).expect("in memory");
         assert_eq!(n, done.tail);
         assert_eq!(streamed[..4], 1.0f32.to_le_bytes());
         assert_eq!(streamed[24..28], (-7.0f32).to_le_bytes());
         // NaN ≠ NaN: compare the bytes, not the floats.
         assert_eq!(streamed[36..40], (-f32::NAN).to_le_bytes());
+    }
+
+    /// Describes `arrays` as one deferred batch after `held` bytes of other data, streams
+    /// them, and answers the finished buffer with the whole BIN chunk.
+    fn written(arrays: &[&[[f32; 3]]], storage: Storage) -> (FinishedBin, Vec<u8>) {
+        let mut w = BinWriter::default();
+        w.joints(&[1, 2, 3, 4], 3);
+        let batch: Vec<(&[[f32; 3]], bool)> = arrays.iter().map(|a| (*a, true)).collect();
+        w.deferred_vec3_batch(&batch, |_, v| *v, Some(ARRAY_BUFFER), storage);
+        let done = w.finish();
+        let mut bin = done.head.clone();
+        let n = write_vec3s(&mut bin, arrays, &done.plan, |_, v| *v).expect("in memory");
+        assert_eq!(n, done.tail, "the streamed length differs from the described one");
+        (done, bin)
+    }
+
+    /// Decodes a VEC3 float accessor of `bin` as a reader would (dense or sparse).
+    fn decoded(done: &FinishedBin, bin: &[u8], accessor: usize) -> Vec<[f32; 3]> {
+        let a = &done.accessors[accessor];
+        let view = |v: &Value| {
+            let view = &done.views[v.as_u64().expect("view index") as usize];
+            let offset = view["byteOffset"].as_u64().expect("offset") as usize;
+            assert_eq!(offset % 4, 0, "views start on a 4-byte boundary");
+            &bin[offset..offset + view["byteLength"].as_u64().expect("length") as usize]
+        };
+        let float3 = |b: &[u8]| -> [f32; 3] {
+            std::array::from_fn(|c| {
+                f32::from_le_bytes(b[4 * c..4 * c + 4].try_into().expect("four bytes"))
+            })
+        };
+        let count = a["count"].as_u64().expect("count") as usize;
+        let mut out = match a.get("bufferView") {
+            Some(v) => view(v).chunks_exact(12).map(float3).collect(),
+            None => vec![[0.0; 3]; count],
+        };
+        if let Some(sparse) = a.get("sparse") {
+            let index_bytes = match sparse["indices"]["componentType"].as_u64() {
+                Some(5121) => 1,
+                Some(5123) => 2,
+                _ => 4,
+            };
+            let indices = view(&sparse["indices"]["bufferView"]).chunks_exact(index_bytes);
+            let values = view(&sparse["values"]["bufferView"]).chunks_exact(12);
+            let mut last = None;
+            for (i, v) in indices.zip(values) {
+                let mut le = [0u8; 4];
+                le[..index_bytes].copy_from_slice(i);
+                let i = u32::from_le_bytes(le) as usize;
+                assert!(last < Some(i), "sparse indices increase");
+                last = Some(i);
+                out[i] = float3(v);
+            }
+        }
+        assert_eq!(out.len(), count);
+        out
     }
 
     #[test]
@@ -451,15 +723,49 @@ mod tests {
         let small = [[3.0f32, 2.0, 1.0]];
         let empty: [[f32; 3]; 0] = [];
         let arrays = [&small[..], &big[..], &empty[..], &small[..]];
-        let mut streamed = Vec::new();
-        let n = write_vec3s(&mut streamed, &arrays, |_, v| *v).expect("in memory");
+        let (done, bin) = written(&arrays, Storage::Dense);
         let expected: Vec<u8> = arrays
             .iter()
             .flat_map(|a| a.iter())
             .flat_map(|v| v.iter().flat_map(|x| x.to_le_bytes()))
             .collect();
-        assert_eq!(n, expected.len());
-        assert!(streamed == expected, "the streamed bytes differ");
-        assert_eq!(write_vec3s(&mut Vec::new(), &[&empty[..]], |_, v| *v).expect("empty"), 0);
+        assert!(bin[done.head.len()..] == expected, "the streamed bytes differ");
+        let (done, bin) = written(&[&empty[..]], Storage::Dense);
+        assert_eq!((done.tail, bin.len()), (0, done.head.len()));
+    }
+
+    #[test]
+    fn mostly_zero_arrays_are_written_sparse_and_decode_to_the_same_values() {
+        // Index widths 1, 2 and 4 bytes; zeros only; a dense array; -0.0 as zero; an
+        // array sparse across several chunks and windows.
+        let local = |n: usize, every: usize| -> Vec<[f32; 3]> {
+            let value = |i: usize| [i as f32, 0.0, -0.5];
+            (0..n).map(|i| if i % every == 1 { value(i) } else { [0.0, -0.0, 0.0] }).collect()
+        };
+        let (tiny, short, long) =
+            (local(200, 7), local(40_000, 5), local(3 * WINDOW_BYTES / 12, 3));
+        let zeros = vec![[0.0f32; 3]; 500];
+        let full: Vec<[f32; 3]> = (0..300).map(|i| [1.0, i as f32, 2.0]).collect();
+        let arrays = [&tiny[..], &short[..], &zeros[..], &full[..], &long[..]];
+        let (done, bin) = written(&arrays, Storage::SparseWhenSmaller);
+        let dense_bytes: usize = arrays.iter().map(|a| a.len() * 12).sum();
+        assert!(done.tail < dense_bytes / 2, "{} of {dense_bytes} bytes", done.tail);
+        let index_types: Vec<Value> = (1..=5)
+            .map(|k| done.accessors[k]["sparse"]["indices"]["componentType"].clone())
+            .collect();
+        assert_eq!(index_types, [json!(5121), json!(5123), json!(5123), Value::Null, json!(5125)]);
+        assert_eq!(done.accessors[3]["sparse"]["count"], 1, "zeros store one");
+        assert!(done.accessors[4].get("bufferView").is_some(), "a full array stays dense");
+        for (k, array) in arrays.iter().enumerate() {
+            let back = decoded(&done, &bin, k + 1);
+            assert!(back == *array, "array {k} decodes to other values");
+            // The bounds count the zeros a sparse accessor leaves out.
+            let min_y = array.iter().map(|v| v[1]).fold(f32::INFINITY, f32::min);
+            assert_eq!(done.accessors[k + 1]["min"][1], json!(f64::from(min_y)));
+        }
+        let sparse_views = done.views.iter().filter(|v| v.get("target").is_none()).count();
+        assert_eq!(sparse_views, 2 * 4, "sparse views carry no target");
+        let sparse = done.accessors.iter().filter(|a| a.get("sparse").is_some()).count();
+        assert_eq!(sparse, 4);
     }
 }

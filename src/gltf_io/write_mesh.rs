@@ -18,7 +18,7 @@ use serde_json::{Map, Value, json};
 use super::GltfError;
 use super::frame::{Frame, UNIT_TOLERANCE};
 use super::mesh::{flip_winding, scene_winding};
-use super::write_bin::{ARRAY_BUFFER, BinWriter, write_vec3s};
+use super::write_bin::{ARRAY_BUFFER, BinWriter, Storage, TailPlan, write_vec3s};
 use crate::geometry::math::{Point3, Vector3};
 use crate::rig::{InfluenceObject, Primitive, PrimitiveMode, Skin, SkinWeights, VertexAttribute};
 
@@ -313,7 +313,8 @@ fn morph_targets(
     }
     let arrays = morph_arrays(skin);
     let map = |k: usize, d: &Vector3| morph_value(to_local, arrays[k].1, d);
-    let written = bin.deferred_vec3_batch(&arrays, map, Some(ARRAY_BUFFER));
+    let written =
+        bin.deferred_vec3_batch(&arrays, map, Some(ARRAY_BUFFER), Storage::SparseWhenSmaller);
     let accessor = |k: usize, what: &str| -> Result<usize, GltfError> {
         let (accessor, finite) = written[k];
         if !finite {
@@ -337,19 +338,21 @@ fn morph_targets(
     Ok(targets)
 }
 
-/// Streams the skin's morph data that [`morph_targets`] described, in its order: the
-/// bytes the buffer's deferred tail holds. Answers the bytes written.
+/// Streams the skin's morph data that [`morph_targets`] described, in its order and as
+/// `plan` (the finished buffer's) lays it out: the bytes the buffer's deferred tail
+/// holds. Answers the bytes written.
 ///
 /// # Errors
 /// The sink's.
 pub(crate) fn write_morphs<W: std::io::Write + Send + ?Sized>(
     skin: &Skin,
     to_local: &Frame,
+    plan: &TailPlan,
     out: &mut W,
 ) -> std::io::Result<usize> {
     let arrays = morph_arrays(skin);
     let values: Vec<&[Vector3]> = arrays.iter().map(|(values, _)| *values).collect();
-    write_vec3s(out, &values, |k, d| morph_value(to_local, arrays[k].1, d))
+    write_vec3s(out, &values, plan, |k, d| morph_value(to_local, arrays[k].1, d))
 }
 
 /// The skin's morph arrays in buffer order: per shape its POSITION deltas, then its

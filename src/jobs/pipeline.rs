@@ -100,17 +100,20 @@ pub fn transfer(
     let t_read = Instant::now();
     let options = parse_options(inputs.options.as_deref())?;
     let limits = &options.limits;
+    // Landmarks first: their file's "mesh" may choose the skin (or the target) of several.
+    let source_landmarks = Landmarks::from_json(&inputs.source_landmarks)
+        .map_err(|e| permanent("invalid_landmarks", format!("part source_landmarks: {e}")))?;
     let (parsed, source_from_cache) = match &inputs.source {
         Source::Parsed(parsed) => (Arc::clone(parsed), true),
         Source::Bytes(bytes) => {
-            let (rig, warnings) = gltf_io::read_rig(bytes, options.skin_mesh.as_deref(), limits)
-                .map_err(|e| permanent("invalid_source", format!("part source: {e}")))?;
+            let skin_mesh = options.skin_mesh.as_deref();
+            let (rig, warnings) =
+                gltf_io::read_rig_for(bytes, skin_mesh, source_landmarks.mesh.as_deref(), limits)
+                    .map_err(|e| permanent("invalid_source", format!("part source: {e}")))?;
             (Arc::new(ParsedSource { rig, warnings, work: transfer::SourceWork::default() }), false)
         }
     };
     let source = &parsed.rig;
-    let source_landmarks = Landmarks::from_json(&inputs.source_landmarks)
-        .map_err(|e| permanent("invalid_landmarks", format!("part source_landmarks: {e}")))?;
     let target_landmarks = Landmarks::from_json(&inputs.target_landmarks)
         .map_err(|e| permanent("invalid_landmarks", format!("part target_landmarks: {e}")))?;
     let (target, target_warnings) = gltf_io::read_target_for(

@@ -2,7 +2,8 @@
 //! studio posts the same source with every target.
 //!
 //! An entry is keyed by the source blob's SHA-256 and by the options that change how a
-//! source is read (`skin_mesh`, `limits`); the same bytes read the same way give the same
+//! source is read (`skin_mesh`, else the source landmark file's `"mesh"`, and `limits`);
+//! the same bytes read the same way give the same
 //! [`ParsedSource`], so a hit is exact, never stale. A hit skips fetching the blob (an
 //! object-store download when API and worker nodes share S3) and parsing it (the 11k ICT
 //! rig's 53 shapes are about 14 MB of morph data). Eviction is least-recently-used, by
@@ -22,11 +23,18 @@ pub const MAX_ENTRIES: usize = 4;
 /// for each job rather than held.
 pub const MAX_BYTES: u64 = 512 << 20;
 
-/// The key of a source read with `options`.
+/// The key of a source read with `options` and landmarks that name `landmarks_mesh`
+/// (which chooses the skin only when the `skin_mesh` option does not, see
+/// [`crate::gltf_io::read_rig_for`]).
 #[must_use]
-pub fn key(sha256: &str, options: &Options) -> String {
+pub fn key(sha256: &str, options: &Options, landmarks_mesh: Option<&str>) -> String {
     let limits = serde_json::to_string(&options.limits).unwrap_or_default();
-    format!("{sha256}|{:?}|{limits}", options.skin_mesh)
+    let skin = match (&options.skin_mesh, landmarks_mesh) {
+        (Some(option), _) => format!("option {option:?}"),
+        (None, Some(landmarks)) => format!("landmarks {landmarks:?}"),
+        (None, None) => "largest".to_owned(),
+    };
+    format!("{sha256}|{skin}|{limits}")
 }
 
 struct Entry<T> {
@@ -116,10 +124,16 @@ mod tests {
         let other_skin = Options { skin_mesh: Some("Body".into()), ..Options::default() };
         let mut tight = Options::default();
         tight.limits.max_vertices /= 2;
-        let k = key("abc", &default);
-        assert_eq!(k, key("abc", &Options { relax_iterations: 3, ..Options::default() }));
-        assert_ne!(k, key("abd", &default));
-        assert_ne!(k, key("abc", &other_skin));
-        assert_ne!(k, key("abc", &tight));
+        let k = key("abc", &default, None);
+        assert_eq!(k, key("abc", &Options { relax_iterations: 3, ..Options::default() }, None));
+        assert_ne!(k, key("abd", &default, None));
+        assert_ne!(k, key("abc", &other_skin, None));
+        assert_ne!(k, key("abc", &tight, None));
+        // The landmark file's mesh chooses the skin unless the option does.
+        assert_ne!(k, key("abc", &default, Some("Face")));
+        assert_ne!(key("abc", &default, Some("Face")), key("abc", &default, Some("Head")));
+        assert_eq!(key("abc", &other_skin, None), key("abc", &other_skin, Some("Face")));
+        // A mesh named like the option's text is another key.
+        assert_ne!(key("abc", &other_skin, None), key("abc", &default, Some("Body")));
     }
 }

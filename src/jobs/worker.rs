@@ -262,16 +262,21 @@ impl Worker {
         let mut source_key = None;
         let mut cached = None;
         let mut parts: [Option<Bytes>; 4] = Default::default();
-        for input in &inputs {
-            let idx = match input.role.as_str() {
-                "source" => 0,
-                "source_landmarks" => 1,
-                "target" => 2,
-                "target_landmarks" => 3,
-                _ => continue,
-            };
+        let role_index = |role: &str| match role {
+            "source" => Some(0),
+            "source_landmarks" => Some(1),
+            "target" => Some(2),
+            "target_landmarks" => Some(3),
+            _ => None,
+        };
+        let mut inputs: Vec<(usize, _)> =
+            inputs.iter().filter_map(|i| Some((role_index(&i.role)?, i))).collect();
+        // The source last: its landmark file's "mesh" is part of its cache key.
+        inputs.sort_by_key(|(idx, _)| *idx == 0);
+        for (idx, input) in inputs {
             if let (0, Some(options)) = (idx, &options) {
-                let key = source_cache::key(&input.sha256, options);
+                let landmarks_mesh = parts[1].as_deref().and_then(landmarks_mesh);
+                let key = source_cache::key(&input.sha256, options, landmarks_mesh.as_deref());
                 cached = self.inner.sources.get(&key);
                 self.inner.metrics.source_lookup(cached.is_some());
                 source_key = Some(key);
@@ -486,6 +491,12 @@ async fn heartbeat(
             Err(e) => tracing::warn!(error = %format!("{e:#}"), "heartbeat failed"),
         }
     }
+}
+
+/// The `"mesh"` a landmark file names, if it parses (if not, the pipeline fails the job
+/// with the parser's message; the cache lookup only needs a key).
+fn landmarks_mesh(bytes: &[u8]) -> Option<String> {
+    crate::rig::landmarks::Landmarks::from_json(bytes).ok()?.mesh
 }
 
 fn incomplete() -> Failure {

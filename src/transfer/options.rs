@@ -119,7 +119,8 @@ pub const MIN_RIGID_SKIN_PAIRS: usize = 20;
 #[serde(default, deny_unknown_fields)]
 pub struct Options {
     /// Name of the skinned mesh node (or mesh) of the source to use as the skin when the
-    /// rig has several. Default: the skinned mesh with most vertices.
+    /// rig has several. Default: the one the source landmark file's `"mesh"` names, else
+    /// the skinned mesh with most vertices ([`crate::gltf_io::read_rig_for`]).
     pub skin_mesh: Option<String>,
     /// Name of the target's mesh node (or mesh) when the target file has several.
     /// Default: the target landmark file's `"mesh"`, when it names one of them.
@@ -343,6 +344,12 @@ pub struct Options {
     /// recomputes the normals of a blended shape (Blender always does); a glTF viewer
     /// then shades every expression with the rest normals.
     pub shape_normals: bool,
+    /// Stage `shape_floor`: a transferred delta shorter than this fraction of its shape's
+    /// largest (a normal delta: of its shape's largest normal delta) is written as exactly
+    /// zero, which a sparse morph target stores for free. In [0, 1]; 0 keeps every
+    /// delta. Default 10⁻⁴: under a micrometre for a centimetre-deep shape, and the
+    /// 11k output 14.5 → 9.3 MB. See [`crate::transfer::shapes`].
+    pub shape_delta_floor: f64,
     /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
     pub max_influences: usize,
     /// Custom attributes to treat as labels (nearest-corner transfer) whatever the reader
@@ -409,6 +416,7 @@ impl Default for Options {
             shape_smoothing_lambda: 0.5,
             shape_smoothing_adaptive: true,
             shape_normals: true,
+            shape_delta_floor: 1e-4,
             max_influences: 4,
             label_attributes: Vec::new(),
             continuous_attributes: Vec::new(),
@@ -467,6 +475,7 @@ impl Options {
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),
             count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
             real("shape_smoothing_lambda", self.shape_smoothing_lambda, Step),
+            real("shape_delta_floor", self.shape_delta_floor, Fraction),
             count("max_influences", self.max_influences, 1, 8),
         ];
         checks.into_iter().find_map(|check| check.err()).map_or(Ok(()), Err)

@@ -312,6 +312,26 @@ pub struct ShapeReport {
     pub source_max_displacement: f64,
     /// Largest vertex displacement, target units.
     pub target_max_displacement: f64,
+    /// Target vertices the shape moves (a delta that is not zero after the floor).
+    pub moved_vertices: usize,
+    /// Position and normal deltas set to zero by stage `shape_floor` (option
+    /// `shape_delta_floor`).
+    pub floored_deltas: usize,
+}
+
+/// Stage `shape_floor`: the transferred deltas set to exactly zero (see
+/// [`crate::transfer::shapes`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ShapeFloorReport {
+    /// The option `shape_delta_floor`: the fraction of each shape's largest delta below
+    /// which a delta became zero.
+    pub floor: f64,
+    /// Position and normal deltas the floor set to zero.
+    pub floored_deltas: usize,
+    /// Position and normal deltas written, zeros included (vertices × arrays).
+    pub deltas: usize,
+    /// Of those, the ones that are zero: what a sparse morph target leaves out.
+    pub zero_deltas: usize,
 }
 
 /// Stage `target_denoise`: how noisy the target measured and how much it was filtered.
@@ -418,6 +438,7 @@ pub struct Report {
     pub weights: WeightReport,
     pub shapes: Vec<ShapeReport>,
     pub shape_smoothing: ShapeSmoothingReport,
+    pub shape_floor: ShapeFloorReport,
     pub denoise: DenoiseReport,
     pub attributes: Vec<AttributeReport>,
     pub n_clips: usize,

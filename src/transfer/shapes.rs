@@ -39,6 +39,16 @@
 //! deltas to every identity), and ∛|det A| mixes the identity's size into the unit ratio.
 //! A declared ratio more than 2× from ∛|det A| is not trusted (a mislabelled file would
 //! scale every expression 100×): the landmark scale is used and the report warns.
+//!
+//! Last, the floor (stage `shape_floor`, `shape_delta_floor`): a delta shorter than that
+//! fraction of its shape's largest one becomes exactly zero, and so does a normal delta
+//! against its shape's largest normal delta. Blending and smoothing leak each shape a
+//! few rings past where it moves, in amounts no one can see (at the default 10⁻⁴, under
+//! a micrometre for a centimetre-deep shape), and the writer stores a shape's zeros for
+//! free (a sparse morph target), so the floor shrinks the download (the 11k output 14.5 →
+//! 9.3 MB) without changing what it shows (`shape_mm_mean` 0.01599 → 0.01601 mm on
+//! dev_permuted). The ICT source's own shapes are alike: 54 % of their deltas are under
+//! 10⁻⁴ of their shape's largest, 36 % exactly zero.
 
 use rayon::prelude::*;
 
@@ -51,7 +61,7 @@ use crate::rig::Shape;
 use crate::transfer::correspondence::Correspondence;
 use crate::transfer::layers::DenseWarp;
 use crate::transfer::options::{ShapeMapping, ShapeScale};
-use crate::transfer::report::{ShapeReport, ShapeSmoothingReport};
+use crate::transfer::report::{ShapeFloorReport, ShapeReport, ShapeSmoothingReport};
 use crate::transfer::sparse::SparseWarp;
 use crate::transfer::{Options, Report};
 
@@ -136,7 +146,7 @@ pub fn transfer_shapes(
     let blends: Blends = (0..corr.hits.len()).into_par_iter().map(|v| corr.corners(v)).collect();
     // One task per shape: 53 shapes of an 11k skin are each too small to split well, and
     // the loops inside still split a film-resolution shape.
-    let (shapes, reports): (Vec<Shape>, Vec<ShapeReport>) = shapes
+    let (shapes, reports): (Vec<Shape>, Vec<_>) = shapes
         .par_iter()
         .map(|shape| {
             let mut deltas = match &local {
@@ -150,24 +160,70 @@ pub fn transfer_shapes(
             if let Some(adj) = &adjacency {
                 smooth_vector_field(adj, &mut deltas, steps, lambda);
             }
-            let normal_deltas = shape
+            let mut normal_deltas = shape
                 .normal_deltas
                 .as_ref()
                 .filter(|_| options.shape_normals)
                 .map(|nd| carry(nd, &blends, &rotation));
+            let floor = options.shape_delta_floor;
+            let target_max_displacement = max_norm(&deltas);
+            let positions = apply_floor(&mut deltas, floor * target_max_displacement);
+            let normals = normal_deltas.as_mut().map_or(Floored::default(), |nd| {
+                let largest = max_norm(nd);
+                apply_floor(nd, floor * largest)
+            });
             let shape_report = ShapeReport {
                 name: shape.name.clone(),
                 source_max_displacement: max_norm(&shape.position_deltas),
-                target_max_displacement: max_norm(&deltas),
+                target_max_displacement,
+                moved_vertices: deltas.len() - positions.zeros,
+                floored_deltas: positions.floored + normals.floored,
             };
+            let zeros = positions.zeros + normals.zeros;
+            let all = deltas.len() + normal_deltas.as_ref().map_or(0, Vec::len);
             (
                 Shape { name: shape.name.clone(), position_deltas: deltas, normal_deltas },
-                shape_report,
+                (shape_report, (all, zeros)),
             )
         })
         .unzip();
+    let (reports, counts): (Vec<ShapeReport>, Vec<(usize, usize)>) = reports.into_iter().unzip();
+    report.shape_floor = ShapeFloorReport {
+        floor: options.shape_delta_floor,
+        floored_deltas: reports.iter().map(|r| r.floored_deltas).sum(),
+        deltas: counts.iter().map(|c| c.0).sum(),
+        zero_deltas: counts.iter().map(|c| c.1).sum(),
+    };
     report.shapes.extend(reports);
     shapes
+}
+
+/// What [`apply_floor`] did to one delta array.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+struct Floored {
+    /// Deltas that were not zero and are now.
+    floored: usize,
+    /// Deltas that are zero after the floor.
+    zeros: usize,
+}
+
+/// Sets the deltas shorter than `floor` (and no others) to exactly zero. A floor of 0
+/// changes nothing.
+fn apply_floor(deltas: &mut [Vector3], floor: f64) -> Floored {
+    // Squared lengths in f32: no square root or widening per delta (the floor is far
+    // above f32's underflow, so the comparison is the same).
+    let floor_squared = (floor * floor) as f32;
+    let mut counts = Floored::default();
+    for d in deltas.iter_mut() {
+        if *d == Vector3::zeros() {
+            counts.zeros += 1;
+        } else if d.norm_squared() < floor_squared {
+            *d = Vector3::zeros();
+            counts.floored += 1;
+            counts.zeros += 1;
+        }
+    }
+    counts
 }
 
 /// The uniform scale of mapped deltas (module docs), recorded in the report's `scale`.
@@ -322,7 +378,7 @@ fn resolution_factor(h_source: f64, target_mesh: &TriMesh) -> f64 {
 }
 
 fn max_norm(v: &[Vector3]) -> f64 {
-    v.iter().map(|d| f64::from(d.norm())).fold(0.0, f64::max)
+    f64::from(v.iter().map(Vector3::norm_squared).fold(0.0, f32::max)).sqrt()
 }
 
 #[cfg(test)]

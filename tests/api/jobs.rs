@@ -434,10 +434,21 @@ async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_placement_and_give_the
     let app = spawn_app().await;
     let mut runs = Vec::new();
     // The third job reads the source with another option that changes reading
-    // (`skin_mesh`, naming the mesh the default picks anyway): a different cache key.
-    for options in [None, None, Some(r#"{"skin_mesh": "Face"}"#)] {
+    // (`skin_mesh`, naming the mesh the default picks anyway): a different cache key. So
+    // does the fourth's source landmark file, which names no mesh (the example's says
+    // "Face", which would choose the skin of several).
+    let mut unnamed: serde_json::Value =
+        serde_json::from_slice(&example("source_landmarks.json")).unwrap();
+    assert_eq!(unnamed.as_object_mut().unwrap().remove("mesh"), Some(serde_json::json!("Face")));
+    let unnamed = serde_json::to_vec(&unnamed).unwrap();
+    let jobs =
+        [(None, false), (None, false), (Some(r#"{"skin_mesh": "Face"}"#), false), (None, true)];
+    for (options, without_mesh) in jobs {
         let mut parts = Parts::example();
         parts.options = options.map(str::to_owned);
+        if without_mesh {
+            parts.source_landmarks = file("source_landmarks.json", &unnamed);
+        }
         let resp = app.submit(TOKEN_A, parts.form()).await;
         assert_eq!(resp.status(), 202);
         let job: serde_json::Value = resp.json().await.unwrap();
@@ -452,10 +463,15 @@ async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_placement_and_give_the
     }
     let cached: Vec<bool> =
         runs.iter().map(|(r, _)| r["source_from_cache"].as_bool().unwrap()).collect();
-    assert_eq!(cached, [false, true, false]);
+    assert_eq!(cached, [false, true, false, false]);
     let placed_before: Vec<bool> =
         runs.iter().map(|(r, _)| r["layers"]["placement_reused"].as_bool().unwrap()).collect();
-    assert_eq!(placed_before, [false, true, false], "the second job skips placing the layers");
+    assert_eq!(
+        placed_before,
+        [false, true, false, false],
+        "the second job skips placing the layers"
+    );
+    assert_eq!(runs[0].1, runs[3].1, "one skinned mesh is the skin whatever the landmarks say");
     assert_eq!(runs[0].1, runs[1].1, "the reused rig gives the same GLB, byte for byte");
     assert_eq!(
         runs[0].0["influence_objects"], runs[1].0["influence_objects"],
@@ -468,7 +484,7 @@ async fn jobs_on_the_same_source_reuse_its_parsed_rig_and_placement_and_give_the
         "{metrics}"
     );
     assert!(
-        metrics.contains("rigtransfer_source_cache_lookups_total{result=\"miss\"} 2"),
+        metrics.contains("rigtransfer_source_cache_lookups_total{result=\"miss\"} 3"),
         "{metrics}"
     );
 }

@@ -119,7 +119,8 @@ pub fn validate_gltf(path: &Path) -> Result<(), String> {
 /// Imports a glTF/GLB file with Blender's glTF importer and checks what came through.
 ///
 /// `expect` is the object that `tests/tools/blender_import_check.py` reads, with the
-/// optional keys `armature_bones`, `shape_keys`, `actions` and `meshes` (lists of names).
+/// optional keys `armature_bones`, `shape_keys`, `actions` and `meshes` (lists of names) and
+/// `shape_key_extents` (each key's largest offset, see the script).
 ///
 /// # Errors
 /// What is missing (the script's JSON report and its list on stderr), or why Blender could

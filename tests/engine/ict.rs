@@ -225,20 +225,22 @@ fn issue_2_blender_imports_armature_shape_keys_and_action() {
     let dir = tempfile::tempdir().unwrap();
     let run = transfer_ict("decimated", dir.path(), None);
     assert!(run.status.success(), "{}", run.stderr);
-    let shape_names: Vec<String> = {
-        let r: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
-        r["shapes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|s| s["name"].as_str().unwrap().to_owned())
-            .collect()
-    };
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+    let shapes = report["shapes"].as_array().unwrap();
+    let shape_names: Vec<String> =
+        shapes.iter().map(|s| s["name"].as_str().unwrap().to_owned()).collect();
+    // Blender must decode the (sparse) morph data, not only name the keys: each key's
+    // largest offset is the shape's largest displacement (target units, world space).
+    let extents: serde_json::Map<String, serde_json::Value> = shapes
+        .iter()
+        .map(|s| (s["name"].as_str().unwrap().to_owned(), s["target_max_displacement"].clone()))
+        .collect();
     let expect = serde_json::json!({
         "armature_bones": ["Neck", "Head", "Jaw", "Eye_L", "Eye_R", "LipUpper", "LipLower",
                            "LipCorner_L", "LipCorner_R", "Brow_L", "Brow_R"],
         "shape_keys": shape_names,
+        "shape_key_extents": extents,
         "actions": ["Talk"],
         "meshes": ["Face", "TeethUpper", "TeethLower", "GumsTongue", "Eyeball_L", "Eyeball_R",
                    "Muscle_Zygomaticus_L", "Muscle_Zygomaticus_R", "Muscle_Frontalis", "Muscle_OrbicularisOris"],

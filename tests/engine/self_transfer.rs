@@ -193,13 +193,98 @@ fn without_shape_normals_the_output_carries_positions_only() {
             ));
             glb.len()
         };
-    let normals_bytes = 12 * rig.skin.n_vertices() * rig.skin.shapes.len();
+    let with_glb = gltf_io::write_glb(&with.rig, &serde_json::Value::Null).unwrap();
+    let normals_bytes = morph_bytes(&with_glb, "NORMAL");
+    assert!(normals_bytes > 0);
     let (big, small) = (size(&with), size(&without));
     // The JSON loses the NORMAL entries and accessors too: a few kilobytes more.
     assert!(
         big - small >= normals_bytes && big - small < normals_bytes + 64 * 1024,
-        "{big} → {small}"
+        "{big} → {small}, normals {normals_bytes}"
     );
+}
+
+/// The JSON chunk of a GLB.
+fn glb_json(glb: &[u8]) -> serde_json::Value {
+    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    serde_json::from_slice(&glb[20..20 + length]).unwrap()
+}
+
+/// The buffer bytes of the skin's morph target `attribute` arrays (dense or sparse).
+fn morph_bytes(glb: &[u8], attribute: &str) -> usize {
+    let json = glb_json(glb);
+    let view_bytes = |v: &serde_json::Value| {
+        v.as_u64().map_or(0, |v| json["bufferViews"][v as usize]["byteLength"].as_u64().unwrap())
+    };
+    let targets = json["meshes"][0]["primitives"][0]["targets"].as_array().unwrap();
+    let bytes = targets.iter().map(|t| {
+        let a = &json["accessors"][t[attribute].as_u64().unwrap() as usize];
+        let sparse = &a["sparse"];
+        view_bytes(&a["bufferView"])
+            + view_bytes(&sparse["indices"]["bufferView"])
+            + view_bytes(&sparse["values"]["bufferView"])
+    });
+    bytes.sum::<u64>() as usize
+}
+
+#[test]
+fn the_shape_floor_zeroes_only_deltas_no_one_can_see_and_the_download_shrinks() {
+    let (rig, lm) = source();
+    let floor = Options::default().shape_delta_floor;
+    let kept = run_with(
+        &rig,
+        &lm,
+        &rig.skin.surface,
+        &lm,
+        &Options { shape_delta_floor: 0.0, ..options() },
+    );
+    let floored = run(&rig, &lm, &rig.skin.surface, &lm);
+    assert_eq!(kept.report.shape_floor.floored_deltas, 0);
+    let report = &floored.report.shape_floor;
+    assert_eq!(report.floor, floor);
+    assert_eq!(report.deltas, 2 * rig.skin.n_vertices() * rig.skin.shapes.len());
+    assert!(report.floored_deltas > report.deltas / 20, "{report:?}");
+    let mut zeros = 0;
+    for (a, b) in kept.rig.skin.shapes.iter().zip(&floored.rig.skin.shapes) {
+        let pairs = [
+            (&a.position_deltas, &b.position_deltas),
+            (a.normal_deltas.as_ref().unwrap(), b.normal_deltas.as_ref().unwrap()),
+        ];
+        for (all, some) in pairs {
+            let largest = all.iter().map(|d| d.norm()).fold(0.0, f32::max);
+            let cut = floor * f64::from(largest);
+            for (x, y) in all.iter().zip(some.iter()) {
+                zeros += usize::from(y.norm() == 0.0);
+                // Each delta is kept exactly or, when below the floor, zeroed (a delta
+                // within rounding of the floor may go either way).
+                let length = f64::from(x.norm());
+                if (length - cut).abs() <= 1e-3 * cut {
+                    continue;
+                }
+                let kept = if length < cut { y.norm() == 0.0 } else { x == y };
+                assert!(kept, "{}: {x} → {y}", a.name);
+            }
+        }
+        let moved = b.position_deltas.iter().filter(|d| d.norm() > 0.0).count();
+        let shape = floored.report.shapes.iter().find(|s| s.name == b.name).unwrap();
+        assert_eq!(shape.moved_vertices, moved, "{}", b.name);
+    }
+    assert_eq!(report.zero_deltas, zeros);
+    // The writer leaves the zeros out; a reader gets the floored deltas back exactly.
+    let glb =
+        |out: &transfer::Output| gltf_io::write_glb(&out.rig, &serde_json::Value::Null).unwrap();
+    let (small, big) = (glb(&floored), glb(&kept));
+    let (morphs_small, morphs_big) =
+        (morph_bytes(&small, "POSITION"), morph_bytes(&big, "POSITION"));
+    // The source's own crumbs (18 % of its deltas are below the floor but not zero):
+    // 5.29 → 3.85 MB, 54 % of the dense 7.16 MB.
+    let dense = 12 * rig.skin.n_vertices() * rig.skin.shapes.len();
+    assert!(morphs_small * 5 < morphs_big * 4, "{morphs_big} → {morphs_small} bytes");
+    assert!(morphs_small * 5 < dense * 3, "{morphs_small} of {dense} bytes");
+    let (back, _) = gltf_io::read_rig(&small, None, &Limits::default()).unwrap();
+    for (a, b) in floored.rig.skin.shapes.iter().zip(&back.skin.shapes) {
+        assert!(largest_difference(&a.position_deltas, &b.position_deltas) < 1e-7, "{}", a.name);
+    }
 }
 
 #[test]

@@ -3,7 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use rigtransfer::geometry::math::{Point3, Vector3};
-use rigtransfer::gltf_io::{Limits, read_rig, read_target, read_target_for, write_glb};
+use rigtransfer::gltf_io::{
+    Limits, read_rig, read_rig_for, read_target, read_target_for, write_glb,
+};
 use rigtransfer::rig::{NamedPoint, NodeId, Rig, VertexAttribute};
 use serde_json::json;
 
@@ -147,6 +149,12 @@ fn blender_expectations(rig: &Rig) -> serde_json::Value {
         "shape_keys": rig.skin.shapes.iter().map(|s| s.name.clone()).collect::<Vec<_>>(),
         "actions": rig.clips.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
         "meshes": meshes,
+        // What the values must come to, so that Blender's decoding of the (mostly sparse)
+        // morph data is checked as well as the names.
+        "shape_key_extents": rig.skin.shapes.iter().map(|s| {
+            let largest = s.position_deltas.iter().map(|d| f64::from(d.norm())).fold(0.0, f64::max);
+            (s.name.clone(), json!(largest))
+        }).collect::<serde_json::Map<_, _>>(),
     })
 }
 
@@ -253,6 +261,49 @@ fn a_named_skin_is_chosen() {
     let err =
         read_rig(&skinned_quad().glb(), Some("Nope"), &Limits::default()).expect_err("unknown");
     assert_eq!(err.to_string(), "no skinned mesh named \"Nope\"; available: Skin");
+}
+
+#[test]
+fn the_landmark_files_mesh_chooses_the_skin_of_several() {
+    // A second skinned node of the same size; the first ("Skin") stays the default.
+    let mut f = skinned_quad();
+    let body = f.json["nodes"].as_array().expect("nodes").len();
+    f.json["nodes"]
+        .as_array_mut()
+        .expect("nodes")
+        .push(json!({"name": "Body", "mesh": 0, "skin": 0, "translation": [5.0, 0.0, 0.0]}));
+    f.json["scenes"][0]["nodes"] = json!([0, 2, body]);
+    let glb = f.glb();
+    let limits = Limits::default();
+    let read = |skin_mesh, landmarks_mesh| {
+        let (rig, warnings) =
+            read_rig_for(&glb, skin_mesh, landmarks_mesh, &limits).expect("readable");
+        let chose = |w: &&String| w.contains("skinned meshes");
+        let about_skin: Vec<String> = warnings.iter().filter(chose).cloned().collect();
+        (rig.nodes[rig.skin.node.0].name.clone(), about_skin)
+    };
+    assert_eq!(read(None, None), ("Skin".to_owned(), vec![]), "the first of the largest");
+    let (skin, warnings) = read(None, Some("Body"));
+    assert_eq!(skin, "Body");
+    assert_eq!(
+        warnings,
+        [
+            r#"the source file has 2 skinned meshes; the landmark file's mesh "Body" was used as the skin, not the largest ("Skin")"#
+        ]
+    );
+    assert_eq!(read(None, Some("Skin")), ("Skin".to_owned(), vec![]));
+    let (skin, warnings) = read(None, Some("Head"));
+    assert_eq!(skin, "Skin");
+    assert!(
+        warnings.len() == 1 && warnings[0].contains(r#"mesh "Head" is none of"#),
+        "{warnings:?}"
+    );
+    assert_eq!(read(Some("Skin"), Some("Body")).0, "Skin", "the option wins");
+    // One skinned mesh is the skin whatever the landmarks call it.
+    let (rig, warnings) =
+        read_rig_for(&skinned_quad().glb(), None, Some("Head"), &limits).expect("one");
+    assert_eq!(rig.nodes[rig.skin.node.0].name, "Skin");
+    assert!(warnings.is_empty(), "{warnings:?}");
 }
 
 #[test]

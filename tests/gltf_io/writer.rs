@@ -91,6 +91,44 @@ fn rich_rig_round_trips() {
     assert_eq!(&tangent.values[..4], &[1.0, 0.0, 0.0, 1.0], "w survives the mirrored node frame");
 }
 
+/// The JSON chunk of a GLB.
+fn glb_json(glb: &[u8]) -> serde_json::Value {
+    let length = u32::from_le_bytes(glb[12..16].try_into().expect("a GLB header")) as usize;
+    serde_json::from_slice(&glb[20..20 + length]).expect("JSON chunk")
+}
+
+#[test]
+fn shapes_that_move_few_vertices_are_written_sparse_and_read_back_the_same() {
+    let mut rig = rich_rig();
+    let n = rig.skin.surface.positions.len();
+    let position_accessor = |glb: &[u8]| {
+        let document = glb_json(glb);
+        let target = &document["meshes"][0]["primitives"][0]["targets"][0];
+        document["accessors"][target["POSITION"].as_u64().expect("accessor") as usize].clone()
+    };
+    // A shape that moves nothing stores one zero (a sparse accessor stores at least
+    // one), one that moves one vertex of four only that vertex, after its index.
+    let mut one_corner = vec![Vector3::zeros(); n];
+    one_corner[2] = Vector3::new(0.0, 0.0, 0.25);
+    for (deltas, name) in [(vec![Vector3::zeros(); n], "nothing"), (one_corner, "one_corner")] {
+        rig.skin.shapes[0].position_deltas = deltas;
+        rig.skin.shapes[0].normal_deltas = None;
+        let glb = write_glb(&rig, &json!(null)).expect("writable");
+        keep(&format!("sparse_{name}.glb"), &glb);
+        let (back, warnings) = read_ok(&glb);
+        assert!(warnings.is_empty(), "{warnings:?}");
+        assert_same_rig(&rig, &back);
+        let accessor = position_accessor(&glb);
+        assert!(accessor.get("bufferView").is_none(), "{name}: {accessor}");
+        let stored = accessor.get("sparse").map(|s| s["count"].clone());
+        let max_z = accessor["max"][2].as_f64().expect("bounds");
+        assert_eq!(stored, Some(json!(1)), "{name}: {accessor}");
+        // The bounds are those of the whole array, zeros included.
+        let expected_max = if name == "nothing" { 0.0 } else { 0.25 };
+        assert_eq!((max_z, accessor["min"][2].as_f64()), (expected_max, Some(0.0)), "{name}");
+    }
+}
+
 #[test]
 fn missing_normals_are_computed_facing_the_triangles() {
     let mut rig = fixture_rig();

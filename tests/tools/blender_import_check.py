@@ -11,7 +11,8 @@ empty list checks nothing:
     {"armature_bones": ["Neck", "Head", ...],
      "shape_keys": ["jawOpen", ...],
      "actions": ["Talk"],
-     "meshes": ["TeethUpper", ...]}
+     "meshes": ["TeethUpper", ...],
+     "shape_key_extents": {"jawOpen": 0.0213, ...}}
 
 The checks are:
 
@@ -24,6 +25,12 @@ The checks are:
 - ``meshes``: a mesh object with that object name exists. Blender's importer gives a
   skinned mesh node an EMPTY of the node's name and names the mesh object "<name>.001",
   so such a Blender rename also counts (listed under "renamed" in the report).
+- ``shape_key_extents`` (an object, not a list): on the checked skinned mesh, each named
+  shape key's largest vertex offset from the basis, in world space (so in the file's
+  scene units whatever axis conversion the importer applies), is the given length within
+  0.1 % (and 1e-7). A key that came through as zeros, or with its values at the wrong
+  vertices, fails: it checks that Blender decoded the morph data, dense or sparse, and
+  not only the names.
 
 Output: one JSON line on stdout that starts with ``{"check": "blender_import_check"``
 and holds what was found, what is missing and the exit status. Blender prints its own
@@ -47,6 +54,8 @@ EXIT_MISSING = 1
 EXIT_IMPORT_FAILED = 2
 
 EXPECT_KEYS = ("armature_bones", "shape_keys", "actions", "meshes")
+EXTENT_KEY = "shape_key_extents"
+EXTENT_TOLERANCE = (1e-3, 1e-7)  # relative, absolute
 
 
 def emit(report):
@@ -82,7 +91,7 @@ def parse_args(argv):
         expect = json.load(f)
     if not isinstance(expect, dict):
         raise ValueError("%s must hold a JSON object" % expect_path)
-    unknown = sorted(set(expect) - set(EXPECT_KEYS))
+    unknown = sorted(set(expect) - set(EXPECT_KEYS) - {EXTENT_KEY})
     if unknown:
         raise ValueError("unknown keys in %s: %s (allowed: %s)"
                          % (expect_path, ", ".join(unknown), ", ".join(EXPECT_KEYS)))
@@ -91,6 +100,12 @@ def parse_args(argv):
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ValueError("%s: '%s' must be a list of strings" % (expect_path, key))
         expect[key] = value
+    extents = expect.get(EXTENT_KEY, {})
+    if not isinstance(extents, dict) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in extents.values()):
+        raise ValueError("%s: '%s' must map shape key names to numbers"
+                         % (expect_path, EXTENT_KEY))
+    expect[EXTENT_KEY] = extents
     return glb_path, expect
 
 
@@ -122,6 +137,27 @@ def shape_key_names(obj):
     if keys is None:
         return []
     return [k.name for k in keys.key_blocks if k != keys.reference_key]
+
+
+def shape_key_extents(obj):
+    """Each shape key's largest vertex offset from the basis, in world space."""
+    import numpy
+    keys = obj.data.shape_keys
+    if keys is None:
+        return {}
+    n = len(obj.data.vertices)
+    basis = numpy.empty(3 * n)
+    keys.reference_key.data.foreach_get("co", basis)
+    rotation = numpy.array(obj.matrix_world.to_3x3())
+    extents = {}
+    for key in keys.key_blocks:
+        if key == keys.reference_key:
+            continue
+        co = numpy.empty(3 * n)
+        key.data.foreach_get("co", co)
+        offsets = (co - basis).reshape(-1, 3) @ rotation.T
+        extents[key.name] = float(numpy.linalg.norm(offsets, axis=1).max()) if n else 0.0
+    return extents
 
 
 def is_blender_rename(object_name, name):
@@ -167,6 +203,20 @@ def check(bpy, expect):
             missing["skinned_mesh"] = ["no mesh object deformed by an armature"]
         if lacking:
             missing["shape_keys"] = lacking
+
+    # Shape key values: the largest offset of each named key.
+    want = expect[EXTENT_KEY]
+    if want:
+        best = max(skinned, key=lambda o: len(set(want) & set(shape_key_names(o))),
+                   default=None)
+        have = shape_key_extents(best) if best else {}
+        found[EXTENT_KEY] = have
+        relative, absolute = EXTENT_TOLERANCE
+        wrong = ["%s (%s, expected %.9g)" % (k, "absent" if k not in have else "%.9g" % have[k], v)
+                 for k, v in sorted(want.items())
+                 if k not in have or abs(have[k] - v) > relative * abs(v) + absolute]
+        if wrong:
+            missing[EXTENT_KEY] = wrong
 
     # Actions: Blender names them after the clip, often with "_<object>" appended.
     actions = [a.name for a in bpy.data.actions]
