@@ -8,7 +8,8 @@
 //! - [`read_target`]: a target surface from glTF/GLB or OBJ ([`read_target_for`]: the mesh
 //!   a landmark file names, of several);
 //! - [`write_glb`]: a rig as a GLB that passes the Khronos glTF validator; [`prepare_glb`]
-//!   and [`PreparedGlb::write_to`]: the same file streamed into a sink, never held whole;
+//!   and [`PreparedGlb::write_to`]: the same file streamed into a sink, never held whole
+//!   ([`prepare_glb_with`]: with [`WriteOptions`], e.g. dense morph targets);
 //! - [`Limits`] on untrusted input, and the one error type [`GltfError`].
 //!
 //! Conventions: right-handed, Y-up, metres as in glTF; counter-clockwise front faces.
@@ -49,4 +50,4 @@ pub use mesh::MAX_LABEL_VALUES;
 pub use read::{read_rig, read_rig_for};
 pub use skin::{REST_POSE_TOLERANCE, WEIGHT_SUM_TOLERANCE};
 pub use target::{read_target, read_target_for};
-pub use write::{PreparedGlb, prepare_glb, write_glb};
+pub use write::{PreparedGlb, WriteOptions, prepare_glb, prepare_glb_with, write_glb};

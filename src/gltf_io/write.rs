@@ -31,7 +31,7 @@ use super::GltfError;
 use super::frame::Frame;
 use super::glb::glb_prefix;
 use super::write_animation::animations;
-use super::write_bin::{BinWriter, TailPlan};
+use super::write_bin::{BinWriter, Storage, TailPlan};
 use super::write_mesh::{influence_mesh, skin_mesh, write_morphs};
 use crate::geometry::math::{Matrix4d, Quaternion, Vector3d};
 use crate::rig::{Node, NodeId, Rig, Trs, world_matrices};
@@ -79,6 +79,22 @@ impl PreparedGlb<'_> {
         }
         let bin_len = self.head.len() + self.tail;
         out.write_all(&[0; 3][..bin_len.next_multiple_of(4) - bin_len])
+    }
+}
+
+/// How [`prepare_glb_with`] encodes what glTF allows more than one way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WriteOptions {
+    /// Write a morph target as a sparse accessor over zeros where that is smaller (the
+    /// default). `false` writes every morph target dense, for a reader that does not
+    /// implement sparse accessors (glTF 2.0 requires them; some importers still lack
+    /// them).
+    pub sparse_morphs: bool,
+}
+
+impl Default for WriteOptions {
+    fn default() -> Self {
+        Self { sparse_morphs: true }
     }
 }
 
@@ -141,6 +157,18 @@ pub fn write_glb(rig: &Rig, extras: &Value) -> Result<Vec<u8>, GltfError> {
 /// # Errors
 /// As [`write_glb`]: every error of the rig is found here, before a byte is written.
 pub fn prepare_glb<'a>(rig: &'a Rig, extras: &Value) -> Result<PreparedGlb<'a>, GltfError> {
+    prepare_glb_with(rig, extras, &WriteOptions::default())
+}
+
+/// [`prepare_glb`] with [`WriteOptions`] other than the defaults.
+///
+/// # Errors
+/// As [`write_glb`].
+pub fn prepare_glb_with<'a>(
+    rig: &'a Rig,
+    extras: &Value,
+    options: &WriteOptions,
+) -> Result<PreparedGlb<'a>, GltfError> {
     rig.validate()?;
     let (nodes, rotations) = rounded_nodes(&rig.nodes)?;
     let world = world_matrices(&nodes);
@@ -153,7 +181,8 @@ pub fn prepare_glb<'a>(rig: &'a Rig, extras: &Value) -> Result<PreparedGlb<'a>, 
 
     let skin_node = rig.skin.node;
     let skin_frame = frame_into(&nodes, &world, skin_node)?;
-    let mut meshes = vec![skin_mesh(&rig.skin, &skin_frame, &mut bin)?];
+    let storage = if options.sparse_morphs { Storage::SparseWhenSmaller } else { Storage::Dense };
+    let mut meshes = vec![skin_mesh(&rig.skin, &skin_frame, storage, &mut bin)?];
     let skin = skin_object(rig, &nodes, &world, &mut bin)?;
     let node = &mut node_json[skin_node.0];
     node.insert("mesh".into(), json!(0));

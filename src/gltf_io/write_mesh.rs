@@ -45,6 +45,7 @@ fn check_len(what: &str, actual: usize, expected: usize) -> Result<(), GltfError
 pub(crate) fn skin_mesh(
     skin: &Skin,
     to_local: &Frame,
+    morph_storage: Storage,
     bin: &mut BinWriter,
 ) -> Result<Value, GltfError> {
     let surface = &skin.surface;
@@ -79,7 +80,7 @@ pub(crate) fn skin_mesh(
         json!({"attributes": attributes, "indices": bin.indices(&indices), "mode": 4});
     let mut mesh = json!({"name": surface.name});
     if !skin.shapes.is_empty() {
-        primitive["targets"] = json!(morph_targets(skin, n, to_local, bin)?);
+        primitive["targets"] = json!(morph_targets(skin, n, to_local, morph_storage, bin)?);
         check_len("default shape weights", skin.default_shape_weights.len(), skin.shapes.len())?;
         check_finite("default shape weights", skin.default_shape_weights.iter().copied())?;
         let names: Vec<&str> = skin.shapes.iter().map(|s| s.name.as_str()).collect();
@@ -297,6 +298,7 @@ fn morph_targets(
     skin: &Skin,
     n: usize,
     to_local: &Frame,
+    storage: Storage,
     bin: &mut BinWriter,
 ) -> Result<Vec<Value>, GltfError> {
     // Every shape's arrays in one batch (POSITION, then NORMAL when present), described
@@ -313,8 +315,7 @@ fn morph_targets(
     }
     let arrays = morph_arrays(skin);
     let map = |k: usize, d: &Vector3| morph_value(to_local, arrays[k].1, d);
-    let written =
-        bin.deferred_vec3_batch(&arrays, map, Some(ARRAY_BUFFER), Storage::SparseWhenSmaller);
+    let written = bin.deferred_vec3_batch(&arrays, map, Some(ARRAY_BUFFER), storage);
     let accessor = |k: usize, what: &str| -> Result<usize, GltfError> {
         let (accessor, finite) = written[k];
         if !finite {

@@ -350,6 +350,11 @@ pub struct Options {
     /// delta. Default 10⁻⁴: under a micrometre for a centimetre-deep shape, and the
     /// 11k output 14.5 → 9.3 MB. See [`crate::transfer::shapes`].
     pub shape_delta_floor: f64,
+    /// Write each morph target as a sparse accessor over zeros where that is smaller
+    /// (only the vertices a shape moves take space). `false` writes them dense, for an
+    /// importer that lacks sparse accessors (glTF 2.0 requires them; Blender, three.js and
+    /// the Khronos validator read them). The values are the same either way.
+    pub sparse_morph_targets: bool,
     /// Skin influences kept per target vertex (4 to 8; above 4 writes JOINTS_1/WEIGHTS_1).
     pub max_influences: usize,
     /// Custom attributes to treat as labels (nearest-corner transfer) whatever the reader
@@ -417,6 +422,7 @@ impl Default for Options {
             shape_smoothing_adaptive: true,
             shape_normals: true,
             shape_delta_floor: 1e-4,
+            sparse_morph_targets: true,
             max_influences: 4,
             label_attributes: Vec::new(),
             continuous_attributes: Vec::new(),

@@ -346,3 +346,35 @@ fn a_target_file_with_several_meshes_is_read_at_the_mesh_its_landmarks_name() {
     assert!(stderr.contains("10 mesh nodes") && stderr.contains("Face, TeethUpper"), "{stderr}");
     assert!(stderr.contains("target_mesh"), "{stderr}");
 }
+
+/// The JSON chunk of a GLB file.
+fn glb_json(glb: &[u8]) -> serde_json::Value {
+    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    serde_json::from_slice(&glb[20..20 + length]).unwrap()
+}
+
+#[test]
+fn morph_targets_are_sparse_unless_the_options_ask_for_dense_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let dense_options = write(d, "dense.json", br#"{"sparse_morph_targets": false}"#);
+    let sparse = crate::helpers::transfer_ict("decimated", &d.join("sparse"), None);
+    let dense = crate::helpers::transfer_ict("decimated", &d.join("dense"), Some(&dense_options));
+    assert!(sparse.status.success() && dense.status.success(), "{}{}", sparse.stderr, dense.stderr);
+    let (sparse, dense) =
+        (std::fs::read(&sparse.output).unwrap(), std::fs::read(&dense.output).unwrap());
+    let count_sparse = |glb: &[u8]| {
+        let json = glb_json(glb);
+        json["accessors"].as_array().unwrap().iter().filter(|a| a.get("sparse").is_some()).count()
+    };
+    assert!(count_sparse(&sparse) > 53, "most of the 106 morph arrays are sparse");
+    assert_eq!(count_sparse(&dense), 0);
+    assert!(dense.len() > sparse.len() * 3 / 2, "{} → {} bytes", dense.len(), sparse.len());
+    let limits = rigtransfer::gltf_io::Limits::default();
+    let read = |glb: &[u8]| rigtransfer::gltf_io::read_rig(glb, None, &limits).unwrap().0;
+    let (a, b) = (read(&sparse), read(&dense));
+    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
+        assert!(x.position_deltas == y.position_deltas, "shape {} differs", x.name);
+        assert!(x.normal_deltas == y.normal_deltas, "shape {} normals differ", x.name);
+    }
+}

@@ -2,7 +2,7 @@
 //! glTF cannot hold is refused with a specific error.
 
 use rigtransfer::geometry::math::{Matrix4d, Point3, Vector3, Vector3d};
-use rigtransfer::gltf_io::{GltfError, prepare_glb, write_glb};
+use rigtransfer::gltf_io::{GltfError, WriteOptions, prepare_glb, prepare_glb_with, write_glb};
 use rigtransfer::rig::{
     AttributeKind, Channel, Interpolation, Primitive, PrimitiveMode, Property, Rig, RigError,
     SkinWeights, VertexAttribute,
@@ -126,6 +126,17 @@ fn shapes_that_move_few_vertices_are_written_sparse_and_read_back_the_same() {
         // The bounds are those of the whole array, zeros included.
         let expected_max = if name == "nothing" { 0.0 } else { 0.25 };
         assert_eq!((max_z, accessor["min"][2].as_f64()), (expected_max, Some(0.0)), "{name}");
+        // Dense on request, for importers without sparse accessors: the same values.
+        let dense = WriteOptions { sparse_morphs: false };
+        let mut glb = Vec::new();
+        prepare_glb_with(&rig, &json!(null), &dense)
+            .expect("writable")
+            .write_to(&mut glb)
+            .expect("in memory");
+        keep(&format!("dense_{name}.glb"), &glb);
+        let accessor = position_accessor(&glb);
+        assert!(accessor.get("sparse").is_none() && accessor.get("bufferView").is_some());
+        assert_same_rig(&rig, &read_ok(&glb).0);
     }
 }
 
