@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::helpers::{ict, rigtransfer};
+use crate::helpers::{glb_json, ict, rigtransfer};
 
 struct Case<'a> {
     source: &'a Path,
@@ -345,12 +345,6 @@ fn a_target_file_with_several_meshes_is_read_at_the_mesh_its_landmarks_name() {
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(stderr.contains("10 mesh nodes") && stderr.contains("Face, TeethUpper"), "{stderr}");
     assert!(stderr.contains("target_mesh"), "{stderr}");
-}
-
-/// The JSON chunk of a GLB file.
-fn glb_json(glb: &[u8]) -> serde_json::Value {
-    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
-    serde_json::from_slice(&glb[20..20 + length]).unwrap()
 }
 
 #[test]

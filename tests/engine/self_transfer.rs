@@ -9,7 +9,7 @@ use rigtransfer::rig::{Channel, Clip, Interpolation, Property, Rig, SurfaceMesh}
 use rigtransfer::transfer::options::{ShapeMapping, ShapeScale, ShapeTurn};
 use rigtransfer::transfer::{self, Hooks, Input, Options, SourceWork};
 
-use crate::helpers::ict;
+use crate::helpers::{glb_json, ict};
 
 fn source() -> (Rig, Landmarks) {
     let bytes = std::fs::read(ict("source_rig.glb")).unwrap();
@@ -202,12 +202,6 @@ fn without_shape_normals_the_output_carries_positions_only() {
         big - small >= normals_bytes && big - small < normals_bytes + 64 * 1024,
         "{big} → {small}, normals {normals_bytes}"
     );
-}
-
-/// The JSON chunk of a GLB.
-fn glb_json(glb: &[u8]) -> serde_json::Value {
-    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
-    serde_json::from_slice(&glb[20..20 + length]).unwrap()
 }
 
 /// The buffer bytes of the skin's morph target `attribute` arrays (dense or sparse).
