@@ -305,9 +305,7 @@ impl Layout {
         let sparse_bytes = (stored * index_bytes).next_multiple_of(4) + stored * 12;
         if sparse_bytes < len * 12 { sparse } else { Self::Dense }
     }
-}
 
-impl Layout {
     /// A sparse layout's stored elements and index size (dense: `(0, 0)`).
     fn stored(&self) -> (usize, usize) {
         match self {
@@ -471,23 +469,19 @@ fn pieces<T>(arrays: &[&[T]], plan: &TailPlan) -> Vec<Piece> {
             })),
             Layout::Sparse { index_bytes, per_chunk } => {
                 let part = Part::Indices(*index_bytes);
-                let indices = per_chunk.iter().enumerate();
-                pieces.extend(indices.map(|(chunk, &n)| Piece {
+                let stored = || per_chunk.iter().enumerate();
+                let bytes = |n: usize| n * index_bytes;
+                pieces.extend(stored().map(|(chunk, &n)| Piece {
                     k,
                     chunk,
                     part,
-                    bytes: n * index_bytes,
+                    bytes: bytes(n),
                 }));
                 let count: usize = per_chunk.iter().sum();
-                let padding = (count * index_bytes).next_multiple_of(4) - count * index_bytes;
+                let padding = bytes(count).next_multiple_of(4) - bytes(count);
                 pieces.push(Piece { k, chunk: 0, part: Part::Padding, bytes: padding });
-                let values = per_chunk.iter().enumerate();
-                pieces.extend(values.map(|(chunk, &n)| Piece {
-                    k,
-                    chunk,
-                    part: Part::Values,
-                    bytes: n * 12,
-                }));
+                let part = Part::Values;
+                pieces.extend(stored().map(|(chunk, &n)| Piece { k, chunk, part, bytes: n * 12 }));
             }
             // Index 0, padding and the value [0, 0, 0]: zero bytes.
             Layout::Zeros { .. } => {
