@@ -282,8 +282,9 @@ pub(crate) enum Layout {
     /// [`VEC3_CHUNK`] elements, so that chunks can be encoded in parallel in place.
     Sparse { index_bytes: usize, per_chunk: Vec<usize> },
     /// Every element is zero: a sparse accessor that stores one, the first, as zero. glTF
-    /// lets an accessor with neither data nor `sparse` stand for zeros, but readers built
-    /// on the `gltf` crate (this one's, Bevy's) refuse it, and `sparse.count` must be ≥ 1.
+    /// lets an accessor with neither data nor `sparse` stand for zeros, but the `gltf`
+    /// crate's validation (this project's reader, and any built on that crate) refuses it
+    /// ("accessors[i].bufferView: required value missing"), and `sparse.count` must be ≥ 1.
     Zeros { index_bytes: usize },
 }
 
