@@ -32,44 +32,76 @@ pub(crate) struct Expect {
     pub float: bool,
     pub normalized: &'static [Ct],
     pub integer: &'static [Ct],
+    /// What `KHR_mesh_quantization` adds when the file uses it: normalized and plain
+    /// integer component types (read as the extension defines: `c / 127`, ... or `c`,
+    /// with the node's transform doing the dequantization).
+    pub quantized: Quantized,
     /// The rule in words, for the error message.
     pub description: &'static str,
 }
 
+/// The component types `KHR_mesh_quantization` allows for one use, beyond the base ones.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Quantized {
+    pub normalized: &'static [Ct],
+    pub integer: &'static [Ct],
+}
+
+impl Quantized {
+    pub const NONE: Self = Self { normalized: &[], integer: &[] };
+}
+
 /// The allowed formats of each accessor use.
 pub(crate) mod expect {
-    use super::{Ct, Expect, Type};
+    use super::{Ct, Expect, Quantized, Type};
+
+    const SIGNED_SMALL: &[Ct] = &[Ct::I8, Ct::I16];
+    const SMALL: &[Ct] = &[Ct::I8, Ct::U8, Ct::I16, Ct::U16];
 
     const NORM_UNSIGNED: &[Ct] = &[Ct::U8, Ct::U16];
     const NORM_ANY: &[Ct] = &[Ct::I8, Ct::U8, Ct::I16, Ct::U16];
 
-    pub const POSITION: Expect = Expect {
+    /// VEC3 of FLOAT, with nothing quantized (animation outputs).
+    const VEC3_FLOAT: Expect = Expect {
         types: &[Type::Vec3],
         float: true,
         normalized: &[],
         integer: &[],
+        quantized: Quantized::NONE,
         description: "VEC3 of FLOAT",
     };
-    pub const NORMAL: Expect = POSITION;
+    pub const POSITION: Expect = Expect {
+        quantized: Quantized { normalized: SMALL, integer: SMALL },
+        description: "VEC3 of FLOAT (with KHR_mesh_quantization also of BYTE/UNSIGNED_BYTE/SHORT/UNSIGNED_SHORT, normalized or not)",
+        ..VEC3_FLOAT
+    };
+    pub const NORMAL: Expect = Expect {
+        quantized: Quantized { normalized: SIGNED_SMALL, integer: &[] },
+        description: "VEC3 of FLOAT (with KHR_mesh_quantization also of normalized BYTE/SHORT)",
+        ..VEC3_FLOAT
+    };
     pub const TANGENT: Expect = Expect {
         types: &[Type::Vec4],
         float: true,
         normalized: &[],
         integer: &[],
-        description: "VEC4 of FLOAT",
+        quantized: Quantized { normalized: SIGNED_SMALL, integer: &[] },
+        description: "VEC4 of FLOAT (with KHR_mesh_quantization also of normalized BYTE/SHORT)",
     };
     pub const TEXCOORD: Expect = Expect {
         types: &[Type::Vec2],
         float: true,
         normalized: NORM_UNSIGNED,
         integer: &[],
-        description: "VEC2 of FLOAT or of normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
+        quantized: Quantized { normalized: SIGNED_SMALL, integer: SMALL },
+        description: "VEC2 of FLOAT or of normalized UNSIGNED_BYTE/UNSIGNED_SHORT (with KHR_mesh_quantization also of BYTE/UNSIGNED_BYTE/SHORT/UNSIGNED_SHORT, normalized or not)",
     };
     pub const COLOR: Expect = Expect {
         types: &[Type::Vec3, Type::Vec4],
         float: true,
         normalized: NORM_UNSIGNED,
         integer: &[],
+        quantized: Quantized::NONE,
         description: "VEC3/VEC4 of FLOAT or of normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
     };
     pub const JOINTS: Expect = Expect {
@@ -77,6 +109,7 @@ pub(crate) mod expect {
         float: false,
         normalized: &[],
         integer: &[Ct::U8, Ct::U16],
+        quantized: Quantized::NONE,
         description: "VEC4 of UNSIGNED_BYTE/UNSIGNED_SHORT",
     };
     pub const WEIGHTS: Expect = Expect {
@@ -84,14 +117,21 @@ pub(crate) mod expect {
         float: true,
         normalized: NORM_UNSIGNED,
         integer: &[],
+        quantized: Quantized::NONE,
         description: "VEC4 of FLOAT or of normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
     };
-    pub const MORPH_DELTA: Expect = POSITION;
+    /// A morph target's POSITION or NORMAL deltas.
+    pub const MORPH_DELTA: Expect = Expect {
+        quantized: Quantized { normalized: SIGNED_SMALL, integer: SIGNED_SMALL },
+        description: "VEC3 of FLOAT (with KHR_mesh_quantization also of BYTE/SHORT, normalized or not)",
+        ..VEC3_FLOAT
+    };
     pub const INDICES: Expect = Expect {
         types: &[Type::Scalar],
         float: false,
         normalized: &[],
         integer: &[Ct::U8, Ct::U16, Ct::U32],
+        quantized: Quantized::NONE,
         description: "SCALAR of UNSIGNED_BYTE/UNSIGNED_SHORT/UNSIGNED_INT",
     };
     pub const INVERSE_BIND: Expect = Expect {
@@ -99,6 +139,7 @@ pub(crate) mod expect {
         float: true,
         normalized: &[],
         integer: &[],
+        quantized: Quantized::NONE,
         description: "MAT4 of FLOAT",
     };
     pub const TIMES: Expect = Expect {
@@ -106,14 +147,16 @@ pub(crate) mod expect {
         float: true,
         normalized: &[],
         integer: &[],
+        quantized: Quantized::NONE,
         description: "SCALAR of FLOAT",
     };
-    pub const VEC3_OUTPUT: Expect = POSITION;
+    pub const VEC3_OUTPUT: Expect = VEC3_FLOAT;
     pub const ROTATION_OUTPUT: Expect = Expect {
         types: &[Type::Vec4],
         float: true,
         normalized: NORM_ANY,
         integer: &[],
+        quantized: Quantized::NONE,
         description: "VEC4 of FLOAT or of a normalized integer type",
     };
     pub const WEIGHTS_OUTPUT: Expect = Expect {
@@ -121,6 +164,7 @@ pub(crate) mod expect {
         float: true,
         normalized: NORM_ANY,
         integer: &[],
+        quantized: Quantized::NONE,
         description: "SCALAR of FLOAT or of a normalized integer type",
     };
     pub const CUSTOM: Expect = Expect {
@@ -128,6 +172,7 @@ pub(crate) mod expect {
         float: true,
         normalized: NORM_ANY,
         integer: &[Ct::I8, Ct::U8, Ct::I16, Ct::U16, Ct::U32],
+        quantized: Quantized::NONE,
         description: "SCALAR, VEC2, VEC3 or VEC4",
     };
 }
@@ -296,7 +341,7 @@ impl<'d> AccessorReader<'d> {
             });
         };
         let ct = ct.0;
-        if !accepts(expect, ty, ct, accessor.normalized) {
+        if !accepts(expect, ty, ct, accessor.normalized, self.doc.quantized) {
             return Err(GltfError::AccessorFormat {
                 accessor_idx,
                 attribute: attribute.to_owned(),
@@ -534,12 +579,14 @@ impl<'d> AccessorReader<'d> {
     }
 }
 
-fn accepts(expect: &Expect, ty: Type, ct: Ct, normalized: bool) -> bool {
+/// Whether `expect` admits the format; `quantized`: the file uses `KHR_mesh_quantization`.
+fn accepts(expect: &Expect, ty: Type, ct: Ct, normalized: bool, quantized: bool) -> bool {
+    let extra = if quantized { expect.quantized } else { Quantized::NONE };
     let component_ok = match (ct, normalized) {
         (Ct::F32, false) => expect.float,
         (Ct::F32, true) => false,
-        (_, true) => expect.normalized.contains(&ct),
-        (_, false) => expect.integer.contains(&ct),
+        (_, true) => expect.normalized.contains(&ct) || extra.normalized.contains(&ct),
+        (_, false) => expect.integer.contains(&ct) || extra.integer.contains(&ct),
     };
     component_ok && expect.types.contains(&ty)
 }
@@ -617,8 +664,19 @@ mod tests {
 
     /// A document with one buffer holding `bin` and the given views and accessors.
     fn doc_with(bin: &[u8], views: &str, accessors: &str) -> Document<'static> {
+        doc_using(&[], bin, views, accessors)
+    }
+
+    /// [`doc_with`] for a file that uses (and requires) `extensions`.
+    fn doc_using(
+        extensions: &[&str],
+        bin: &[u8],
+        views: &str,
+        accessors: &str,
+    ) -> Document<'static> {
+        let extensions = serde_json::to_string(extensions).expect("names");
         let json = format!(
-            r#"{{"asset":{{"version":"2.0"}},"buffers":[{{"byteLength":{}}}],"bufferViews":{views},"accessors":{accessors}}}"#,
+            r#"{{"asset":{{"version":"2.0"}},"extensionsUsed":{extensions},"extensionsRequired":{extensions},"buffers":[{{"byteLength":{}}}],"bufferViews":{views},"accessors":{accessors}}}"#,
             bin.len()
         );
         let bin: &'static [u8] = Box::leak(bin.to_vec().into_boxed_slice());
@@ -635,6 +693,43 @@ mod tests {
 
     fn f32_bytes(values: &[f32]) -> Vec<u8> {
         values.iter().flat_map(|v| v.to_le_bytes()).collect()
+    }
+
+    #[test]
+    fn quantized_attributes_are_read_when_the_file_uses_khr_mesh_quantization() {
+        // Two VEC3 positions of normalized SHORT with gltfpack's 8-byte stride, then two
+        // of plain UNSIGNED_SHORT, then two normalized BYTE normals (4-byte stride).
+        let shorts: [i16; 8] = [32767, -32767, 0, 0, 16384, 0, -16384, 0];
+        let mut bin: Vec<u8> = shorts.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let plain: [u16; 8] = [1, 2, 3, 0, 400, 500, 65535, 0];
+        bin.extend(plain.iter().flat_map(|v| v.to_le_bytes()));
+        bin.extend([127u8, 0, 0x81, 0, 0, 127, 0, 0]);
+        let views = r#"[{"buffer":0,"byteLength":16,"byteStride":8},{"buffer":0,"byteOffset":16,"byteLength":16,"byteStride":8},{"buffer":0,"byteOffset":32,"byteLength":8,"byteStride":4}]"#;
+        let accessors = r#"[{"bufferView":0,"componentType":5122,"normalized":true,"count":2,"type":"VEC3"},{"bufferView":1,"componentType":5123,"count":2,"type":"VEC3"},{"bufferView":2,"componentType":5120,"normalized":true,"count":2,"type":"VEC3"}]"#;
+        let limits = Limits::default();
+        let doc = doc_using(&["KHR_mesh_quantization"], &bin, views, accessors);
+        assert!(doc.quantized);
+        let reader = AccessorReader::new(&doc, &limits);
+        let normalized = reader.floats(0, "POSITION", &expect::POSITION).expect("quantized");
+        let half = 16384.0 / 32767.0;
+        assert_eq!(normalized.values, vec![1.0, -1.0, 0.0, half, 0.0, -half]);
+        let plain = reader.floats(1, "POSITION", &expect::POSITION).expect("quantized");
+        assert_eq!(plain.values, vec![1.0, 2.0, 3.0, 400.0, 500.0, 65535.0]);
+        let normals = reader.floats(2, "NORMAL", &expect::NORMAL).expect("quantized");
+        assert_eq!(normals.values, vec![1.0, 0.0, -1.0, 0.0, 1.0, 0.0]);
+        // Plain integers are no normal, nor animation data, even so.
+        assert!(reader.floats(1, "NORMAL", &expect::NORMAL).is_err());
+        assert!(reader.floats(1, "translation", &expect::VEC3_OUTPUT).is_err());
+
+        // Without the extension the same data is refused, naming the rule.
+        let plain_doc = doc_with(&bin, views, accessors);
+        let reader = AccessorReader::new(&plain_doc, &limits);
+        let err = reader.floats(0, "POSITION", &expect::POSITION).expect_err("not declared");
+        assert!(
+            matches!(&err, GltfError::AccessorFormat { attribute, .. } if attribute == "POSITION"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("KHR_mesh_quantization"), "{err}");
     }
 
     #[test]
@@ -734,7 +829,9 @@ mod tests {
         let err = reader.floats(0, "POSITION", &expect::POSITION).expect_err("u16 positions");
         assert_eq!(
             err.to_string(),
-            "accessor 0 (POSITION) is VEC3 of UNSIGNED_SHORT, but POSITION must be VEC3 of FLOAT"
+            "accessor 0 (POSITION) is VEC3 of UNSIGNED_SHORT, but POSITION must be VEC3 of FLOAT \
+             (with KHR_mesh_quantization also of BYTE/UNSIGNED_BYTE/SHORT/UNSIGNED_SHORT, \
+             normalized or not)"
         );
     }
 

@@ -8,8 +8,10 @@
 //!   never touched: rigs carry no materials;
 //! - every buffer holds at least its declared `byteLength`;
 //! - the node count is within [`Limits::max_nodes`];
-//! - required extensions that change geometry are refused; required material or texture
-//!   extensions are ignored with a warning, since materials are not carried.
+//! - `KHR_mesh_quantization` is implemented (the accessor reader then admits its integer
+//!   vertex attributes, [`Document::quantized`]); other required extensions that change
+//!   geometry (Draco, meshopt compression) are refused by name; required material or
+//!   texture extensions are ignored with a warning, since materials are not carried.
 
 use std::borrow::Cow;
 
@@ -25,11 +27,20 @@ use super::limits::{self, Limits};
 const IGNORABLE_EXTENSION_PREFIXES: &[&str] =
     &["KHR_materials_", "KHR_texture_", "EXT_texture_", "KHR_lights_"];
 
+/// Required extensions this reader implements.
+const SUPPORTED_EXTENSIONS: &[&str] = &[QUANTIZATION];
+
+/// Integer vertex attributes, dequantized by the node transform: what gltfpack and
+/// other optimisers write.
+const QUANTIZATION: &str = "KHR_mesh_quantization";
+
 /// A glTF document whose JSON passed validation and whose buffers are in memory.
 pub(crate) struct Document<'a> {
     pub root: json::Root,
     /// Buffer data by buffer index, each at least `byteLength` long.
     pub buffers: Vec<Cow<'a, [u8]>>,
+    /// The file uses `KHR_mesh_quantization`: vertex attributes may be integers.
+    pub quantized: bool,
 }
 
 impl<'a> Document<'a> {
@@ -54,7 +65,9 @@ impl<'a> Document<'a> {
         check_position_indices(&root)?;
         validate(&root)?;
         let buffers = resolve_buffers(&root, container.bin)?;
-        Ok(Self { root, buffers })
+        let quantized = root.extensions_used.iter().any(|e| e == QUANTIZATION)
+            || root.extensions_required.iter().any(|e| e == QUANTIZATION);
+        Ok(Self { root, buffers, quantized })
     }
 }
 
@@ -63,6 +76,9 @@ fn check_required_extensions(
     warnings: &mut Vec<String>,
 ) -> Result<(), GltfError> {
     for name in &root.extensions_required {
+        if SUPPORTED_EXTENSIONS.contains(&name.as_str()) {
+            continue;
+        }
         if IGNORABLE_EXTENSION_PREFIXES.iter().any(|p| name.starts_with(p)) {
             warnings.push(format!("ignoring required extension {name:?} (materials, textures and lights are not carried)"));
         } else {

@@ -372,3 +372,98 @@ fn morph_targets_are_sparse_unless_the_options_ask_for_dense_ones() {
         assert!(x.normal_deltas == y.normal_deltas, "shape {} normals differ", x.name);
     }
 }
+
+/// `target_dev_permuted.glb` as gltfpack writes a mesh: positions quantized to normalized
+/// SHORTs (8-byte stride) in the box the node's translation and scale dequantize,
+/// `KHR_mesh_quantization` required. Answers the file and the quantization step.
+fn quantized_permuted(dir: &Path) -> (std::path::PathBuf, f32) {
+    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
+    let limits = rigtransfer::gltf_io::Limits::default();
+    let (surface, _) = rigtransfer::gltf_io::read_target(&bytes, None, &limits).unwrap();
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in &surface.positions {
+        for c in 0..3 {
+            (lo[c], hi[c]) = (lo[c].min(p[c]), hi[c].max(p[c]));
+        }
+    }
+    let centre: [f32; 3] = std::array::from_fn(|c| (lo[c] + hi[c]) / 2.0);
+    let half: [f32; 3] = std::array::from_fn(|c| (hi[c] - lo[c]) / 2.0);
+    let mut bin = Vec::new();
+    for p in &surface.positions {
+        for c in 0..3 {
+            let q = ((p[c] - centre[c]) / half[c] * 32767.0).round() as i16;
+            bin.extend(q.to_le_bytes());
+        }
+        bin.extend([0u8; 2]);
+    }
+    let positions_len = bin.len();
+    for t in &surface.triangles {
+        bin.extend(t.iter().flat_map(|v| v.to_le_bytes()));
+    }
+    let n = surface.positions.len();
+    let json = serde_json::json!({
+        "asset": {"version": "2.0", "generator": "rigtransfer test (gltfpack-style quantization)"},
+        "extensionsUsed": ["KHR_mesh_quantization"],
+        "extensionsRequired": ["KHR_mesh_quantization"],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "Face", "mesh": 0, "translation": centre, "scale": half}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5122, "normalized": true, "count": n, "type": "VEC3",
+             "min": [-32767, -32767, -32767], "max": [32767, 32767, 32767]},
+            {"bufferView": 1, "componentType": 5125, "count": surface.triangles.len() * 3, "type": "SCALAR"},
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteLength": positions_len, "byteStride": 8, "target": 34962},
+            {"buffer": 0, "byteOffset": positions_len, "byteLength": bin.len() - positions_len, "target": 34963},
+        ],
+        "buffers": [{"byteLength": bin.len()}],
+    });
+    let mut json = serde_json::to_vec(&json).unwrap();
+    json.resize(json.len().next_multiple_of(4), b' ');
+    let mut glb = Vec::new();
+    glb.extend(b"glTF");
+    glb.extend(2u32.to_le_bytes());
+    glb.extend(u32::try_from(28 + json.len() + bin.len()).unwrap().to_le_bytes());
+    glb.extend(u32::try_from(json.len()).unwrap().to_le_bytes());
+    glb.extend(b"JSON");
+    glb.extend(&json);
+    glb.extend(u32::try_from(bin.len()).unwrap().to_le_bytes());
+    glb.extend(b"BIN\0");
+    glb.extend(&bin);
+    let step = half.iter().fold(0.0f32, |a, &h| a.max(h)) / 32767.0;
+    (write(dir, "quantized.glb", &glb), step)
+}
+
+#[test]
+fn a_target_quantized_as_gltfpack_writes_it_gets_the_rig_its_float_mesh_gets() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (quantized, step) = quantized_permuted(d);
+    crate::external::require(crate::external::validate_gltf(&quantized), "the quantized target");
+    let landmarks = ict("target_dev_permuted_landmarks.json");
+    let plain = crate::helpers::transfer_ict("permuted", &d.join("plain"), None);
+    let packed =
+        crate::helpers::transfer_onto(&quantized, &landmarks, "packed", &d.join("packed"), None);
+    assert!(plain.status.success(), "{}", plain.stderr);
+    assert!(packed.status.success(), "{}", packed.stderr);
+    let limits = rigtransfer::gltf_io::Limits::default();
+    let read = |path: &Path| {
+        rigtransfer::gltf_io::read_rig(&std::fs::read(path).unwrap(), None, &limits).unwrap().0
+    };
+    let (a, b) = (read(&plain.output), read(&packed.output));
+    let positions_off = a.skin.surface.positions.iter().zip(&b.skin.surface.positions);
+    let worst = positions_off.map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
+    assert!(worst <= step, "vertices moved {worst} (step {step})");
+    // The same rig within what a 5 µm step moves: each shape's difference, as ict_eval
+    // measures shape error (RMS over its RMS), well below the 3.7 % transfer error
+    // (0.6 % at most, on the lip rolls).
+    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
+        let sum = |d: &mut dyn Iterator<Item = f32>| d.map(|v| v * v).sum::<f32>().sqrt();
+        let size = sum(&mut x.position_deltas.iter().map(|d| d.norm()));
+        let off =
+            sum(&mut x.position_deltas.iter().zip(&y.position_deltas).map(|(p, q)| (p - q).norm()));
+        assert!(off <= 0.015 * size, "shape {}: {off} of {size}", x.name);
+    }
+}

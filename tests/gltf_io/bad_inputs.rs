@@ -91,7 +91,8 @@ fn wrong_component_type() {
     assert_eq!(
         err.to_string(),
         "accessor 0 (POSITION of mesh \"Skin\" primitive 0) is VEC3 of UNSIGNED_SHORT, \
-         but POSITION of mesh \"Skin\" primitive 0 must be VEC3 of FLOAT"
+         but POSITION of mesh \"Skin\" primitive 0 must be VEC3 of FLOAT (with \
+         KHR_mesh_quantization also of BYTE/UNSIGNED_BYTE/SHORT/UNSIGNED_SHORT, normalized or not)"
     );
     let mut f = skinned_quad();
     f.json["accessors"][2]["count"] = json!(1);
