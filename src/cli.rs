@@ -231,9 +231,8 @@ pub fn run_transfer(args: &TransferArgs) -> anyhow::Result<()> {
     let t_write = Instant::now();
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
     // Streamed to its file: a film-resolution GLB (1.5 GB of morph data) is never held.
-    let write = gltf_io::WriteOptions { sparse_morphs: options.sparse_morph_targets };
-    let glb =
-        gltf_io::prepare_glb_with(&out.rig, &extras, &write).context("encoding the output glTF")?;
+    let glb = gltf_io::prepare_glb_with(&out.rig, &extras, &options.write_options())
+        .context("encoding the output glTF")?;
     write_atomically(&args.output, |f| {
         let mut sink = std::io::BufWriter::with_capacity(1 << 20, f);
         glb.write_to(&mut sink)?;

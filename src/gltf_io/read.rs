@@ -132,7 +132,7 @@ fn choose_skinned_node(
     let size = |(_, m): (usize, usize)| {
         root.meshes.get(m).map_or(0, |mesh| mesh_vertex_count(reader, mesh))
     };
-    // The first of the largest, in scene order.
+    // The first of the largest, in the scene's node order.
     let largest =
         skinned.iter().copied().reduce(|best, c| if size(c) > size(best) { c } else { best });
     let largest = largest.unwrap_or(skinned[0]);

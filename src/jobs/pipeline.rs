@@ -146,8 +146,7 @@ pub fn transfer(
     progress("writing", ENGINE_END);
     let t_write = Instant::now();
     let extras = serde_json::json!({ "rigtransfer": { "version": env!("CARGO_PKG_VERSION") } });
-    let write = gltf_io::WriteOptions { sparse_morphs: options.sparse_morph_targets };
-    let glb = gltf_io::prepare_glb_with(&out.rig, &extras, &write)
+    let glb = gltf_io::prepare_glb_with(&out.rig, &extras, &options.write_options())
         .map_err(|e| permanent("internal", e))?;
     // Streamed to the store as it is encoded: a film-resolution result is never held.
     glb.write_to(glb_out).map_err(streaming_failed)?;

@@ -6,7 +6,8 @@
 //! with an optional top-level `"units"` naming the length unit of the model's scene
 //! (`m`, `cm`, `mm`, `in`, `ft`, or the words: `metres`, `centimeters`, ...; see
 //! [`LengthUnit::parse`]) and an optional `"mesh"` naming the mesh node the landmarks are
-//! on (it chooses the target mesh in a file with several, [`Landmarks::mesh`]); other
+//! on (it chooses the target mesh, or the source's skin, in a file with several,
+//! [`Landmarks::mesh`]); other
 //! top-level keys (`space`) are allowed and ignored. An unknown unit is refused rather
 //! than ignored: a declared unit scales the transferred shapes, so guessing would be
 //! worse than saying no. Positions are
@@ -36,7 +37,8 @@ pub struct Landmarks {
     /// The scene's length unit, when the file declares one.
     pub units: Option<LengthUnit>,
     /// The mesh the landmarks are on, when the file names one (`"mesh": "Face"`): it
-    /// chooses among a target file's several mesh nodes when no `target_mesh` is given.
+    /// chooses among a target file's several mesh nodes when no `target_mesh` is given,
+    /// and among a source's several skinned meshes when no `skin_mesh` is.
     pub mesh: Option<String>,
 }
 

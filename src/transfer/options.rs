@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::gltf_io::Limits;
+use crate::gltf_io::{Limits, WriteOptions};
 
 /// How a shape's displacement at a source vertex is mapped into the target (§6.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -441,6 +441,13 @@ pub struct OptionsError {
 }
 
 impl Options {
+    /// How the output GLB is to be encoded (`sparse_morph_targets`), for
+    /// [`crate::gltf_io::prepare_glb_with`].
+    #[must_use]
+    pub fn write_options(&self) -> WriteOptions {
+        WriteOptions { sparse_morphs: self.sparse_morph_targets }
+    }
+
     /// Parses options JSON (`{}` gives the defaults) and validates it.
     ///
     /// # Errors
