@@ -16,8 +16,11 @@
 //! The model stores all vertex data in **scene space**: the reader applies each mesh
 //! node's world matrix (positions by the full matrix, normals by the inverse transpose,
 //! renormalised, deltas by the linear part) and the writer maps back into each node's
-//! frame. For the skin, the node chain is trusted over the skinned bind pose; a
-//! disagreement between the two is reported as a warning.
+//! frame. A skinned mesh is drawn where its joints and inverse bind matrices put it (glTF
+//! ignores its node's transform): where every joint agrees on one such placement, that
+//! map is the one applied, with a warning when it is not the node chain's (gltfpack keeps
+//! a skin's dequantization there); where they disagree, the node chain is used and the
+//! difference is reported as a warning.
 //!
 //! Invariants:
 //! - input is untrusted: every index, length and count is checked before use and before

@@ -1,9 +1,11 @@
 //! `read_rig`: a glTF/GLB source rig into the rig model.
 //!
 //! Guarantees: the returned rig passed [`Rig::validate`]; every position, normal and
-//! delta is in scene space (node chain applied); every oddity that was repaired rather
-//! than refused (renormalised weights, dropped channels, inexact matrices, a skinned
-//! rest pose that disagrees with the node chain) is listed in the warnings.
+//! delta is in scene space (node chain applied, or for a skinned mesh the one placement
+//! all its joints agree on, see [`bind_placement`]); every oddity that was repaired rather
+//! than refused (renormalised weights, dropped channels, inexact matrices, a skinned mesh
+//! placed by its inverse bind matrices, a skinned rest pose that disagrees with the node
+//! chain) is listed in the warnings.
 
 use gltf::json;
 
@@ -17,7 +19,9 @@ use super::limits::{self, Limits};
 use super::mesh::{MeshRef, mesh_vertex_count, read_influence_primitives, read_surface};
 use super::scene::{Scene, find_by_name, mesh_nodes, node_name, read_scene};
 use super::shapes::read_shapes;
-use super::skin::{REST_POSE_TOLERANCE, read_inverse_binds, read_weights, rest_pose_deviation};
+use super::skin::{
+    REST_POSE_TOLERANCE, bind_placement, read_inverse_binds, read_weights, rest_pose_deviation,
+};
 use crate::geometry::math::{Matrix4d, Point3};
 use crate::rig::{InfluenceObject, NamedPoint, NodeId, Rig, Skin, world_matrices};
 
@@ -86,14 +90,15 @@ pub fn read_rig_for(
     let world = world_matrices(&scene.nodes);
     let wanted = Wanted { option: skin_mesh, landmarks: landmarks_mesh };
     let skin_node = choose_skinned_node(&reader, &scene, wanted, &mut warnings)?;
-    let (skin, inverse_bind) = read_skin(&reader, &scene, &world, skin_node, &mut warnings)?;
+    let (skin, inverse_bind, placement) =
+        read_skin(&reader, &scene, &world, skin_node, &mut warnings)?;
     let influences = read_influences(&reader, &scene, &world, skin_node, &mut warnings)?;
     let ctx = ClipContext { scene: &scene, skin_node, n_shapes: skin.shapes.len() };
     let clips = read_clips(&reader, &ctx, &mut warnings)?;
     let landmarks = read_landmarks(&doc.root, skin_node, &mut warnings);
     let rig = Rig { nodes: scene.nodes, skin, inverse_bind, influences, clips, landmarks };
     rig.validate()?;
-    warn_on_rest_pose(&rig, &world, &mut warnings);
+    warn_on_rest_pose(&rig, &world, &placement, &mut warnings);
     Ok((rig, warnings))
 }
 
@@ -181,7 +186,7 @@ fn read_skin(
     world: &[Matrix4d],
     skin_node: usize,
     warnings: &mut Vec<String>,
-) -> Result<(Skin, Vec<Matrix4d>), GltfError> {
+) -> Result<(Skin, Vec<Matrix4d>, Matrix4d), GltfError> {
     let root = reader.root();
     let node = &root.nodes[skin_node];
     let (Some((node_id, mesh)), Some(skin_idx)) =
@@ -195,7 +200,7 @@ fn read_skin(
             problem: "index out of range".into(),
         });
     };
-    let read = read_surface(reader, &mesh, warnings)?;
+    let mut read = read_surface(reader, &mesh, warnings)?;
     if read.surface.triangles.is_empty() {
         return Err(GltfError::NoTriangles { mesh: mesh.label.clone() });
     }
@@ -211,6 +216,18 @@ fn read_skin(
         .map(|(slot, j)| scene.require(j.value(), || format!("joint {slot} of skin {skin_idx}")))
         .collect::<Result<Vec<_>, _>>()?;
     let inverse_bind = read_inverse_binds(reader, gltf_skin, skin_idx)?;
+    let joint_worlds: Vec<Matrix4d> = joints.iter().map(|j| world[j.0]).collect();
+    let mut placement = world[node_id.0];
+    let mut mesh = mesh;
+    if let Some(bind) =
+        bind_placement(&read.surface.positions, &placement, &joint_worlds, &inverse_bind)
+    {
+        warnings.push(placed_by_binds_warning(&mesh.label));
+        placement = bind;
+        mesh.frame = Frame::new(&bind);
+        // The first read's warnings stand for this one: the data are the same.
+        read = read_surface(reader, &mesh, &mut Vec::new())?;
+    }
     let weights = read_weights(reader, &mesh, &read.ranges, joints.len(), warnings)?;
     let shapes = read_shapes(reader, &mesh, &read.ranges, node.weights.as_deref(), warnings)?;
     let skin = Skin {
@@ -223,7 +240,39 @@ fn read_skin(
         shapes: shapes.shapes,
         default_shape_weights: shapes.default_weights,
     };
-    Ok((skin, inverse_bind))
+    Ok((skin, inverse_bind, placement))
+}
+
+/// [`bind_placement`] of a skinned influence object; `None` also where its skin cannot be
+/// read (the object was never skinned here, only placed, so a broken skin of a mesh that
+/// is not the chosen one is not an error).
+fn influence_bind(
+    reader: &AccessorReader<'_>,
+    scene: &Scene,
+    world: &[Matrix4d],
+    skin_idx: usize,
+    node_id: NodeId,
+    positions: &[Point3],
+) -> Option<Matrix4d> {
+    let gltf_skin = reader.root().skins.get(skin_idx)?;
+    if gltf_skin.joints.len() as u64 > reader.limits().max_joints {
+        return None;
+    }
+    let joint_worlds: Option<Vec<Matrix4d>> = gltf_skin
+        .joints
+        .iter()
+        .map(|j| scene.require(j.value(), String::new).ok().map(|id| world[id.0]))
+        .collect();
+    let inverse_bind = read_inverse_binds(reader, gltf_skin, skin_idx).ok()?;
+    bind_placement(positions, &world[node_id.0], &joint_worlds?, &inverse_bind)
+}
+
+fn placed_by_binds_warning(label: &str) -> String {
+    format!(
+        "skinned mesh {label:?} was read where its joints and inverse bind matrices place it, not \
+         its node's transform (glTF ignores a skinned mesh node's transform; gltfpack stores \
+         its dequantization there)"
+    )
 }
 
 fn read_influences(
@@ -239,14 +288,22 @@ fn read_influences(
         if node_idx == skin_node {
             continue;
         }
-        let Some((node_id, mesh)) = mesh_ref(root, scene, world, node_idx) else { continue };
-        if root.nodes[node_idx].skin.is_some() {
+        let Some((node_id, mut mesh)) = mesh_ref(root, scene, world, node_idx) else { continue };
+        let mut primitives = read_influence_primitives(reader, &mesh)?;
+        if let Some(skin_idx) = root.nodes[node_idx].skin.map(|s| s.value()) {
             warnings.push(format!(
                 "skinned mesh {:?} is not the chosen skin; read as a static influence object in its rest pose",
                 mesh.label
             ));
+            let positions: Vec<Point3> =
+                primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
+            if let Some(bind) = influence_bind(reader, scene, world, skin_idx, node_id, &positions)
+            {
+                warnings.push(placed_by_binds_warning(&mesh.label));
+                mesh.frame = Frame::new(&bind);
+                primitives = read_influence_primitives(reader, &mesh)?;
+            }
         }
-        let primitives = read_influence_primitives(reader, &mesh)?;
         let mesh_name = mesh.mesh.name.clone().unwrap_or_else(|| format!("mesh_{}", mesh.mesh_idx));
         out.push(InfluenceObject { node: node_id, mesh_name, primitives });
     }
@@ -284,13 +341,19 @@ fn parse_landmark(item: &serde_json::Value) -> Option<NamedPoint> {
     }
 }
 
-fn warn_on_rest_pose(rig: &Rig, world: &[Matrix4d], warnings: &mut Vec<String>) {
+/// `placement`: the map the skin was read through (its node chain, or its bind map).
+fn warn_on_rest_pose(
+    rig: &Rig,
+    world: &[Matrix4d],
+    placement: &Matrix4d,
+    warnings: &mut Vec<String>,
+) {
     let joint_worlds: Vec<Matrix4d> = rig.skin.joints.iter().map(|j| world[j.0]).collect();
     let skin = &rig.skin;
     let Some(deviation) = rest_pose_deviation(
         &skin.surface.positions,
         &skin.weights,
-        &world[skin.node.0],
+        placement,
         &joint_worlds,
         &rig.inverse_bind,
     ) else {

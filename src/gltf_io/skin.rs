@@ -17,7 +17,7 @@ use super::GltfError;
 use super::accessor::{AccessorReader, expect};
 use super::frame::UNIT_TOLERANCE;
 use super::mesh::{MeshRef, attribute};
-use crate::geometry::math::{Matrix4d, Point3};
+use crate::geometry::math::{Matrix4d, Point3, Vector3d};
 use crate::rig::SkinWeights;
 
 /// A vertex whose weights sum further than this from 1 is reported as renormalised.
@@ -172,6 +172,65 @@ pub(crate) fn read_inverse_binds(
         .collect())
 }
 
+/// Where a skinned mesh's inverse bind matrices place it, when that is not where its
+/// node chain does: `Some(B)` if every joint gives the same bind map `B = jointWorld_j ·
+/// IBM_j` (within [`REST_POSE_TOLERANCE`] of the placed mesh's size) and `B` moves the
+/// mesh by more than that from `skin_world · v_local`.
+///
+/// glTF ignores a skinned mesh node's own transform: such a mesh is drawn where its joints
+/// and inverse bind matrices put it, so where every joint agrees, the skinned rest pose is
+/// the one affine map `B` of the mesh's local positions, and that is where every viewer
+/// shows it. gltfpack relies on this: it quantizes a skinned mesh and folds the
+/// dequantization into the inverse bind matrices (KhronosGroup/glTF#1670). Where the
+/// joints disagree (a rig saved in another pose than its bind pose) no single map places
+/// the mesh; the node chain is used and [`rest_pose_deviation`] measures the difference.
+///
+/// `positions_world` is the mesh as read through the node chain (`skin_world`). Both maps
+/// are affine, so their largest difference over the mesh's box is at a corner: the
+/// comparison uses the eight corners of that box mapped back into the node's frame.
+pub(crate) fn bind_placement(
+    positions_world: &[Point3],
+    skin_world: &Matrix4d,
+    joint_worlds: &[Matrix4d],
+    inverse_binds: &[Matrix4d],
+) -> Option<Matrix4d> {
+    let to_local = skin_world.try_inverse()?;
+    let first = positions_world.first()?;
+    let (lo, hi) =
+        positions_world.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    let corners: Vec<nalgebra::Vector4<f64>> = (0..8)
+        .map(|k| {
+            let pick = |bit: usize, a: f32, b: f32| f64::from(if k & bit == 0 { a } else { b });
+            let world = nalgebra::Vector4::new(
+                pick(1, lo.x, hi.x),
+                pick(2, lo.y, hi.y),
+                pick(4, lo.z, hi.z),
+                1.0,
+            );
+            to_local * world
+        })
+        .collect();
+    let binds: Vec<Matrix4d> =
+        joint_worlds.iter().zip(inverse_binds).map(|(j, ibm)| j * ibm).collect();
+    let bind = *binds.first()?;
+    if bind.try_inverse().is_none() || !bind.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let placed: Vec<Vector3d> = corners.iter().map(|c| (bind * c).xyz()).collect();
+    let size =
+        placed.iter().flat_map(|a| placed.iter().map(move |b| (a - b).norm())).fold(0.0, f64::max);
+    let tolerance = REST_POSE_TOLERANCE * size;
+    // A mesh of one point (or none finite) has no size to compare within.
+    if tolerance.is_nan() || tolerance <= 0.0 {
+        return None;
+    }
+    let off_by = |m: &Matrix4d| {
+        corners.iter().zip(&placed).map(|(c, p)| ((m * c).xyz() - p).norm()).fold(0.0, f64::max)
+    };
+    let agree = binds.iter().all(|b| off_by(b) <= tolerance);
+    (agree && off_by(skin_world) > tolerance).then_some(bind)
+}
+
 /// Largest distance between the skinned rest pose `Σ w_j · jointWorld_j · IBM_j · v_local`
 /// and the node-chain pose, over weighted vertices (`None` if the skin node is singular).
 pub(crate) fn rest_pose_deviation(
@@ -269,5 +328,39 @@ mod tests {
             &[Matrix4d::identity()],
         );
         assert!(d.expect("invertible") > 0.1);
+    }
+
+    #[test]
+    fn the_binds_place_a_skin_only_where_every_joint_agrees_and_the_node_does_not() {
+        let skin_world = Matrix4d::new_translation(&Vector3d::new(0.0, 1.0, 0.0));
+        let joints = [
+            Matrix4d::new_rotation(Vector3d::new(0.0, 0.0, 0.5)),
+            Matrix4d::new_translation(&Vector3d::new(0.2, 0.0, 0.0)),
+        ];
+        let binds_for = |placement: &Matrix4d| -> Vec<Matrix4d> {
+            joints.iter().map(|j| j.try_inverse().expect("rigid") * placement).collect()
+        };
+        let local = [Point3::new(-1.0, -1.0, -1.0), Point3::new(1.0, 1.0, 1.0)];
+        let world: Vec<Point3> = local
+            .iter()
+            .map(|p| {
+                let q = skin_world.transform_point(&p.cast::<f64>());
+                Point3::new(q.x as f32, q.y as f32, q.z as f32)
+            })
+            .collect();
+        // The usual file: the binds agree with the node chain.
+        assert_eq!(bind_placement(&world, &skin_world, &joints, &binds_for(&skin_world)), None);
+        // gltfpack's: the node says nothing, the binds hold T · S.
+        let dequantize =
+            Matrix4d::new_translation(&Vector3d::new(0.0, 1.5, 0.1)) * Matrix4d::new_scaling(0.25);
+        let placed = bind_placement(&world, &skin_world, &joints, &binds_for(&dequantize));
+        assert_eq!(placed, Some(joints[0] * binds_for(&dequantize)[0]));
+        // A posed rig: the joints disagree, so the node chain stands.
+        let mut posed = binds_for(&dequantize);
+        posed[1] = Matrix4d::identity();
+        assert_eq!(bind_placement(&world, &skin_world, &joints, &posed), None);
+        // A singular placement is no placement.
+        let flat = binds_for(&Matrix4d::new_nonuniform_scaling(&Vector3d::new(1.0, 1.0, 0.0)));
+        assert_eq!(bind_placement(&world, &skin_world, &joints, &flat), None);
     }
 }

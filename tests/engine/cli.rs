@@ -467,3 +467,62 @@ fn a_target_quantized_as_gltfpack_writes_it_gets_the_rig_its_float_mesh_gets() {
         assert!(off <= 0.015 * size, "shape {}: {off} of {size}", x.name);
     }
 }
+
+#[test]
+fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let source = std::fs::read(ict("source_rig.glb")).unwrap();
+    let (packed, step) = crate::gltfpack::source_packed_as_gltfpack_packs_a_skin(&source);
+    let packed = write(d, "packed_source.glb", &packed);
+    let target = ict("target_dev_decimated.glb");
+    let landmarks = ict("target_dev_decimated_landmarks.json");
+    let plain = crate::helpers::transfer_ict("decimated", &d.join("plain"), None);
+    let from_packed = crate::helpers::transfer_from(
+        &packed,
+        &target,
+        &landmarks,
+        "from_packed",
+        &d.join("packed"),
+        None,
+    );
+    assert!(plain.status.success(), "{}", plain.stderr);
+    assert!(from_packed.status.success(), "{}", from_packed.stderr);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&from_packed.report).unwrap()).unwrap();
+    let warnings = report["warnings"].to_string();
+    assert!(!warnings.contains("rest pose"), "{warnings}");
+    let limits = rigtransfer::gltf_io::Limits::default();
+    let read = |path: &Path| {
+        rigtransfer::gltf_io::read_rig(&std::fs::read(path).unwrap(), None, &limits).unwrap().0
+    };
+    let (a, b) = (read(&plain.output), read(&from_packed.output));
+    // Where the source's vertices sit on the face: within a few quantization steps.
+    let srcpos = |rig: &rigtransfer::rig::Rig| {
+        rig.skin.attributes.iter().find(|x| x.name == "_SRCPOS").unwrap().values.clone()
+    };
+    let (p, q) = (srcpos(&a), srcpos(&b));
+    let off: Vec<f32> = p
+        .chunks_exact(3)
+        .zip(q.chunks_exact(3))
+        .map(|(x, y)| x.iter().zip(y).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt())
+        .collect();
+    let mean = off.iter().sum::<f32>() / off.len() as f32;
+    let worst = off.iter().copied().fold(0.0, f32::max);
+    eprintln!("_SRCPOS off by {mean} on average, {worst} at most (step {step})");
+    assert!(mean <= 4.0 * step, "_SRCPOS off by {mean} on average (step {step})");
+    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
+        let sum = |d: &mut dyn Iterator<Item = f32>| d.map(|v| v * v).sum::<f32>().sqrt();
+        let size = sum(&mut x.position_deltas.iter().map(|d| d.norm()));
+        let off =
+            sum(&mut x.position_deltas.iter().zip(&y.position_deltas).map(|(p, q)| (p - q).norm()));
+        assert!(off <= 0.015 * size, "shape {}: {off} of {size}", x.name);
+    }
+    // The skeleton lands where the float source puts it.
+    let world = |rig: &rigtransfer::rig::Rig| rigtransfer::rig::world_matrices(&rig.nodes);
+    let (wa, wb) = (world(&a), world(&b));
+    for (node, (ma, mb)) in a.nodes.iter().zip(wa.iter().zip(&wb)) {
+        let off = (ma.column(3) - mb.column(3)).norm();
+        assert!(off <= 1e-4, "node {} moved {off} m", node.name);
+    }
+}

@@ -40,9 +40,21 @@ pub fn transfer_onto(
     dir: &Path,
     options: Option<&Path>,
 ) -> Run {
+    transfer_from(&ict("source_rig.glb"), target, target_lm, name, dir, options)
+}
+
+/// [`transfer_onto`] from another source file than the ICT rig (with the ICT source
+/// landmarks).
+pub fn transfer_from(
+    source: &Path,
+    target: &Path,
+    target_lm: &Path,
+    name: &str,
+    dir: &Path,
+    options: Option<&Path>,
+) -> Run {
     let output = dir.join(format!("{name}.glb"));
     let report = dir.join(format!("{name}.json"));
-    let source = ict("source_rig.glb");
     let source_lm = ict("source_landmarks.json");
     let mut args: Vec<&std::ffi::OsStr> = vec![
         "transfer".as_ref(),

@@ -7,6 +7,8 @@
 
 #[path = "../common/external.rs"]
 mod external;
+#[path = "../common/gltfpack.rs"]
+mod gltfpack;
 
 mod cli;
 mod helpers;

@@ -273,3 +273,38 @@ fn truth_files_are_readable_as_rigs() {
     assert_eq!(rig.skin.shapes.len(), 53);
     assert_eq!(rig.skin.joints.len(), 11);
 }
+
+#[test]
+fn a_skin_packed_with_its_dequantization_in_the_inverse_binds_is_read_at_its_true_size() {
+    let (original, _) = source();
+    let (packed, step) = crate::gltfpack::source_packed_as_gltfpack_packs_a_skin(&ict_bytes(
+        ict_path!("source_rig.glb"),
+    ));
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("packed_source.glb");
+    std::fs::write(&path, &packed).expect("writable temp dir");
+    crate::external::require(crate::external::validate_gltf(&path), "the packed source");
+    let (rig, warnings) = read_ok(&packed);
+    assert!(warnings.iter().all(|w| !w.contains("rest pose")), "{warnings:?}");
+    assert!(
+        warnings.iter().any(|w| w.contains("\"Face\"") && w.contains("inverse bind matrices")),
+        "{warnings:?}"
+    );
+    let pairs = rig.skin.surface.positions.iter().zip(&original.skin.surface.positions);
+    let worst = pairs.map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
+    assert!(worst <= step, "vertices {worst} m from the float source's (step {step})");
+    for (a, b) in rig.skin.shapes.iter().zip(&original.skin.shapes) {
+        let off = a.position_deltas.iter().zip(&b.position_deltas).map(|(p, q)| (p - q).norm());
+        let off = off.fold(0.0, f32::max);
+        assert!(off <= 1e-7, "shape {}: deltas off by {off} m", a.name);
+    }
+    let normals = rig.skin.surface.normals.as_ref().zip(original.skin.surface.normals.as_ref());
+    let (n, m) = normals.expect("both have normals");
+    assert!(n.iter().zip(m).all(|(a, b)| (a - b).norm() < 1e-5));
+    // Written back, the bind pose agrees with the node chain again.
+    let glb = rigtransfer::gltf_io::write_glb(&rig, &serde_json::json!({})).expect("writable");
+    let (again, warnings) = read_ok(&glb);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    let pairs = again.skin.surface.positions.iter().zip(&rig.skin.surface.positions);
+    assert!(pairs.map(|(p, q)| (p - q).norm()).fold(0.0, f32::max) < 1e-6);
+}

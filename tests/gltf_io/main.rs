@@ -8,6 +8,8 @@ mod bad_inputs;
 #[path = "../common/external.rs"]
 mod external;
 mod fixtures;
+#[path = "../common/gltfpack.rs"]
+mod gltfpack;
 mod ict;
 mod round_trip;
 mod writer;

@@ -1,0 +1,131 @@
+//! A skinned rig packed as gltfpack packs one (`KHR_mesh_quantization`, dequantization in
+//! the inverse bind matrices), shared by the reader's and the CLI's tests.
+
+#![allow(
+    clippy::unwrap_used,
+    reason = "a fixture built from the ICT source, whose layout the tests depend on"
+)]
+
+/// The GLB's JSON and BIN chunks (the ICT files have both, JSON first).
+fn glb_chunks(glb: &[u8]) -> (serde_json::Value, Vec<u8>) {
+    let word = |at: usize| u32::from_le_bytes(glb[at..at + 4].try_into().unwrap()) as usize;
+    let json_len = word(12);
+    let json = serde_json::from_slice(&glb[20..20 + json_len]).expect("JSON chunk");
+    let bin_at = 20 + json_len;
+    (json, glb[bin_at + 8..bin_at + 8 + word(bin_at)].to_vec())
+}
+
+/// Where accessor `idx`'s tightly packed floats start in the BIN chunk.
+fn float_offset(json: &serde_json::Value, idx: usize) -> usize {
+    let accessor = &json["accessors"][idx];
+    let view = &json["bufferViews"][accessor["bufferView"].as_u64().unwrap() as usize];
+    assert_eq!(accessor["componentType"], 5126, "accessor {idx} holds floats");
+    assert!(view.get("byteStride").is_none(), "accessor {idx} is tightly packed");
+    (view["byteOffset"].as_u64().unwrap_or(0) + accessor["byteOffset"].as_u64().unwrap_or(0))
+        as usize
+}
+
+/// `source` (the ICT `source_rig.glb`) as gltfpack packs a skinned mesh: the skin's positions quantized to
+/// normalized SHORTs (8-byte stride) in a cube of side 2·`half` about `centre`, its morph
+/// deltas in those units, and the dequantization `T(centre)·S(half)` folded into every
+/// inverse bind matrix, since glTF ignores a skinned mesh node's transform. Answers the
+/// file and the quantization step.
+pub fn source_packed_as_gltfpack_packs_a_skin(source: &[u8]) -> (Vec<u8>, f32) {
+    let (mut json, mut bin) = glb_chunks(source);
+    let get = |bin: &[u8], at: usize| f32::from_le_bytes(bin[at..at + 4].try_into().unwrap());
+    let face = json["nodes"].as_array().unwrap().iter().position(|n| n["name"] == "Face").unwrap();
+    let mesh = json["nodes"][face]["mesh"].as_u64().unwrap() as usize;
+    let skin = json["nodes"][face]["skin"].as_u64().unwrap() as usize;
+    let primitive = json["meshes"][mesh]["primitives"][0].clone();
+    let positions_idx = primitive["attributes"]["POSITION"].as_u64().unwrap() as usize;
+    let n = json["accessors"][positions_idx]["count"].as_u64().unwrap() as usize;
+    let at = float_offset(&json, positions_idx);
+    let positions: Vec<[f32; 3]> =
+        (0..n).map(|v| std::array::from_fn(|c| get(&bin, at + 12 * v + 4 * c))).collect();
+    let lo: [f32; 3] =
+        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MAX, f32::min));
+    let hi: [f32; 3] =
+        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MIN, f32::max));
+    let centre: [f32; 3] = std::array::from_fn(|c| (lo[c] + hi[c]) / 2.0);
+    let half = (0..3).map(|c| (hi[c] - lo[c]) / 2.0).fold(0.0f32, f32::max);
+    // The quantized positions, appended as a new view.
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let view_offset = bin.len();
+    let (mut q_lo, mut q_hi) = ([i16::MAX; 3], [i16::MIN; 3]);
+    for p in &positions {
+        for c in 0..3 {
+            let q = ((p[c] - centre[c]) / half * 32767.0).round() as i16;
+            (q_lo[c], q_hi[c]) = (q_lo[c].min(q), q_hi[c].max(q));
+            bin.extend(q.to_le_bytes());
+        }
+        bin.extend([0u8; 2]);
+    }
+    let views = json["bufferViews"].as_array_mut().unwrap();
+    views.push(serde_json::json!({
+        "buffer": 0, "byteOffset": view_offset, "byteLength": 8 * n, "byteStride": 8, "target": 34962
+    }));
+    let view = views.len() - 1;
+    let accessors = json["accessors"].as_array_mut().unwrap();
+    accessors.push(serde_json::json!({
+        "bufferView": view, "componentType": 5122, "normalized": true, "count": n, "type": "VEC3",
+        "min": q_lo, "max": q_hi
+    }));
+    json["meshes"][mesh]["primitives"][0]["attributes"]["POSITION"] = (accessors.len() - 1).into();
+    // Morph position deltas in the quantized units (normals keep theirs: the scale is uniform).
+    for target in primitive["targets"].as_array().unwrap() {
+        let idx = target["POSITION"].as_u64().unwrap() as usize;
+        let at = float_offset(&json, idx);
+        for k in 0..3 * n {
+            let v = get(&bin, at + 4 * k) / half;
+            bin[at + 4 * k..at + 4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        for bound in ["min", "max"] {
+            if let Some(values) =
+                json["accessors"][idx].get_mut(bound).and_then(|b| b.as_array_mut())
+            {
+                for v in values {
+                    *v = (v.as_f64().unwrap() / f64::from(half)).into();
+                }
+            }
+        }
+    }
+    // IBM_j · T(centre) · S(half), column-major.
+    let ibm_idx = json["skins"][skin]["inverseBindMatrices"].as_u64().unwrap() as usize;
+    let at = float_offset(&json, ibm_idx);
+    let dequantize = nalgebra::Matrix4::new_translation(&nalgebra::Vector3::from(centre))
+        * nalgebra::Matrix4::new_scaling(half);
+    for j in 0..json["skins"][skin]["joints"].as_array().unwrap().len() {
+        let base = at + 64 * j;
+        let ibm = nalgebra::Matrix4::from_iterator((0..16).map(|k| get(&bin, base + 4 * k)));
+        for (k, v) in (ibm * dequantize).iter().enumerate() {
+            bin[base + 4 * k..base + 4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+    json["buffers"][0]["byteLength"] = bin.len().into();
+    json["extensionsUsed"] = serde_json::json!(["KHR_mesh_quantization"]);
+    json["extensionsRequired"] = serde_json::json!(["KHR_mesh_quantization"]);
+    let glb = glb_from_parts(&serde_json::to_vec(&json).unwrap(), &bin);
+    (glb, half / 32767.0)
+}
+
+/// A GLB of a JSON and a BIN chunk, each padded as the spec requires.
+fn glb_from_parts(json: &[u8], bin: &[u8]) -> Vec<u8> {
+    let pad = |bytes: &[u8], fill: u8| {
+        let mut out = bytes.to_vec();
+        out.resize(out.len().next_multiple_of(4), fill);
+        out
+    };
+    let (json, bin) = (pad(json, b' '), pad(bin, 0));
+    let mut out = b"glTF".to_vec();
+    out.extend(2u32.to_le_bytes());
+    out.extend(u32::try_from(28 + json.len() + bin.len()).unwrap().to_le_bytes());
+    out.extend(u32::try_from(json.len()).unwrap().to_le_bytes());
+    out.extend(b"JSON");
+    out.extend(&json);
+    out.extend(u32::try_from(bin.len()).unwrap().to_le_bytes());
+    out.extend(b"BIN\0");
+    out.extend(&bin);
+    out
+}
