@@ -24,6 +24,10 @@
 //! 0.102 / 0.127, sparse 0.254 / 0.284, remeshed 0.092 / 0.093; at 60° remeshed rose to
 //! 0.105.
 //!
+//! Torn matches (stage `mend_tears`, beyond the paper; option `mend_tears`): a target
+//! vertex whose match lies far, on the skin, from its neighbours' matches while theirs
+//! agree is located again among theirs; see [`crate::transfer::tears`].
+//!
 //! Lookup surface (stage `correspondence_smoothing`, beyond the paper; option
 //! `correspondence_smoothing_steps`, 0 = the stuck skin as printed): the stuck skin with
 //! its correction lightly smoothed, warped + S(stuck − warped), S two umbrella steps of
@@ -50,6 +54,7 @@ use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::smooth::smooth_vector_field_weighted;
 use crate::transfer::report::Summary;
 use crate::transfer::stick::Stuck;
+use crate::transfer::tears;
 use crate::transfer::{Options, Report};
 
 /// Per target vertex, its point on the stuck source surface.
@@ -113,6 +118,10 @@ pub fn locate(
         );
         report.correspondence.refaced = refaced;
         report.correspondence.facing_kept = kept;
+    }
+    if options.mend_tears {
+        report.correspondence.tears =
+            tears::mend_tears(&mut hits, &stuck_mesh, target_mesh, options.tear_hops);
     }
     // Copies of one target point (a UV seam) are one point: they take its representative's
     // match, not their own search's, whose tie between two source triangles at an edge may

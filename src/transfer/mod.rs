@@ -18,7 +18,9 @@
 //! 4. [`relax`] (beyond the paper; `relax_iterations: 0` skips it): the stick's correction
 //!    smoothed over the skin and re-projected, so neighbours slide together.
 //! 5. [`correspondence`]: every target vertex located on the stuck source surface (§5.5),
-//!    on a triangle facing its way (beyond the paper; `facing_correspondence`).
+//!    on a triangle facing its way (beyond the paper; `facing_correspondence`); matches
+//!    torn from their neighbours' moved back among them ([`tears`], beyond the paper;
+//!    `mend_tears`).
 //! 6. [`layers`]: a TPS on farthest-point-sampled dense pairs warps the influence
 //!    objects (§5.4), with the paper's Fig. 15 distances.
 //! 7. [`attributes`]: custom attributes and skin weights interpolated (§5.5, §5.6.1).
@@ -44,6 +46,7 @@ pub mod shapes;
 pub mod skeleton;
 pub mod sparse;
 pub mod stick;
+pub mod tears;
 pub mod turn;
 
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -270,6 +270,14 @@ pub struct Options {
     /// How far (a fraction of the target's bounding-box diagonal) a target vertex may be
     /// moved to reach a triangle facing its way, for `facing_correspondence`.
     pub facing_max_distance: f32,
+    /// Stage `mend_tears` (beyond the paper): a target vertex whose match lies more than
+    /// `tear_hops` source edges from most of its neighbours' matches, while theirs agree,
+    /// is located again among theirs (a single vertex put on the other lip or lid by noise
+    /// or a coarse tessellation). See [`crate::transfer::tears`].
+    pub mend_tears: bool,
+    /// How many source edges from its neighbours' matches a match may lie before it counts
+    /// as torn, for `mend_tears`.
+    pub tear_hops: usize,
     /// Umbrella steps (λ = ½, over the skin) on the stick's correction (stuck − warped)
     /// before the correspondence is looked up on the corrected skin, stage
     /// `correspondence_smoothing` (beyond the paper, whose lookup surface is the stuck skin
@@ -410,6 +418,8 @@ impl Default for Options {
             facing_correspondence: true,
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,
+            mend_tears: true,
+            tear_hops: 5,
             correspondence_smoothing_steps: 2,
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
@@ -485,6 +495,7 @@ impl Options {
             count("relax_pin_falloff", self.relax_pin_falloff, 0, 100),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
+            count("tear_hops", self.tear_hops, 1, 50),
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),
             count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
             real("shape_smoothing_lambda", self.shape_smoothing_lambda, Step),

@@ -238,8 +238,23 @@ pub struct CorrespondenceReport {
     /// nearest triangle facing their way instead.
     pub refaced: usize,
     /// Target vertices whose closest triangle faced away but that kept it, because no
-    /// triangle facing their way lay within `match_max_distance`.
+    /// triangle facing their way lay within `facing_max_distance`.
     pub facing_kept: usize,
+    /// Stage `mend_tears` (`mend_tears`): matches torn from their neighbours'.
+    pub tears: TearReport,
+}
+
+/// Stage `mend_tears` (see [`crate::transfer::tears`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+pub struct TearReport {
+    /// Target vertices with fewer than half their neighbours' matches within
+    /// `tear_hops` source edges of their own.
+    pub candidates: usize,
+    /// Of those, the ones whose neighbours agree among themselves (one neighbour's ball
+    /// holds 80 % of their matches).
+    pub torn: usize,
+    /// Torn vertices located again among their neighbours' matches.
+    pub mended: usize,
 }
 
 /// The dense warp of the layer structures (§5.4).

@@ -11,7 +11,7 @@ use crate::helpers::{ict, transfer_ict, transfer_onto};
 pub(crate) const STRAIGHT: &str = r#"{"refine_iterations": 0, "stick_trusted_only": false,
     "drop_landmark_outliers": false,
     "surface_layers": false, "rigid_layers": false, "relax_iterations": 0,
-    "facing_correspondence": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2,
+    "facing_correspondence": false, "mend_tears": false, "shape_mapping": "linear", "shape_smoothing_iterations": 2,
     "shape_smoothing_adaptive": false, "correspondence_smoothing_steps": 0,
     "denoise_target": false, "infer_units": false}"#;
 
@@ -40,7 +40,8 @@ const GUARDS: [Guard; 4] = [
         eye_joint_mm: 1.07,
     },
     Guard { name: "units", corr_mm: 1.19, shape_rel: 0.048, inner_mm: 1.19, eye_joint_mm: 0.53 },
-    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.146, inner_mm: 3.18, eye_joint_mm: 1.26 },
+    // Measured 5.652 / 0.1365 / 3.087 / 1.195 (without `mend_tears` 5.658 / 0.1415).
+    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.141, inner_mm: 3.18, eye_joint_mm: 1.26 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's

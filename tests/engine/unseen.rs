@@ -14,9 +14,9 @@ use crate::ict::{Guard, check_guards_on};
 /// The default pipeline's figures (README's table), with about 3 % headroom.
 const GUARDS: [Guard; 8] = [
     Guard { name: "cropped", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 2.40, eye_joint_mm: 1.19 },
-    // Measured 0.985 / 0.0533 / 1.601 / 0.928 (without `denoise_target` 1.088 / 0.0575 /
-    // 1.659 / 0.987); straight 2.50 / 0.103 / 2.23 / 1.22.
-    Guard { name: "noisy", corr_mm: 1.02, shape_rel: 0.055, inner_mm: 1.65, eye_joint_mm: 0.96 },
+    // Measured 0.985 / 0.0504 / 1.601 / 0.928 (without `mend_tears` 0.0533; without
+    // `denoise_target` too 1.088 / 0.0575 / 1.659 / 0.987); straight 2.50 / 0.103 / 2.23 / 1.22.
+    Guard { name: "noisy", corr_mm: 1.02, shape_rel: 0.052, inner_mm: 1.65, eye_joint_mm: 0.96 },
     Guard { name: "oblique", corr_mm: 1.60, shape_rel: 0.055, inner_mm: 2.38, eye_joint_mm: 1.07 },
     Guard { name: "dense", corr_mm: 0.92, shape_rel: 0.038, inner_mm: 1.59, eye_joint_mm: 0.94 },
     // Measured 1.198 / 0.0409 / 1.743 / 1.237 (1.811 with `surface_layer_anchor: nearest`,
@@ -32,10 +32,11 @@ const GUARDS: [Guard; 8] = [
     Guard { name: "seams", corr_mm: 0.92, shape_rel: 0.039, inner_mm: 1.59, eye_joint_mm: 0.93 },
     // Measured 0.617 / 0.0401 / 1.003 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
     Guard { name: "facemask", corr_mm: 0.64, shape_rel: 0.042, inner_mm: 1.04, eye_joint_mm: 0.67 },
+    // Measured 1.918 / 0.0845 / 2.908 / 1.932 (without `mend_tears` 0.0856).
     Guard {
         name: "caricature12",
         corr_mm: 1.98,
-        shape_rel: 0.090,
+        shape_rel: 0.087,
         inner_mm: 3.00,
         eye_joint_mm: 1.99,
     },
@@ -97,6 +98,16 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             assert!(iterations == 2 && denoise["along_border"].as_u64().unwrap() > 0, "{denoise}");
         } else {
             assert_eq!(iterations, 0, "{}: {denoise}", guard.name);
+        }
+        // A few noisy vertices land on the other lip and are mended; the remesh's fused lip
+        // seam has candidates whose neighbours lie on both lips, and none is moved.
+        let tears = &report["correspondence"]["tears"];
+        match guard.name {
+            "noisy" => assert!(tears["mended"].as_u64().unwrap() > 0, "{tears}"),
+            "remeshed" => {
+                assert!(tears["candidates"].as_u64().unwrap() > 0 && tears["torn"] == 0, "{tears}")
+            }
+            _ => {}
         }
         // The same spread lengthens the relax flow on the caricature alone.
         let relax = &report["relax"];
