@@ -373,6 +373,18 @@ fn morph_targets_are_sparse_unless_the_options_ask_for_dense_ones() {
     }
 }
 
+/// Each shape of `b` within `fraction` of `a`'s: the RMS of their difference over the RMS
+/// of `a`'s deltas, as ict_eval measures shape error.
+fn assert_same_shapes_within(a: &rigtransfer::rig::Rig, b: &rigtransfer::rig::Rig, fraction: f32) {
+    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
+        let sum = |d: &mut dyn Iterator<Item = f32>| d.map(|v| v * v).sum::<f32>().sqrt();
+        let size = sum(&mut x.position_deltas.iter().map(|d| d.norm()));
+        let off =
+            sum(&mut x.position_deltas.iter().zip(&y.position_deltas).map(|(p, q)| (p - q).norm()));
+        assert!(off <= fraction * size, "shape {}: {off} of {size}", x.name);
+    }
+}
+
 /// `target_dev_permuted.glb` as gltfpack writes a mesh: positions quantized to normalized
 /// SHORTs (8-byte stride) in the box the node's translation and scale dequantize,
 /// `KHR_mesh_quantization` required. Answers the file and the quantization step.
@@ -459,13 +471,7 @@ fn a_target_quantized_as_gltfpack_writes_it_gets_the_rig_its_float_mesh_gets() {
     // The same rig within what a 5 µm step moves: each shape's difference, as ict_eval
     // measures shape error (RMS over its RMS), well below the 3.7 % transfer error
     // (0.6 % at most, on the lip rolls).
-    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
-        let sum = |d: &mut dyn Iterator<Item = f32>| d.map(|v| v * v).sum::<f32>().sqrt();
-        let size = sum(&mut x.position_deltas.iter().map(|d| d.norm()));
-        let off =
-            sum(&mut x.position_deltas.iter().zip(&y.position_deltas).map(|(p, q)| (p - q).norm()));
-        assert!(off <= 0.015 * size, "shape {}: {off} of {size}", x.name);
-    }
+    assert_same_shapes_within(&a, &b, 0.015);
 }
 
 #[test]
@@ -511,13 +517,7 @@ fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
     let worst = off.iter().copied().fold(0.0, f32::max);
     eprintln!("_SRCPOS off by {mean} on average, {worst} at most (step {step})");
     assert!(mean <= 4.0 * step, "_SRCPOS off by {mean} on average (step {step})");
-    for (x, y) in a.skin.shapes.iter().zip(&b.skin.shapes) {
-        let sum = |d: &mut dyn Iterator<Item = f32>| d.map(|v| v * v).sum::<f32>().sqrt();
-        let size = sum(&mut x.position_deltas.iter().map(|d| d.norm()));
-        let off =
-            sum(&mut x.position_deltas.iter().zip(&y.position_deltas).map(|(p, q)| (p - q).norm()));
-        assert!(off <= 0.015 * size, "shape {}: {off} of {size}", x.name);
-    }
+    assert_same_shapes_within(&a, &b, 0.015);
     // The skeleton lands where the float source puts it.
     let world = |rig: &rigtransfer::rig::Rig| rigtransfer::rig::world_matrices(&rig.nodes);
     let (wa, wb) = (world(&a), world(&b));
