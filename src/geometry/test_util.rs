@@ -150,6 +150,20 @@ pub fn face_grid(nx: usize, ny: usize) -> TriMesh {
     TriMesh::new(positions, triangles).expect("the grid is a valid mesh")
 }
 
+/// Two [`face_grid`]s of `cells × cells`, `gap` apart with no edge between them, facing
+/// each other like closed lips: the lower (`z = 0`, the first `(cells + 1)²` vertices
+/// and `2 · cells²` triangles) faces `+z`, the upper (`z = gap`) faces `−z`.
+#[must_use]
+pub fn facing_sheets(cells: usize, gap: f32) -> TriMesh {
+    let lower = face_grid(cells, cells);
+    let n = lower.n_vertices() as u32;
+    let mut positions = lower.positions().to_vec();
+    positions.extend(lower.positions().iter().map(|p| Point3::new(p.x, p.y, gap)));
+    let mut triangles = lower.triangles().to_vec();
+    triangles.extend(lower.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+    TriMesh::new(positions, triangles).expect("two sheets")
+}
+
 /// A random triangle soup inside `[-1.2, 1.2]³`: `max(n_triangles, 1)` small triangles
 /// with independent corners (no shared vertices), of which about three in twenty are
 /// degenerate (collinear, two coincident corners, or all three coincident).

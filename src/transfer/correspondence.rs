@@ -196,18 +196,12 @@ fn face_hits(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::test_util::face_grid;
+    use crate::geometry::test_util::{face_grid, facing_sheets};
 
     /// Two sheets 1 cm apart facing each other, like the lips where the mouth closes: the
     /// lower one (z = 0) faces +z, the upper one (z = 0.01) faces −z.
     fn lips() -> TriMesh {
-        let lower = face_grid(4, 4);
-        let n = lower.n_vertices() as u32;
-        let mut positions = lower.positions().to_vec();
-        positions.extend(lower.positions().iter().map(|p| Point3::new(p.x, p.y, 0.01)));
-        let mut triangles = lower.triangles().to_vec();
-        triangles.extend(lower.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
-        TriMesh::new(positions, triangles).expect("two sheets")
+        facing_sheets(4, 0.01)
     }
 
     /// A target vertex of the lower lip, 6 mm up (nearer the upper sheet), facing +z.

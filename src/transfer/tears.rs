@@ -71,6 +71,10 @@ pub fn mend_tears(
         })
         .flatten()
         .collect();
+    let mut report = TearReport { candidates: candidates.len(), torn: torn.len(), mended: 0 };
+    if torn.is_empty() {
+        return report;
+    }
     let incident = Incidence::of(skin);
     let found: Vec<Option<SurfacePoint>> = torn
         .par_iter()
@@ -83,7 +87,6 @@ pub fn mend_tears(
             )
         })
         .collect();
-    let mut report = TearReport { candidates: candidates.len(), torn: torn.len(), mended: 0 };
     for ((v, _), hit) in torn.iter().zip(found) {
         if let Some(hit) = hit {
             hits[*v] = hit;
@@ -242,19 +245,12 @@ mod tests {
     use super::*;
     use crate::geometry::bvh::MeshBvh;
     use crate::geometry::math::Point3;
-    use crate::geometry::test_util::face_grid;
+    use crate::geometry::test_util::{face_grid, facing_sheets};
 
-    /// Two sheets a millimetre apart with no edge between them, like closed lips: the
-    /// lower (z = 0) facing +z, the upper (z = 0.001) facing −z; and the target, the
-    /// lower sheet's grid.
+    /// Two sheets a millimetre apart with no edge between them, like closed lips, and the
+    /// target: the lower sheet's grid.
     fn lips() -> (TriMesh, TriMesh) {
-        let lower = face_grid(8, 8);
-        let n = lower.n_vertices() as u32;
-        let mut positions = lower.positions().to_vec();
-        positions.extend(lower.positions().iter().map(|p| Point3::new(p.x, p.y, 0.001)));
-        let mut triangles = lower.triangles().to_vec();
-        triangles.extend(lower.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
-        (TriMesh::new(positions, triangles).expect("two sheets"), lower)
+        (facing_sheets(8, 0.001), face_grid(8, 8))
     }
 
     /// Each target vertex matched on the upper sheet where `upper(v)`, else the lower.

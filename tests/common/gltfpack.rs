@@ -111,7 +111,7 @@ pub fn source_packed_as_gltfpack_packs_a_skin(source: &[u8]) -> (Vec<u8>, f32) {
 }
 
 /// A GLB of a JSON and a BIN chunk, each padded as the spec requires.
-fn glb_from_parts(json: &[u8], bin: &[u8]) -> Vec<u8> {
+pub fn glb_from_parts(json: &[u8], bin: &[u8]) -> Vec<u8> {
     let pad = |bytes: &[u8], fill: u8| {
         let mut out = bytes.to_vec();
         out.resize(out.len().next_multiple_of(4), fill);

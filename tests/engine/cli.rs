@@ -432,18 +432,7 @@ fn quantized_permuted(dir: &Path) -> (std::path::PathBuf, f32) {
         ],
         "buffers": [{"byteLength": bin.len()}],
     });
-    let mut json = serde_json::to_vec(&json).unwrap();
-    json.resize(json.len().next_multiple_of(4), b' ');
-    let mut glb = Vec::new();
-    glb.extend(b"glTF");
-    glb.extend(2u32.to_le_bytes());
-    glb.extend(u32::try_from(28 + json.len() + bin.len()).unwrap().to_le_bytes());
-    glb.extend(u32::try_from(json.len()).unwrap().to_le_bytes());
-    glb.extend(b"JSON");
-    glb.extend(&json);
-    glb.extend(u32::try_from(bin.len()).unwrap().to_le_bytes());
-    glb.extend(b"BIN\0");
-    glb.extend(&bin);
+    let glb = crate::gltfpack::glb_from_parts(&serde_json::to_vec(&json).unwrap(), &bin);
     let step = half.iter().fold(0.0f32, |a, &h| a.max(h)) / 32767.0;
     (write(dir, "quantized.glb", &glb), step)
 }
