@@ -486,7 +486,11 @@ fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&from_packed.report).unwrap()).unwrap();
     let warnings = report["warnings"].to_string();
-    assert!(!warnings.contains("rest pose"), "{warnings}");
+    assert!(!warnings.contains("differs from the node chain"), "{warnings}");
+    let teeth_placed = report["warnings"].as_array().unwrap().iter().any(|w| {
+        w.as_str().is_some_and(|w| w.contains("\"TeethLower\" was read where its joints"))
+    });
+    assert!(teeth_placed, "{warnings}");
     let limits = rigtransfer::gltf_io::Limits::default();
     let read = |path: &Path| {
         rigtransfer::gltf_io::read_rig(&std::fs::read(path).unwrap(), None, &limits).unwrap().0
@@ -514,4 +518,16 @@ fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
         let off = (ma.column(3) - mb.column(3)).norm();
         assert!(off <= 1e-4, "node {} moved {off} m", node.name);
     }
+    // So do the lower teeth, which the packed source skins to the jaw (placed by their
+    // binds on reading): within a tenth of a millimetre, as the joints.
+    let teeth = |rig: &rigtransfer::rig::Rig| {
+        let object = rig.influences.iter().find(|o| o.mesh_name == "TeethLower").unwrap();
+        let world = rigtransfer::rig::world_matrices(&rig.nodes)[object.node.0];
+        let positions = object.primitives[0].positions.iter();
+        positions.map(|p| world.transform_point(&p.cast::<f64>())).collect::<Vec<_>>()
+    };
+    let (ta, tb) = (teeth(&a), teeth(&b));
+    assert_eq!(ta.len(), tb.len());
+    let worst = ta.iter().zip(&tb).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max);
+    assert!(worst <= 1e-4, "lower teeth {worst} m from the float source's");
 }

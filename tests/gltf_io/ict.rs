@@ -285,14 +285,28 @@ fn a_skin_packed_with_its_dequantization_in_the_inverse_binds_is_read_at_its_tru
     std::fs::write(&path, &packed).expect("writable temp dir");
     crate::external::require(crate::external::validate_gltf(&path), "the packed source");
     let (rig, warnings) = read_ok(&packed);
-    assert!(warnings.iter().all(|w| !w.contains("rest pose")), "{warnings:?}");
-    assert!(
-        warnings.iter().any(|w| w.contains("\"Face\"") && w.contains("inverse bind matrices")),
-        "{warnings:?}"
-    );
+    assert!(warnings.iter().all(|w| !w.contains("differs from the node chain")), "{warnings:?}");
+    for mesh in ["\"Face\"", "\"TeethLower\""] {
+        assert!(
+            warnings.iter().any(|w| w.contains(mesh) && w.contains("inverse bind matrices")),
+            "{mesh}: {warnings:?}"
+        );
+    }
     let pairs = rig.skin.surface.positions.iter().zip(&original.skin.surface.positions);
     let worst = pairs.map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
     assert!(worst <= step, "vertices {worst} m from the float source's (step {step})");
+    // The skinned lower teeth, an influence object, where their node chain put them in the
+    // float source: within one step of their own quantization (a 5 cm object: under 1 µm).
+    let teeth = |rig: &Rig| {
+        let object =
+            rig.influences.iter().find(|o| o.mesh_name == "TeethLower").expect("TeethLower");
+        object.primitives[0].positions.clone()
+    };
+    let (packed_teeth, float_teeth) = (teeth(&rig), teeth(original));
+    assert_eq!(packed_teeth.len(), float_teeth.len());
+    let worst =
+        packed_teeth.iter().zip(&float_teeth).map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
+    assert!(worst < 1e-6, "lower teeth {worst} m from the float source's");
     for (a, b) in rig.skin.shapes.iter().zip(&original.skin.shapes) {
         let off = a.position_deltas.iter().zip(&b.position_deltas).map(|(p, q)| (p - q).norm());
         let off = off.fold(0.0, f32::max);
