@@ -25,6 +25,47 @@ fn float_offset(json: &serde_json::Value, idx: usize) -> usize {
         as usize
 }
 
+/// Accessor `idx`'s float positions quantized as gltfpack quantizes a skinned mesh's:
+/// normalized SHORTs (8-byte stride) in the cube of side 2·`half` about `centre`, the
+/// centre of their bounding box, appended as a new view and accessor. Answers that
+/// accessor, `centre` and `half`.
+fn quantize_positions(
+    json: &mut serde_json::Value,
+    bin: &mut Vec<u8>,
+    idx: usize,
+) -> (usize, [f32; 3], f32) {
+    let get = |at: usize| f32::from_le_bytes(bin[at..at + 4].try_into().unwrap());
+    let n = json["accessors"][idx]["count"].as_u64().unwrap() as usize;
+    let at = float_offset(json, idx);
+    let positions: Vec<[f32; 3]> =
+        (0..n).map(|v| std::array::from_fn(|c| get(at + 12 * v + 4 * c))).collect();
+    let lo: [f32; 3] =
+        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MAX, f32::min));
+    let hi: [f32; 3] =
+        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MIN, f32::max));
+    let centre: [f32; 3] = std::array::from_fn(|c| (lo[c] + hi[c]) / 2.0);
+    let half = (0..3).map(|c| (hi[c] - lo[c]) / 2.0).fold(0.0f32, f32::max);
+    let (mut quantized, mut q_lo, mut q_hi) = (Vec::new(), [i16::MAX; 3], [i16::MIN; 3]);
+    for p in &positions {
+        for c in 0..3 {
+            let q = ((p[c] - centre[c]) / half * 32767.0).round() as i16;
+            (q_lo[c], q_hi[c]) = (q_lo[c].min(q), q_hi[c].max(q));
+            quantized.extend(q.to_le_bytes());
+        }
+        quantized.extend([0u8; 2]);
+    }
+    let view = push_view(json, bin, &quantized, Some(8));
+    json["bufferViews"][view]["target"] = 34962.into();
+    let accessor = push_accessor(
+        json,
+        serde_json::json!({
+            "bufferView": view, "componentType": 5122, "normalized": true, "count": n,
+            "type": "VEC3", "min": q_lo, "max": q_hi
+        }),
+    );
+    (accessor, centre, half)
+}
+
 /// `source` (the ICT `source_rig.glb`) as gltfpack packs a skinned mesh: the skin's positions quantized to
 /// normalized SHORTs (8-byte stride) in a cube of side 2·`half` about `centre`, its morph
 /// deltas in those units, and the dequantization `T(centre)·S(half)` folded into every
@@ -41,40 +82,8 @@ pub fn source_packed_as_gltfpack_packs_a_skin(source: &[u8]) -> (Vec<u8>, f32) {
     let primitive = json["meshes"][mesh]["primitives"][0].clone();
     let positions_idx = primitive["attributes"]["POSITION"].as_u64().unwrap() as usize;
     let n = json["accessors"][positions_idx]["count"].as_u64().unwrap() as usize;
-    let at = float_offset(&json, positions_idx);
-    let positions: Vec<[f32; 3]> =
-        (0..n).map(|v| std::array::from_fn(|c| get(&bin, at + 12 * v + 4 * c))).collect();
-    let lo: [f32; 3] =
-        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MAX, f32::min));
-    let hi: [f32; 3] =
-        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MIN, f32::max));
-    let centre: [f32; 3] = std::array::from_fn(|c| (lo[c] + hi[c]) / 2.0);
-    let half = (0..3).map(|c| (hi[c] - lo[c]) / 2.0).fold(0.0f32, f32::max);
-    // The quantized positions, appended as a new view.
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
-    let view_offset = bin.len();
-    let (mut q_lo, mut q_hi) = ([i16::MAX; 3], [i16::MIN; 3]);
-    for p in &positions {
-        for c in 0..3 {
-            let q = ((p[c] - centre[c]) / half * 32767.0).round() as i16;
-            (q_lo[c], q_hi[c]) = (q_lo[c].min(q), q_hi[c].max(q));
-            bin.extend(q.to_le_bytes());
-        }
-        bin.extend([0u8; 2]);
-    }
-    let views = json["bufferViews"].as_array_mut().unwrap();
-    views.push(serde_json::json!({
-        "buffer": 0, "byteOffset": view_offset, "byteLength": 8 * n, "byteStride": 8, "target": 34962
-    }));
-    let view = views.len() - 1;
-    let accessors = json["accessors"].as_array_mut().unwrap();
-    accessors.push(serde_json::json!({
-        "bufferView": view, "componentType": 5122, "normalized": true, "count": n, "type": "VEC3",
-        "min": q_lo, "max": q_hi
-    }));
-    json["meshes"][mesh]["primitives"][0]["attributes"]["POSITION"] = (accessors.len() - 1).into();
+    let (quantized, centre, half) = quantize_positions(&mut json, &mut bin, positions_idx);
+    json["meshes"][mesh]["primitives"][0]["attributes"]["POSITION"] = quantized.into();
     // Morph position deltas in the quantized units (normals keep theirs: the scale is uniform).
     for target in primitive["targets"].as_array().unwrap() {
         let idx = target["POSITION"].as_u64().unwrap() as usize;
@@ -204,7 +213,6 @@ fn push_accessor(json: &mut serde_json::Value, accessor: serde_json::Value) -> u
 /// chain put them before; read through the node chain, at their quantized size about
 /// their node's origin.
 fn skin_the_lower_teeth_to_the_jaw_packed(json: &mut serde_json::Value, bin: &mut Vec<u8>) {
-    let get = |bin: &[u8], at: usize| f32::from_le_bytes(bin[at..at + 4].try_into().unwrap());
     let named = |json: &serde_json::Value, name: &str| {
         json["nodes"].as_array().unwrap().iter().position(|n| n["name"] == name).unwrap()
     };
@@ -215,32 +223,7 @@ fn skin_the_lower_teeth_to_the_jaw_packed(json: &mut serde_json::Value, bin: &mu
     let positions_idx =
         json["meshes"][mesh]["primitives"][0]["attributes"]["POSITION"].as_u64().unwrap() as usize;
     let n = json["accessors"][positions_idx]["count"].as_u64().unwrap() as usize;
-    let at = float_offset(json, positions_idx);
-    let positions: Vec<[f32; 3]> =
-        (0..n).map(|v| std::array::from_fn(|c| get(bin, at + 12 * v + 4 * c))).collect();
-    let lo: [f32; 3] =
-        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MAX, f32::min));
-    let hi: [f32; 3] =
-        std::array::from_fn(|c| positions.iter().map(|p| p[c]).fold(f32::MIN, f32::max));
-    let centre: [f32; 3] = std::array::from_fn(|c| (lo[c] + hi[c]) / 2.0);
-    let half = (0..3).map(|c| (hi[c] - lo[c]) / 2.0).fold(0.0f32, f32::max);
-    let (mut quantized, mut q_lo, mut q_hi) = (Vec::new(), [i16::MAX; 3], [i16::MIN; 3]);
-    for p in &positions {
-        for c in 0..3 {
-            let q = ((p[c] - centre[c]) / half * 32767.0).round() as i16;
-            (q_lo[c], q_hi[c]) = (q_lo[c].min(q), q_hi[c].max(q));
-            quantized.extend(q.to_le_bytes());
-        }
-        quantized.extend([0u8; 2]);
-    }
-    let view = push_view(json, bin, &quantized, Some(8));
-    let quantized = push_accessor(
-        json,
-        serde_json::json!({
-            "bufferView": view, "componentType": 5122, "normalized": true, "count": n,
-            "type": "VEC3", "min": q_lo, "max": q_hi
-        }),
-    );
+    let (quantized, centre, half) = quantize_positions(json, bin, positions_idx);
     let view = push_view(json, bin, &vec![0u8; 4 * n], None);
     let joints = push_accessor(
         json,
