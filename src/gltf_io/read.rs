@@ -204,18 +204,7 @@ fn read_skin(
     if read.surface.triangles.is_empty() {
         return Err(GltfError::NoTriangles { mesh: mesh.label.clone() });
     }
-    limits::check(
-        format!("joint count of skin {skin_idx}"),
-        gltf_skin.joints.len() as u64,
-        reader.limits().max_joints,
-    )?;
-    let joints = gltf_skin
-        .joints
-        .iter()
-        .enumerate()
-        .map(|(slot, j)| scene.require(j.value(), || format!("joint {slot} of skin {skin_idx}")))
-        .collect::<Result<Vec<_>, _>>()?;
-    let inverse_bind = read_inverse_binds(reader, gltf_skin, skin_idx)?;
+    let (joints, inverse_bind) = read_joints(reader, scene, gltf_skin, skin_idx)?;
     let joint_worlds: Vec<Matrix4d> = joints.iter().map(|j| world[j.0]).collect();
     let mut placement = world[node_id.0];
     let mut mesh = mesh;
@@ -255,16 +244,32 @@ fn influence_bind(
     positions: &[Point3],
 ) -> Option<Matrix4d> {
     let gltf_skin = reader.root().skins.get(skin_idx)?;
-    if gltf_skin.joints.len() as u64 > reader.limits().max_joints {
-        return None;
-    }
-    let joint_worlds: Option<Vec<Matrix4d>> = gltf_skin
+    let (joints, inverse_bind) = read_joints(reader, scene, gltf_skin, skin_idx).ok()?;
+    let joint_worlds: Vec<Matrix4d> = joints.iter().map(|j| world[j.0]).collect();
+    bind_placement(positions, &world[node_id.0], &joint_worlds, &inverse_bind)
+}
+
+/// Skin `skin_idx`'s joints (within the joint limit, each a node of the scene) and its
+/// inverse bind matrices.
+fn read_joints(
+    reader: &AccessorReader<'_>,
+    scene: &Scene,
+    gltf_skin: &json::Skin,
+    skin_idx: usize,
+) -> Result<(Vec<NodeId>, Vec<Matrix4d>), GltfError> {
+    limits::check(
+        format!("joint count of skin {skin_idx}"),
+        gltf_skin.joints.len() as u64,
+        reader.limits().max_joints,
+    )?;
+    let joints = gltf_skin
         .joints
         .iter()
-        .map(|j| scene.require(j.value(), String::new).ok().map(|id| world[id.0]))
-        .collect();
-    let inverse_bind = read_inverse_binds(reader, gltf_skin, skin_idx).ok()?;
-    bind_placement(positions, &world[node_id.0], &joint_worlds?, &inverse_bind)
+        .enumerate()
+        .map(|(slot, j)| scene.require(j.value(), || format!("joint {slot} of skin {skin_idx}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let inverse_bind = read_inverse_binds(reader, gltf_skin, skin_idx)?;
+    Ok((joints, inverse_bind))
 }
 
 fn placed_by_binds_warning(label: &str) -> String {

@@ -36,7 +36,7 @@ use rayon::prelude::*;
 
 use crate::geometry::closest::{SurfacePoint, surface_point_on_triangle};
 use crate::geometry::interp::nearest_corner;
-use crate::geometry::mesh::{Adjacency, TriMesh};
+use crate::geometry::mesh::{Adjacency, TriMesh, vertex_rows};
 use crate::transfer::report::TearReport;
 
 /// A candidate is a target vertex with fewer than this fraction of its neighbours' matches
@@ -213,25 +213,8 @@ struct Incidence {
 
 impl Incidence {
     fn of(mesh: &TriMesh) -> Self {
-        let n = mesh.n_vertices();
-        let mut offsets = vec![0u32; n + 1];
-        for t in mesh.triangles() {
-            for &c in t {
-                offsets[c as usize + 1] += 1;
-            }
-        }
-        for i in 0..n {
-            offsets[i + 1] += offsets[i];
-        }
-        let mut next = offsets.clone();
-        let mut triangles = vec![0u32; offsets[n] as usize];
-        for (t, corners) in mesh.triangles().iter().enumerate() {
-            for &c in corners {
-                // Triangle indices fit u32 (TriMesh's size limit).
-                triangles[next[c as usize] as usize] = t as u32;
-                next[c as usize] += 1;
-            }
-        }
+        let (offsets, triangles) =
+            vertex_rows(mesh.n_vertices(), mesh.triangles(), |t, tri| tri.map(|c| (c, t)));
         Self { offsets, triangles }
     }
 

@@ -520,14 +520,13 @@ fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
     }
     // So do the lower teeth, which the packed source skins to the jaw (placed by their
     // binds on reading): within a tenth of a millimetre, as the joints.
+    // (The reader keeps every vertex in scene space.)
     let teeth = |rig: &rigtransfer::rig::Rig| {
         let object = rig.influences.iter().find(|o| o.mesh_name == "TeethLower").unwrap();
-        let world = rigtransfer::rig::world_matrices(&rig.nodes)[object.node.0];
-        let positions = object.primitives[0].positions.iter();
-        positions.map(|p| world.transform_point(&p.cast::<f64>())).collect::<Vec<_>>()
+        object.primitives[0].positions.clone()
     };
     let (ta, tb) = (teeth(&a), teeth(&b));
     assert_eq!(ta.len(), tb.len());
-    let worst = ta.iter().zip(&tb).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max);
+    let worst = ta.iter().zip(&tb).map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
     assert!(worst <= 1e-4, "lower teeth {worst} m from the float source's");
 }
