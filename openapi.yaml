@@ -639,12 +639,17 @@ components:
             (`target_border`: `open`, `creases` for a closed target, or `none`), and the source
             border vertices of the mouth opening whose pairs option `mouth_border_looseness`
             loosens (`mouth_border_vertices`, 0 when no loop lies near the lip landmarks; each
-            refit's `mouth_border_pairs` counts those paired).
+            refit's `mouth_border_pairs` counts those paired), and whether stage
+            `compatible_matches` ran (`compatible_matches`, option `compatible_matches`: by
+            default on closed targets only; each refit's `compatible` counts the samples whose
+            nearest point faced away and that were matched to the nearest point facing their
+            way instead).
           properties:
             iterations: { type: array, items: { type: object, additionalProperties: true } }
             folds_straight: { type: integer }
             target_border: { type: string, enum: [none, open, creases] }
             mouth_border_vertices: { type: integer }
+            compatible_matches: { type: boolean }
         relax:
           type: object
           description: |

@@ -13,7 +13,9 @@
 //! 2. [`orientation`] (beyond the paper; `orient_target`): a target wound inside out is
 //!    matched against its reversed winding. [`refine`] (beyond the paper;
 //!    `refine_iterations: 0` skips it): the warp re-fitted
-//!    on trusted closest-point, border-to-border and landmark pairs with falling stiffness.
+//!    on trusted closest-point, border-to-border and landmark pairs with falling stiffness;
+//!    on a closed target a sample whose nearest point faces away is matched to the nearest
+//!    one facing its way (`compatible_matches`).
 //! 3. [`stick`]: every warped skin vertex moved to its closest target point (Eq. 4).
 //! 4. [`relax`] (beyond the paper; `relax_iterations: 0` skips it): the stick's correction
 //!    smoothed over the skin and re-projected, so neighbours slide together.

@@ -111,6 +111,21 @@ pub enum ShapeTurn {
     Landmarks,
 }
 
+/// When `refine` matches a skin sample whose nearest target point faces away from it to
+/// the nearest point that faces its way instead (see [`crate::transfer::refine`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompatibleMatches {
+    /// Never: such a sample is left out of the refit (the trust test's verdict).
+    Off,
+    /// On a closed target only (no open border: a voxel remesh's thin shell, a capped
+    /// bust), where the inner sheet under the face is nearest to every sample the warp
+    /// leaves under the outer one.
+    Closed,
+    /// On every target.
+    Always,
+}
+
 /// Fewest target vertices on the rigidly moved skin for `shape_turn: rigid_skin`.
 pub const MIN_RIGID_SKIN_PAIRS: usize = 20;
 
@@ -211,6 +226,14 @@ pub struct Options {
     /// scan's noise and a remesher's slivers turn raw face normals by tens of degrees,
     /// and good matches are refused. 0 judges by the raw face normals (the earlier rule).
     pub match_normal_smoothing: usize,
+    /// Stage `compatible_matches` (beyond the paper): where `refine` matches a skin sample
+    /// whose nearest target point faces away from it (the normal test fails), match it to
+    /// the nearest point within `compatible_match_distance` that faces its way: `closed`
+    /// (on closed targets only), `always` or `off`.
+    pub compatible_matches: CompatibleMatches,
+    /// How far (a fraction of the target's bounding-box diagonal, at most
+    /// `match_max_distance`) a compatible match may lie, for `compatible_matches`.
+    pub compatible_match_distance: f32,
     /// A match on the open border of the target (a cropped scan's edge) is not trusted:
     /// the source surface the target lacks is not dragged onto its edge.
     pub reject_border_matches: bool,
@@ -403,6 +426,8 @@ impl Default for Options {
             match_max_distance: 0.05,
             match_max_angle: 45.0,
             match_normal_smoothing: 2,
+            compatible_matches: CompatibleMatches::Closed,
+            compatible_match_distance: 0.02,
             reject_border_matches: true,
             stick_trusted_only: true,
             orient_target: true,
@@ -488,6 +513,7 @@ impl Options {
             real("match_max_distance", self.match_max_distance, Positive),
             real("match_max_angle", self.match_max_angle, Angle),
             count("match_normal_smoothing", self.match_normal_smoothing, 0, 100),
+            real("compatible_match_distance", self.compatible_match_distance, Positive),
             count("relax_iterations", self.relax_iterations, 0, 1000),
             count("relax_smoothing_steps", self.relax_smoothing_steps, 1, 100),
             real("relax_momentum", self.relax_momentum, Momentum),

@@ -33,6 +33,17 @@
 //! 0.072 and eye joints 1.84 → 1.27 mm with the smoothed test).
 //! The border test keeps a cropped scan from dragging the part of the source it lacks
 //! onto its edge.
+//!
+//! Stage `compatible_matches` (option of the same name, by default on closed targets
+//! only): a sample whose nearest target point fails the normal test is matched instead to
+//! the nearest point within `compatible_match_distance` of the diagonal whose normal
+//! passes it ([`MatchFilter::match_compatible`]). On a closed target (a voxel remesh's
+//! thin shell) the inner sheet lies under the face, so every sample the warp leaves under
+//! the outer sheet is nearest to the inner one, which faces away: the refit went without
+//! half its samples on a 4 mm voxel remesh (corr 4.09 → 3.46 mm with the stage) and
+//! without a third on a 3 mm shell made of dev_decimated (2.42 → 1.82). On an open
+//! target the refused samples are at the lips and lids, where a point facing the same
+//! way a few millimetres off is the wrong lip, so `closed` leaves them refused.
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -45,6 +56,7 @@ use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::{Tps, TpsError};
 use crate::rig::landmarks::LandmarkPairs;
+use crate::transfer::options::CompatibleMatches;
 use crate::transfer::report::{RefineIteration, Summary};
 use crate::transfer::{Options, Report, TransferError};
 
@@ -68,6 +80,10 @@ pub struct MatchFilter<'a> {
     reject_border: bool,
     max_distance: f32,
     min_cos: f32,
+    /// Whether refine's samples whose nearest point fails the normal test look for the
+    /// nearest one that passes it (`compatible_matches`), and within which distance.
+    compatible: bool,
+    compatible_distance: f32,
 }
 
 impl<'a> MatchFilter<'a> {
@@ -75,17 +91,66 @@ impl<'a> MatchFilter<'a> {
     #[must_use]
     pub fn new(target: &'a TriMesh, options: &Options) -> Self {
         let target_normals = judging_normals(target, options.match_normal_smoothing);
-        let border = (options.reject_border_matches || options.match_borders)
+        let closed_only = options.compatible_matches == CompatibleMatches::Closed;
+        let border = (options.reject_border_matches || options.match_borders || closed_only)
             .then(|| Border::of(target))
             .filter(|b| !b.is_empty());
+        let compatible = match options.compatible_matches {
+            CompatibleMatches::Off => false,
+            CompatibleMatches::Closed => border.is_none(),
+            CompatibleMatches::Always => true,
+        };
+        let max_distance = options.match_max_distance * target.diagonal();
         Self {
             target,
             target_normals,
             border,
             reject_border: options.reject_border_matches,
-            max_distance: options.match_max_distance * target.diagonal(),
+            max_distance,
             min_cos: options.match_max_angle.to_radians().cos(),
+            compatible,
+            compatible_distance: (options.compatible_match_distance * target.diagonal())
+                .min(max_distance),
         }
+    }
+
+    /// Whether [`Self::match_compatible`] replaces anything on this target.
+    #[must_use]
+    pub const fn seeks_compatible(&self) -> bool {
+        self.compatible
+    }
+
+    /// Stage `compatible_matches`: replaces each of `hits` (the nearest target points of
+    /// `points`, whose unit normals are `normals`) that fails the normal test by the
+    /// nearest target point within the compatible distance whose judging normal passes
+    /// it, where there is one; returns how many were replaced. Does nothing unless
+    /// [`Self::seeks_compatible`].
+    pub fn match_compatible(
+        &self,
+        bvh: &MeshBvh,
+        points: &[Point3],
+        normals: &[Vector3],
+        hits: &mut [SurfacePoint],
+    ) -> usize {
+        if !self.compatible {
+            return 0;
+        }
+        let refused: Vec<usize> = (0..hits.len())
+            .filter(|&i| self.judge(&normals[i], &hits[i]) == Verdict::NormalMismatch)
+            .collect();
+        let queries: Vec<Point3> = refused.iter().map(|&i| points[i]).collect();
+        let found =
+            bvh.closest_points_where(self.target, &queries, self.compatible_distance, |j, t| {
+                normals[refused[j]].dot(&self.target_normals[t as usize]) >= self.min_cos
+            });
+        let mut replaced = 0;
+        for (&i, hit) in refused.iter().zip(found) {
+            if let Some(hit) = hit {
+                hits[i] = hit;
+                replaced += 1;
+            }
+        }
+        replaced
     }
 
     /// Judges the match of a point with unit normal `normal` (zero when unknown) to `hit`.
@@ -228,6 +293,7 @@ pub fn refine(
     let source_border = Border::of(source_mesh);
     let mouth = mouth_loop(source_mesh, &source_border, landmarks);
     report.refine.mouth_border_vertices = mouth.len();
+    report.refine.compatible_matches = filter.seeks_compatible();
     let borders = options
         .match_borders
         .then(|| BorderMatch::new(source_mesh, &source_border, filter, options.match_creases));
@@ -250,9 +316,12 @@ pub fn refine(
         let stiffness = stiffness_at(options, k);
         warp_vertices(&current, rest, &rest_normals, &active, &mut positions, &mut normals);
         let sample_points: Vec<Point3> = samples.iter().map(|&i| positions[i]).collect();
-        let hits = target_bvh.closest_points(filter.target, &sample_points);
-        let verdicts: Vec<Verdict> =
-            samples.iter().zip(&hits).map(|(&i, h)| filter.judge(&normals[i], h)).collect();
+        let sample_normals: Vec<Vector3> = samples.iter().map(|&i| normals[i]).collect();
+        let mut hits = target_bvh.closest_points(filter.target, &sample_points);
+        let distance: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
+        let compatible =
+            filter.match_compatible(target_bvh, &sample_points, &sample_normals, &mut hits);
+        let verdicts = judge_matches(&sample_normals, &hits, filter);
         let counts = Verdicts::count(&verdicts);
 
         let mut p: Vec<Point3d> = landmarks.source.iter().map(to_f64).collect();
@@ -282,7 +351,6 @@ pub fn refine(
             n_reverse_pairs = reverse.add_pairs(&warped, &mut p, &mut q);
             looseness.resize(p.len(), 1.0);
         }
-        let distance: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
         let looseness = looseness.iter().any(|&x| x != 1.0).then_some(looseness);
         let tps = fit_dropping_coincident(&p, &q, looseness.as_deref(), stiffness)
             .map_err(TransferError::DenseTps)?;
@@ -294,6 +362,7 @@ pub fn refine(
             rejected_too_far: counts.too_far,
             rejected_normal: counts.normal_mismatch,
             rejected_border: counts.on_border,
+            compatible,
             border_pairs: n_border_pairs,
             mouth_border_pairs: n_mouth_pairs,
             reverse_pairs: n_reverse_pairs,
@@ -963,6 +1032,76 @@ mod tests {
         let smoothed = normal_mismatches(2);
         assert!(raw > 100, "raw face normals of the noisy sheet scatter: {raw} of 800 refused");
         assert!(smoothed * 4 < raw, "two umbrella steps: {smoothed} refused against {raw} raw");
+    }
+
+    /// A closed thin shell, as a voxel remesher makes of an open scan: the unit sphere
+    /// facing out and, `thickness` under it, a second sphere facing in.
+    fn thin_shell(thickness: f32) -> TriMesh {
+        let outer = crate::geometry::test_util::icosphere(4);
+        let n = outer.n_vertices() as u32;
+        let mut positions = outer.positions().to_vec();
+        positions.extend(outer.positions().iter().map(|p| p * (1.0 - thickness)));
+        let mut triangles = outer.triangles().to_vec();
+        triangles.extend(outer.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+        TriMesh::new(positions, triangles).expect("two spheres")
+    }
+
+    /// Points just under the outer sheet of [`thin_shell`]`(0.05)`, facing out, with their
+    /// nearest matches: all on the inner sheet.
+    fn points_under_the_skin(shell: &TriMesh, bvh: &MeshBvh) -> (Vec<Point3>, Vec<Vector3>) {
+        let directions = [Vector3::x(), -Vector3::y(), Vector3::new(0.6, 0.0, 0.8)];
+        let points: Vec<Point3> = directions.iter().map(|d| Point3::from(d * 0.96)).collect();
+        for hit in bvh.closest_points(shell, &points) {
+            assert!(
+                (hit.point.coords.norm() - 0.95).abs() < 0.01,
+                "{:?} is on the inner sheet",
+                hit
+            );
+        }
+        (points, directions.to_vec())
+    }
+
+    #[test]
+    fn on_a_closed_shell_a_sample_facing_out_is_matched_to_the_outer_sheet() {
+        let shell = thin_shell(0.05);
+        let bvh = MeshBvh::build(&shell);
+        let (points, normals) = points_under_the_skin(&shell, &bvh);
+        let filter = MatchFilter::new(&shell, &Options::default());
+        assert!(filter.seeks_compatible(), "the shell has no open border");
+        let mut hits = bvh.closest_points(&shell, &points);
+        let refused = judge_matches(&normals, &hits, &filter);
+        assert!(refused.iter().all(|v| *v == Verdict::NormalMismatch), "{refused:?}");
+
+        assert_eq!(filter.match_compatible(&bvh, &points, &normals, &mut hits), 3);
+        for hit in &hits {
+            assert!((hit.point.coords.norm() - 1.0).abs() < 0.01, "{hit:?} is on the outer sheet");
+        }
+        let verdicts = judge_matches(&normals, &hits, &filter);
+        assert!(verdicts.iter().all(|v| *v == Verdict::Trusted), "{verdicts:?}");
+    }
+
+    #[test]
+    fn compatible_matches_stay_within_their_distance_and_off_when_asked() {
+        let shell = thin_shell(0.05);
+        let bvh = MeshBvh::build(&shell);
+        let (points, normals) = points_under_the_skin(&shell, &bvh);
+        let nearest = bvh.closest_points(&shell, &points);
+        // The outer sheet is 0.04 away, 1.2 % of the shell's diagonal (2√3).
+        for options in [
+            Options { compatible_matches: CompatibleMatches::Off, ..Options::default() },
+            Options { compatible_match_distance: 0.01, ..Options::default() },
+        ] {
+            let filter = MatchFilter::new(&shell, &options);
+            let mut hits = nearest.clone();
+            assert_eq!(filter.match_compatible(&bvh, &points, &normals, &mut hits), 0);
+            assert_eq!(hits, nearest);
+        }
+        // An open sheet is not searched unless `always`.
+        let sheet = face_grid(4, 4);
+        assert!(!MatchFilter::new(&sheet, &Options::default()).seeks_compatible());
+        let always =
+            Options { compatible_matches: CompatibleMatches::Always, ..Options::default() };
+        assert!(MatchFilter::new(&sheet, &always).seeks_compatible());
     }
 
     #[test]

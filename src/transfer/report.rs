@@ -199,6 +199,10 @@ pub struct RefineIteration {
     pub rejected_too_far: usize,
     pub rejected_normal: usize,
     pub rejected_border: usize,
+    /// Samples whose nearest point failed the normal test and that were matched to the
+    /// nearest point facing their way instead (stage `compatible_matches`); they are
+    /// counted among the verdicts above by their new match.
+    pub compatible: usize,
     /// Source border vertices paired with the target's border.
     pub border_pairs: usize,
     /// Of those, the mouth opening's, fitted `mouth_border_looseness` times as loosely.
@@ -222,6 +226,9 @@ pub struct RefineReport {
     /// Source border vertices of the mouth opening (0: no loop found near the lip
     /// landmarks); their pairs are loosened by `mouth_border_looseness`.
     pub mouth_border_vertices: usize,
+    /// Whether stage `compatible_matches` ran on this target (option
+    /// `compatible_matches`: `closed` runs it when the target has no open border).
+    pub compatible_matches: bool,
 }
 
 /// The correspondence used for attributes, weights and shapes (§5.5).

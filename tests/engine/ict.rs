@@ -466,7 +466,7 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
         let [_, landmarks, truth] = dev_target(name);
         [closed.clone(), landmarks, truth]
     };
-    // Measured 0.910 / 0.0456 / 1.627 / 1.243 (the open target: 0.887 / 0.0367 / 1.539 /
+    // Measured 0.908 / 0.0455 / 1.631 / 1.247 (the open target: 0.887 / 0.0367 / 1.539 /
     // 0.899; the caps join the lips, so shape smoothing on the target blends across the
     // mouth).
     let guard = Guard {
@@ -495,6 +495,112 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
         let corr = figure(&eval, "corr_mean_mm");
         assert!(corr > 1.1, "without the creases corr = {corr}, expected above 1.1 mm");
     }
+}
+
+/// `dev_decimated` as a voxel remesher's closed shell: its surface, a second sheet 3 mm
+/// under it along the vertex normals facing in, and a strip joining their borders. The
+/// warped skin lies partly under the outer sheet, where the inner one is nearest and faces
+/// away; stage `compatible_matches` matches those samples to the outer sheet instead of
+/// leaving them out of the refits.
+#[test]
+fn issue_4_on_a_closed_shell_refine_matches_the_outer_sheet() {
+    let dir = tempfile::tempdir().unwrap();
+    let shell = dir.path().join("shell.obj");
+    std::fs::write(&shell, thin_shell_obj(&ict("target_dev_decimated.glb"), 0.003)).unwrap();
+    let [_, landmarks, truth] = dev_target("decimated");
+    // The shell's outer sheet is the target's vertices, in order; ict_eval finds them by
+    // position among the inner sheet's.
+    let run_shell = |options: &str| {
+        let path = dir.path().join("options.json");
+        std::fs::write(&path, options).unwrap();
+        let run = transfer_onto(&shell, &landmarks, "decimated", dir.path(), Some(&path));
+        assert!(run.status.success(), "{}", run.stderr);
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+        let eval = external::ict_eval(&run.output, &truth);
+        let figures = external::eval_skipped(&eval).is_none().then(|| {
+            assert_eq!(eval["summary"]["complete"], true, "missing {}", eval["missing"]);
+            assert_eq!(eval["matched_by_position"], 1.0, "{}", eval["warnings"]);
+            ["corr_mean_mm", "shape_rel_mean", "inner_mean_mm", "eye_joint_mean_mm"]
+                .map(|key| figure(&eval, key))
+        });
+        eprintln!("  shell {options}: corr / shape / inner / eye {figures:?}");
+        (report["refine"].clone(), figures)
+    };
+    let (refine, figures) = run_shell("{}");
+    assert_eq!(refine["compatible_matches"], true, "{refine}");
+    let iterations = refine["iterations"].as_array().unwrap();
+    let compatible: u64 = iterations.iter().map(|it| it["compatible"].as_u64().unwrap()).sum();
+    assert!(compatible > 0, "no sample was matched to the outer sheet: {refine}");
+    let last = iterations.last().unwrap();
+    assert!(last["rejected_normal"].as_u64().unwrap() < 10, "{last}");
+    // Measured 1.819 / 0.0540 / 2.404 / 1.378 (the open target: 1.545 / 0.0531 / 2.307 /
+    // 1.037; without the stage 2.422 / 0.0560 / 2.328 / 1.451).
+    if let Some(figures) = figures {
+        for (got, guard) in figures.iter().zip([1.95, 0.057, 2.50, 1.45]) {
+            assert!(*got <= guard, "shell figures {figures:?}, guards 1.95 / 0.057 / 2.50 / 1.45");
+        }
+    }
+    // Without the stage the refits leave a third of the samples out (measured 50 of 150 in
+    // the last) and the correspondence is a third worse.
+    let (refine, figures) = run_shell(r#"{"compatible_matches": "off"}"#);
+    assert_eq!(refine["compatible_matches"], false);
+    let last = refine["iterations"].as_array().unwrap().last().unwrap().clone();
+    assert!(last["rejected_normal"].as_u64().unwrap() > 30, "{last}");
+    if let Some([corr, ..]) = figures {
+        assert!(corr > 2.2, "without compatible matches corr = {corr}, expected above 2.2 mm");
+    }
+    // An open target does not run the stage.
+    let open = transfer_ict("decimated", dir.path(), None);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&open.report).unwrap()).unwrap();
+    assert_eq!(report["refine"]["compatible_matches"], false);
+}
+
+/// An OBJ of the target at `path` made a closed shell `thickness` thick (target units):
+/// the surface, a copy moved `thickness` inwards along the area-weighted vertex normals
+/// and wound the other way, and a strip of two triangles per border edge joining them.
+fn thin_shell_obj(path: &Path, thickness: f32) -> String {
+    use rigtransfer::geometry::mesh::TriMesh;
+    use rigtransfer::gltf_io::{Limits, read_target};
+    let (surface, _) =
+        read_target(&std::fs::read(path).unwrap(), None, &Limits::default()).unwrap();
+    let mesh = TriMesh::new(surface.positions.clone(), surface.triangles.clone()).unwrap();
+    let normals = mesh.vertex_normals();
+    let n = surface.positions.len() as u32;
+    let mut positions = surface.positions.clone();
+    positions.extend(surface.positions.iter().zip(&normals).map(|(p, v)| p - v * thickness));
+    let mut triangles = surface.triangles.clone();
+    triangles.extend(surface.triangles.iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+    for [a, b] in border_edges(&surface.triangles) {
+        triangles.push([b, a, a + n]);
+        triangles.push([b, a + n, b + n]);
+    }
+    let mut obj = String::from("o Face\n");
+    for p in &positions {
+        obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
+    }
+    for [a, b, c] in &triangles {
+        obj.push_str(&format!("f {} {} {}\n", a + 1, b + 1, c + 1));
+    }
+    obj
+}
+
+/// The border edges of `triangles` (used by one triangle), as that triangle walks them.
+fn border_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
+    use std::collections::HashMap;
+    let mut count: HashMap<(u32, u32), usize> = HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    triangles
+        .iter()
+        .flat_map(|t| (0..3).map(move |k| [t[k], t[(k + 1) % 3]]))
+        .filter(|&[a, b]| count[&(a.min(b), a.max(b))] == 1)
+        .collect()
 }
 
 /// Fans (from each loop's first vertex) closing every border loop of `triangles`, wound
