@@ -539,14 +539,17 @@ def remesh_face(doc, lms, points, triangles, keep_points=False):
     """Replaces the truth's `Face` (at the scene origin) by a new mesh over the same
     surface: each of `points` takes the attributes of its closest point on the identity's
     skin and, unless `keep_points`, that point's position too. The landmarks (`lms`, with
-    vertex indices into the old Face) become positions, as for the decimated targets: the
-    closest point on the new surface to the identity's landmark vertex."""
+    vertex indices into the old Face, or positions on it) become positions, as for the
+    decimated targets: the closest point on the new surface to the identity's landmark."""
     p, tris = face_world(doc), face_triangles(doc)
     tri_of, bary, _ = closest_on_mesh(points, p, tris)
     resample_face(doc, tris[tri_of], bary, triangles)
     if keep_points:
         doc.arrays[doc.attrs(doc.prim("Face"))["POSITION"]] = points.astype(np.float32)
-    true_points = np.array([p[lm["vertex"]] for lm in lms["landmarks"]])
+    # A decimated target's landmarks have no vertex: their positions are already points
+    # of the identity's surface.
+    true_points = np.array([p[lm["vertex"]] if "vertex" in lm else lm["position"]
+                            for lm in lms["landmarks"]])
     _, _, on_surface = closest_on_mesh(true_points, face_world(doc), face_triangles(doc))
     lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in q]}
                         for lm, q in zip(lms["landmarks"], on_surface)]

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Builds voxel remeshes of dev_permuted made by Blender's own voxel remesher, with truths.
+"""Builds voxel remeshes of the development targets made by Blender's own voxel remesher,
+with truths (most of dev_permuted; a few of dev_decimated and dev_sparse, other identities).
 
 make_unseen_targets.py's `remeshed` clusters vertices on a voxel grid, which keeps the
 face an open surface. A modelling tool's voxel remesher (Blender's Remesh modifier in
@@ -17,6 +18,9 @@ tests; the README's stress section lists what they gave.
 | `voxel_shell3` | 6 mm inwards | 3 mm | a closed shell (59,660 vertices) |
 | `voxel_outer3` | 6 mm inwards | 3 mm | `voxel_shell3`'s outer sheet alone (faces whose corners lie within 1.5 mm of the skin) |
 | `voxel_thin4` | 3 mm inwards | 4 mm | a voxel larger than the shell is thick: 31,030 vertices, rough, creases everywhere |
+| `voxel_dec_shell3` | 6 mm inwards | 3 mm | `voxel_shell3` made of dev_decimated's identity |
+| `voxel_dec_thin4` | 3 mm inwards | 4 mm | `voxel_thin4` made of dev_decimated's identity |
+| `voxel_sparse_shell2` | 4 mm inwards | 2 mm | a finer shell of dev_sparse's identity (its 10 landmarks) |
 
 Usage: make_voxel_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
 
@@ -104,27 +108,33 @@ def outer_sheet(q, t, skin_p, skin_t, within=0.0015):
     return q[used], renumber[kept]
 
 
-def save_voxel_target(ict, out, name, thickness, voxel, outer_only=False):
-    doc = base.Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
-    lms = base.load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
+def save_voxel_target(ict, out, name, thickness, voxel, outer_only=False, dev="permuted"):
+    doc = base.Doc(os.path.join(ict, "target_dev_%s_truth.glb" % dev))
+    lms = base.load_landmarks(os.path.join(ict, "target_dev_%s_landmarks.json" % dev))
     if np.abs(doc.world("Face") - np.eye(4)).max() > 1e-9:
         raise SystemExit("make_voxel_targets expects the truth's Face at the scene origin")
     p, tris = base.face_world(doc), base.face_triangles(doc)
-    q, t = voxel_remesh(os.path.join(ict, "target_dev_permuted.glb"), thickness, voxel)
+    q, t = voxel_remesh(os.path.join(ict, "target_dev_%s.glb" % dev), thickness, voxel)
     if outer_only:
         q, t = outer_sheet(q, t, p, tris)
     # The remesh's own positions: its vertices lie off the skin (an inner sheet, rims).
     base.remesh_face(doc, lms, q, t, keep_points=True)
     what = "outer sheet of " if outer_only else ""
     base.save_set(out, name, doc, lms, {
-        "derived": "%sdev_permuted solidified %g mm inwards and voxel-remeshed at %g mm by Blender"
-                   % (what, thickness * 1000, voxel * 1000)})
+        "derived": "%sdev_%s solidified %g mm inwards and voxel-remeshed at %g mm by Blender"
+                   % (what, dev, thickness * 1000, voxel * 1000)})
 
 
 BUILDERS = {
     "voxel_shell3": lambda i, o: save_voxel_target(i, o, "voxel_shell3", 0.006, 0.003),
     "voxel_outer3": lambda i, o: save_voxel_target(i, o, "voxel_outer3", 0.006, 0.003, True),
     "voxel_thin4": lambda i, o: save_voxel_target(i, o, "voxel_thin4", 0.003, 0.004),
+    "voxel_dec_shell3": lambda i, o: save_voxel_target(i, o, "voxel_dec_shell3", 0.006, 0.003,
+                                                       dev="decimated"),
+    "voxel_dec_thin4": lambda i, o: save_voxel_target(i, o, "voxel_dec_thin4", 0.003, 0.004,
+                                                      dev="decimated"),
+    "voxel_sparse_shell2": lambda i, o: save_voxel_target(i, o, "voxel_sparse_shell2", 0.004,
+                                                          0.002, dev="sparse"),
 }
 
 
