@@ -11,7 +11,7 @@
 //!   layers): each vertex
 //!   p with skin anchor q (triangle, barycentrics; `surface_layer_anchor`: by default
 //!   p's foot along the skin's interpolated normals, searched from its nearest skin point
-//!   facing the way the layer does, see [`surface_anchors`]) goes to the same barycentrics on
+//!   facing the way the layer does, see `surface_anchors`) goes to the same barycentrics on
 //!   the stuck skin q', plus its offset turned from the source skin normal to the stuck
 //!   skin normal and scaled: p' = q' + s L R (p − q), R the landmark warp's rotation and L
 //!   the least rotation taking R n_q onto n_q', and s the declared unit ratio

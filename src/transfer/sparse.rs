@@ -527,7 +527,7 @@ const UNIT_RATIO_TOLERANCE: f64 = 1.25;
 /// The unit ratio (target units per source unit) the landmarks' scale `landmark_scale`
 /// points to, where at least one file declares no unit: every ratio of a unit the
 /// undeclared side(s) may be in ([`LengthUnit::ALL`]) to the other side's, kept when it
-/// is the only one within [`UNIT_RATIO_TOLERANCE`] of the landmarks' scale. `None` when
+/// is the only one within `UNIT_RATIO_TOLERANCE` of the landmarks' scale. `None` when
 /// both files declare units (their ratio is the answer), when no ratio is that near, or
 /// when two are (with neither side declared, 10 and 12 — centimetres to millimetres and
 /// feet to inches — are both candidates for a scale of 11).
