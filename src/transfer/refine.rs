@@ -40,7 +40,7 @@
 //! passes it ([`MatchFilter::match_compatible`]). On a closed target (a voxel remesh's
 //! thin shell) the inner sheet lies under the face, so every sample the warp leaves under
 //! the outer sheet is nearest to the inner one, which faces away: the refit went without
-//! half its samples on a 4 mm voxel remesh (corr 4.09 → 3.46 mm with the stage) and
+//! half its samples on a 4 mm voxel remesh (corr 4.12 → 3.44 mm with the stage) and
 //! without a third on a 3 mm shell made of dev_decimated (2.42 → 1.82). On an open
 //! target the refused samples are at the lips and lids, where a point facing the same
 //! way a few millimetres off is the wrong lip, so `closed` leaves them refused.

@@ -265,6 +265,39 @@ pub fn make_unseen_targets(out_dir: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// Runs `tests/tools/make_voxel_targets.py` for the targets `names` (see its table: Blender's
+/// voxel remeshes of the development targets, with truths) into `out_dir`.
+///
+/// # Errors
+/// A skip (see the module docs) when `../shared`, the python or Blender is missing outside
+/// CI.
+///
+/// # Panics
+/// In CI when any of them is missing, and whenever the script fails.
+pub fn make_voxel_targets(out_dir: &Path, names: &[&str]) -> Result<(), String> {
+    let ict = shared_dir().join("data").join("ict");
+    if !ict.is_dir() {
+        let why = format!("{} does not exist", ict.display());
+        assert!(!in_ci(), "CI is set, but {why}: CI must have ../shared beside the checkout");
+        return Err(format!("{SKIP_PREFIX}voxel targets: {why}"));
+    }
+    let python =
+        resolve_tool("RIGTRANSFER_PYTHON", "a python with numpy and pygltflib", locate_python)?;
+    let blender = resolve_tool("RIGTRANSFER_BLENDER", "Blender", || {
+        find_on_path("blender").ok_or_else(|| "blender is not on PATH".to_string())
+    })?;
+    let script = tests_tools_dir().join("make_voxel_targets.py");
+    let mut command = Command::new(&python);
+    command.arg(&script).arg(&ict).arg(out_dir).args(names).env("RIGTRANSFER_BLENDER", &blender);
+    let result = run(&mut command, "make_voxel_targets.py");
+    assert!(
+        result.status.success(),
+        "make_voxel_targets.py failed:\n{}",
+        tail(&String::from_utf8_lossy(&result.stderr), 20)
+    );
+    Ok(())
+}
+
 fn locate_python() -> Result<PathBuf, String> {
     let python = find_on_path("python3").ok_or_else(|| "python3 is not on PATH".to_string())?;
     let probe = Command::new(&python).args(["-c", "import numpy, pygltflib"]).output();

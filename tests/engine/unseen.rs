@@ -4,7 +4,8 @@
 //! with 12 landmarks, a voxel remesh (vertex clustering, non-manifold in places), a
 //! face-only mask in turned centimetres and a mesh split along UV seams as a textured
 //! asset's exporter writes it. Each has an exact truth file, so the same
-//! evaluator scores it.
+//! evaluator scores it. Two of Blender's voxel remeshes (`tests/tools/make_voxel_targets.py`,
+//! closed shells) have their own test.
 
 use std::path::PathBuf;
 
@@ -119,5 +120,72 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
         // On the mesh, even where the scan is noisy or cropped.
         let off = report["landmarks"]["off_target"]["max"].as_f64().unwrap();
         assert!(off < 1e-3, "{}: target landmarks {off} off the surface", guard.name);
+    }
+}
+
+/// Blender's voxel remesh at a voxel larger than the solidified shell is thick
+/// (`make_voxel_targets.py`: dev_permuted's voxel_thin4, and the same of dev_decimated's
+/// identity): a closed, rough shell whose inner sheet lies under the face. Stage
+/// `compatible_matches` matches the refine samples that lie under the outer sheet to it.
+#[test]
+fn issue_4_blender_voxel_shells_meet_their_guards() {
+    let dir = tempfile::tempdir().unwrap();
+    if let Err(skip) = external::make_voxel_targets(dir.path(), &["voxel_thin4", "voxel_dec_thin4"])
+    {
+        eprintln!("{skip}");
+        return;
+    }
+    let files = |name: &str| -> [PathBuf; 3] {
+        ["glb", "landmarks.json", "truth.glb"].map(|suffix| {
+            let sep = if suffix == "glb" { "." } else { "_" };
+            dir.path().join(format!("target_unseen_{name}{sep}{suffix}"))
+        })
+    };
+    // Measured 3.442 / 0.1495 / 1.895 / 1.129 and 3.414 / 0.1319 / 2.640 / 1.467 (without
+    // the stage 4.115 / 0.1528 / 1.803 / 1.131 and 4.467 / 0.1367 / 2.637 / 1.424; straight
+    // 5.19 / 0.155 / 2.41 / 1.43 and 5.57 / 0.136 / 2.72 / 1.24). The script sorts Blender's
+    // output, whose order changes from run to run; its positions still differ in the last
+    // bit (corr within 0.005).
+    let guards = [
+        Guard {
+            name: "voxel_thin4",
+            corr_mm: 3.55,
+            shape_rel: 0.155,
+            inner_mm: 1.96,
+            eye_joint_mm: 1.17,
+        },
+        Guard {
+            name: "voxel_dec_thin4",
+            corr_mm: 3.52,
+            shape_rel: 0.137,
+            inner_mm: 2.72,
+            eye_joint_mm: 1.52,
+        },
+    ];
+    for report in check_guards_on(&guards, None, files) {
+        let refine = &report["refine"];
+        assert_eq!(refine["target_border"], "creases", "{refine}");
+        assert_eq!(refine["compatible_matches"], true, "{refine}");
+        let iterations = refine["iterations"].as_array().unwrap();
+        let sum =
+            |key: &str| -> u64 { iterations.iter().map(|it| it[key].as_u64().unwrap()).sum() };
+        // Without the stage 46–76 of the 150 samples are refused per refit on voxel_thin4.
+        assert!(sum("compatible") > 200, "{refine}");
+        assert!(sum("rejected_normal") < 100, "{refine}");
+    }
+    // Without the stage the refits go without the refused samples.
+    let off = dir.path().join("off.json");
+    std::fs::write(&off, r#"{"compatible_matches": "off"}"#).unwrap();
+    let [target, landmarks, truth] = files("voxel_thin4");
+    let run =
+        crate::helpers::transfer_onto(&target, &landmarks, "thin4_off", dir.path(), Some(&off));
+    assert!(run.status.success(), "{}", run.stderr);
+    let eval = external::ict_eval(&run.output, &truth);
+    if external::eval_skipped(&eval).is_none() {
+        let corr = eval["summary"]["corr_mean_mm"].as_f64().unwrap();
+        assert!(
+            corr > 3.9,
+            "voxel_thin4 without compatible matches: corr {corr}, expected above 3.9"
+        );
     }
 }

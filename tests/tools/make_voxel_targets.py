@@ -10,8 +10,10 @@ the face, an inner sheet the thickness below it, the eye and mouth openings and 
 cut closed by rounded rims. This script builds such targets with Blender (3.4, run
 headless) and derives their truths as make_unseen_targets.py does for `remeshed`: every
 target vertex takes the attributes of its closest point on the identity's skin (so an
-inner-sheet vertex those of the skin above it). They are for measuring, not guarded by
-tests; the README's stress section lists what they gave.
+inner-sheet vertex those of the skin above it). `tests/engine/unseen.rs` guards
+voxel_thin4 and voxel_dec_thin4; the others are for measuring, and the README's voxel
+table lists what they all gave. Blender's output is sorted (`canonical`), so a target is
+the same from run to run up to the last bit of its positions.
 
 | name | Solidify | voxel | what it is |
 |---|---|---|---|
@@ -93,7 +95,22 @@ def voxel_remesh(glb, thickness, voxel):
                         "--", glb, out, str(thickness), str(voxel)],
                        check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         data = np.load(out)
-        return data["p"].astype(float), data["t"].astype(np.int64)
+        return canonical(data["p"].astype(float), data["t"].astype(np.int64))
+
+
+def canonical(p, t):
+    """The mesh (p, t) with its vertices sorted by position and its triangles by their
+    corners (each turned to start at its lowest index, winding kept): Blender's threaded
+    remesher writes the same surface in an order that changes from run to run, and the
+    transfer's figures change with it (voxel_thin4's corr by 1.6 %)."""
+    order = np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
+    rank = np.empty(len(p), np.int64)
+    rank[order] = np.arange(len(p))
+    t = rank[t]
+    turn = np.argmin(t, axis=1)
+    t = np.stack([t[np.arange(len(t)), (turn + k) % 3] for k in range(3)], axis=1)
+    t = t[np.lexsort((t[:, 2], t[:, 1], t[:, 0]))]
+    return p[order], t
 
 
 def outer_sheet(q, t, skin_p, skin_t, within=0.0015):
