@@ -131,9 +131,7 @@ pub fn validate_gltf(path: &Path) -> Result<(), String> {
 /// In CI when `RIGTRANSFER_BLENDER` is not set, when the variable names a missing file,
 /// when Blender cannot be started, or when `expect` is not what the script accepts.
 pub fn blender_import_check(path: &Path, expect: &serde_json::Value) -> Result<(), String> {
-    let blender = resolve_tool("RIGTRANSFER_BLENDER", "Blender", || {
-        find_on_path("blender").ok_or_else(|| "blender is not on PATH".to_string())
-    })?;
+    let blender = blender()?;
     let script = tests_tools_dir().join("blender_import_check.py");
     let expect_file = TempFile::new("expect", "json");
     std::fs::write(&expect_file.0, expect.to_string())
@@ -246,23 +244,7 @@ pub fn ict_eval(output: &Path, truth: &Path) -> serde_json::Value {
 /// # Panics
 /// In CI when either is missing, and whenever the script fails.
 pub fn make_unseen_targets(out_dir: &Path) -> Result<(), String> {
-    let ict = shared_dir().join("data").join("ict");
-    if !ict.is_dir() {
-        let why = format!("{} does not exist", ict.display());
-        assert!(!in_ci(), "CI is set, but {why}: CI must have ../shared beside the checkout");
-        return Err(format!("{SKIP_PREFIX}unseen targets: {why}"));
-    }
-    let python =
-        resolve_tool("RIGTRANSFER_PYTHON", "a python with numpy and pygltflib", locate_python)?;
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/make_unseen_targets.py");
-    let result =
-        run(Command::new(&python).arg(&script).arg(&ict).arg(out_dir), "make_unseen_targets.py");
-    assert!(
-        result.status.success(),
-        "make_unseen_targets.py failed:\n{}",
-        tail(&String::from_utf8_lossy(&result.stderr), 20)
-    );
-    Ok(())
+    run_target_builder("make_unseen_targets.py", out_dir, &[], None)
 }
 
 /// Runs `tests/tools/make_voxel_targets.py` for the targets `names` (see its table: Blender's
@@ -275,27 +257,45 @@ pub fn make_unseen_targets(out_dir: &Path) -> Result<(), String> {
 /// # Panics
 /// In CI when any of them is missing, and whenever the script fails.
 pub fn make_voxel_targets(out_dir: &Path, names: &[&str]) -> Result<(), String> {
+    let blender = blender()?;
+    run_target_builder("make_voxel_targets.py", out_dir, names, Some(&blender))
+}
+
+/// Runs the target builder `script` of `tests/tools` on `../shared/data/ict` into `out_dir`
+/// for the targets `names` (all when empty), with `blender` exported to it when given.
+fn run_target_builder(
+    script: &str,
+    out_dir: &Path,
+    names: &[&str],
+    blender: Option<&Path>,
+) -> Result<(), String> {
     let ict = shared_dir().join("data").join("ict");
     if !ict.is_dir() {
         let why = format!("{} does not exist", ict.display());
         assert!(!in_ci(), "CI is set, but {why}: CI must have ../shared beside the checkout");
-        return Err(format!("{SKIP_PREFIX}voxel targets: {why}"));
+        return Err(format!("{SKIP_PREFIX}{script}: {why}"));
     }
     let python =
         resolve_tool("RIGTRANSFER_PYTHON", "a python with numpy and pygltflib", locate_python)?;
-    let blender = resolve_tool("RIGTRANSFER_BLENDER", "Blender", || {
-        find_on_path("blender").ok_or_else(|| "blender is not on PATH".to_string())
-    })?;
-    let script = tests_tools_dir().join("make_voxel_targets.py");
     let mut command = Command::new(&python);
-    command.arg(&script).arg(&ict).arg(out_dir).args(names).env("RIGTRANSFER_BLENDER", &blender);
-    let result = run(&mut command, "make_voxel_targets.py");
+    command.arg(tests_tools_dir().join(script)).arg(&ict).arg(out_dir).args(names);
+    if let Some(blender) = blender {
+        command.env("RIGTRANSFER_BLENDER", blender);
+    }
+    let result = run(&mut command, script);
     assert!(
         result.status.success(),
-        "make_voxel_targets.py failed:\n{}",
+        "{script} failed:\n{}",
         tail(&String::from_utf8_lossy(&result.stderr), 20)
     );
     Ok(())
+}
+
+/// Blender, as `RIGTRANSFER_BLENDER` names it or (outside CI) found on `PATH`.
+fn blender() -> Result<PathBuf, String> {
+    resolve_tool("RIGTRANSFER_BLENDER", "Blender", || {
+        find_on_path("blender").ok_or_else(|| "blender is not on PATH".to_string())
+    })
 }
 
 fn locate_python() -> Result<PathBuf, String> {

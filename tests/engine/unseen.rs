@@ -7,7 +7,7 @@
 //! evaluator scores it. Two of Blender's voxel remeshes (`tests/tools/make_voxel_targets.py`,
 //! closed shells) have their own test.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::external;
 use crate::ict::{Guard, check_guards_on};
@@ -43,6 +43,14 @@ const GUARDS: [Guard; 8] = [
     },
 ];
 
+/// The target, landmarks and truth the builder scripts write for `name` into `dir`.
+fn unseen_files(dir: &Path, name: &str) -> [PathBuf; 3] {
+    ["glb", "landmarks.json", "truth.glb"].map(|suffix| {
+        let sep = if suffix == "glb" { "." } else { "_" };
+        dir.join(format!("target_unseen_{name}{sep}{suffix}"))
+    })
+}
+
 #[test]
 fn issue_4_unseen_kinds_of_target_meet_their_guards() {
     let dir = tempfile::tempdir().unwrap();
@@ -50,12 +58,7 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
         eprintln!("{skip}");
         return;
     }
-    let files = |name: &str| -> [PathBuf; 3] {
-        ["glb", "landmarks.json", "truth.glb"].map(|suffix| {
-            let sep = if suffix == "glb" { "." } else { "_" };
-            dir.path().join(format!("target_unseen_{name}{sep}{suffix}"))
-        })
-    };
+    let files = |name: &str| unseen_files(dir.path(), name);
     let reports = check_guards_on(&GUARDS, None, files);
     for (guard, report) in GUARDS.iter().zip(&reports) {
         let n_matches = |key: &str| -> u64 {
@@ -135,12 +138,7 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         eprintln!("{skip}");
         return;
     }
-    let files = |name: &str| -> [PathBuf; 3] {
-        ["glb", "landmarks.json", "truth.glb"].map(|suffix| {
-            let sep = if suffix == "glb" { "." } else { "_" };
-            dir.path().join(format!("target_unseen_{name}{sep}{suffix}"))
-        })
-    };
+    let files = |name: &str| unseen_files(dir.path(), name);
     // Measured 3.442 / 0.1495 / 1.895 / 1.129 and 3.414 / 0.1319 / 2.640 / 1.467 (without
     // the stage 4.115 / 0.1528 / 1.803 / 1.131 and 4.467 / 0.1367 / 2.637 / 1.424; straight
     // 5.19 / 0.155 / 2.41 / 1.43 and 5.57 / 0.136 / 2.72 / 1.24). The script sorts Blender's
