@@ -411,15 +411,9 @@ fn issue_4_a_target_wound_inside_out_is_matched_the_right_way_round() {
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(ict("target_dev_decimated.glb")).unwrap();
     let (surface, _) = read_target(&bytes, None, &Limits::default()).unwrap();
-    let mut obj = String::from("o Face\n");
-    for p in &surface.positions {
-        obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
-    }
-    for [a, b, c] in &surface.triangles {
-        obj.push_str(&format!("f {} {} {}\n", a + 1, c + 1, b + 1));
-    }
+    let reversed: Vec<[u32; 3]> = surface.triangles.iter().map(|&[a, b, c]| [a, c, b]).collect();
     let inward = dir.path().join("inward.obj");
-    std::fs::write(&inward, obj).unwrap();
+    std::fs::write(&inward, face_obj(&surface.positions, &reversed)).unwrap();
     let guard = Guard { name: "decimated", ..GUARDS[1] };
     let reports = check_guards_on(&[guard], None, |name| {
         let [_, landmarks, truth] = dev_target(name);
@@ -453,15 +447,8 @@ fn issue_4_a_closed_target_pairs_the_neck_cut_with_its_creases() {
     let (surface, _) = read_target(&bytes, None, &Limits::default()).unwrap();
     let mut triangles = surface.triangles.clone();
     triangles.extend(caps(&surface.triangles));
-    let mut obj = String::from("o Face\n");
-    for p in &surface.positions {
-        obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
-    }
-    for [a, b, c] in &triangles {
-        obj.push_str(&format!("f {} {} {}\n", a + 1, b + 1, c + 1));
-    }
     let closed = dir.path().join("closed.obj");
-    std::fs::write(&closed, obj).unwrap();
+    std::fs::write(&closed, face_obj(&surface.positions, &triangles)).unwrap();
     let files = |name: &str| {
         let [_, landmarks, truth] = dev_target(name);
         [closed.clone(), landmarks, truth]
@@ -576,11 +563,16 @@ fn thin_shell_obj(path: &Path, thickness: f32) -> String {
         triangles.push([b, a, a + n]);
         triangles.push([b, a + n, b + n]);
     }
+    face_obj(&positions, &triangles)
+}
+
+/// An OBJ text of one object `Face` with these vertices and triangles.
+fn face_obj(positions: &[rigtransfer::geometry::math::Point3], triangles: &[[u32; 3]]) -> String {
     let mut obj = String::from("o Face\n");
-    for p in &positions {
+    for p in positions {
         obj.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
     }
-    for [a, b, c] in &triangles {
+    for [a, b, c] in triangles {
         obj.push_str(&format!("f {} {} {}\n", a + 1, b + 1, c + 1));
     }
     obj
@@ -606,24 +598,9 @@ fn border_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
 /// Fans (from each loop's first vertex) closing every border loop of `triangles`, wound
 /// as the surface is.
 fn caps(triangles: &[[u32; 3]]) -> Vec<[u32; 3]> {
-    use std::collections::HashMap;
-    let mut count: HashMap<(u32, u32), usize> = HashMap::new();
-    for t in triangles {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            *count.entry((a.min(b), a.max(b))).or_default() += 1;
-        }
-    }
     // A border edge a → b of the surface is walked b → a by the cap.
-    let mut next: HashMap<u32, u32> = HashMap::new();
-    for t in triangles {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            if count[&(a.min(b), a.max(b))] == 1 {
-                next.insert(b, a);
-            }
-        }
-    }
+    let next: std::collections::HashMap<u32, u32> =
+        border_edges(triangles).into_iter().map(|[a, b]| (b, a)).collect();
     let mut starts: Vec<u32> = next.keys().copied().collect();
     starts.sort_unstable();
     let mut seen = std::collections::HashSet::new();
