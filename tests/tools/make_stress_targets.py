@@ -24,6 +24,9 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `car15_8` | dev_permuted | x1.5, 8 landmarks |
 | `remesh3`, `remesh6` | dev_permuted | vertex clustering with 3 / 6 mm cells |
 | `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
+| `anti_perm` | dev_permuted | a new identity: dev_permuted's offset from the mean face reversed (x −1), 68 landmarks |
+| `blend_pu`, `blend_pu12` | dev_permuted, dev_units | a new identity: 0.7 × dev_permuted's offset plus 0.7 × dev_units' (its pose and units undone), 68 / the caricature12 landmarks |
+| `blend_p_minus_u` | dev_permuted, dev_units | a new identity: dev_permuted's offset minus dev_units' |
 
 Usage: make_stress_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
 
@@ -146,6 +149,58 @@ def clicked_off(ict, out, name, src, sigma, seed):
         json.dump(lms, f, indent=1)
 
 
+def units_identity_in_source_frame(ict):
+    """dev_units' identity in the source's frame and metres (its truth's `similarity`
+    undone): the skin by source vertex (matched on `_SRCPOS`, exact for a same-topology
+    identity), and every inner structure's and scored joint's world positions."""
+    doc = base.Doc(truth_path(ict, "units"))
+    meta = doc.g.asset.extras["ict_truth"]
+    sim = meta["similarity"]
+    rot = np.array(sim["rotation_matrix"], float)
+    move = np.array(sim["translation"], float)
+
+    def to_source(world):
+        return (world - move) @ rot / float(sim["units_per_metre"])
+
+    face = doc.attrs(doc.prim("Face"))
+    srcpos = doc.arrays[face["_SRCPOS"]].astype(float)
+    inner = {}
+    for name in meta["inner_names"]:
+        w = doc.world(name)
+        local = doc.arrays[doc.attrs(doc.prim(name))["POSITION"]].astype(float)
+        inner[name] = to_source(local @ w[:3, :3].T + w[:3, 3])
+    joints = {name: to_source(doc.world(name)[:3, 3]) for name in meta["joint_names"]}
+    return srcpos, to_source(base.face_world(doc)), inner, joints
+
+
+def blended_identity(ict, out, name, permuted, units, keep=None):
+    """A new identity, `permuted` times dev_permuted's offset from the mean face (the
+    source) plus `units` times dev_units': ICT is linear in identity, so skin, inner
+    structures and joints blend alike; dev_permuted's topology, frame and landmark
+    vertices (all of them, or those named in `keep`)."""
+    srcpos_u, skin_u, inner_u, joints_u = units_identity_in_source_frame(ict)
+    by_source = cKDTree(srcpos_u)
+
+    def units_skin_at(srcpos):
+        gap, at = by_source.query(srcpos)
+        if gap.max() > 1e-7:
+            raise SystemExit("%s: dev_units has no vertex at a source vertex (%.2g m)"
+                             % (name, gap.max()))
+        return skin_u[at]
+
+    def blend(source_world, permuted_world, part):
+        if part == "Face":
+            units_world = units_skin_at(source_world)
+        else:
+            units_world = inner_u[part] if part in inner_u else joints_u[part]
+        return (source_world + permuted * (permuted_world - source_world)
+                + units * (units_world - source_world))
+
+    base.new_identity(ict, out, name, blend, keep,
+                      lambda n: "dev_permuted's identity offset from the mean face x%g plus "
+                                "dev_units' x%g, %d landmarks" % (permuted, units, n))
+
+
 def dense_noisy(ict, out):
     """unseen_dense with 0.3 mm of vertex noise."""
     scratch = os.path.join(out, "dense_base")
@@ -189,6 +244,11 @@ BUILDERS = {
     "lm_permuted_15": lambda i, o: clicked_off(i, o, "lm_permuted_15", "permuted", 0.0015, 31),
     "lm_permuted_30": lambda i, o: clicked_off(i, o, "lm_permuted_30", "permuted", 0.003, 33),
     "lm_decimated_15": lambda i, o: clicked_off(i, o, "lm_decimated_15", "decimated", 0.0015, 32),
+    "anti_perm": lambda i, o: blended_identity(i, o, "anti_perm", -1.0, 0.0),
+    "blend_pu": lambda i, o: blended_identity(i, o, "blend_pu", 0.7, 0.7),
+    "blend_p_minus_u": lambda i, o: blended_identity(i, o, "blend_p_minus_u", 1.0, -1.0),
+    "blend_pu12": lambda i, o: blended_identity(i, o, "blend_pu12", 0.7, 0.7,
+                                                base.CARICATURE12_LANDMARKS),
 }
 
 

@@ -418,6 +418,22 @@ def caricature12(ict, out, target_name="caricature12", factor=2.0,
                  keep=CARICATURE12_LANDMARKS):
     """The identity's offset from the mean face doubled, with 12 landmarks (other
     factors and landmark sets for make_stress_targets.py)."""
+    def scaled(source_world, permuted_world, _part):
+        return source_world + factor * (permuted_world - source_world)
+
+    new_identity(ict, out, target_name, scaled, keep,
+                 lambda n: "dev_permuted identity offset from the mean face x%g, %d landmarks"
+                           % (factor, n))
+
+
+def new_identity(ict, out, target_name, identity, keep, describe):
+    """dev_permuted's truth with another identity: `identity(source, permuted, part)` maps
+    the source's and dev_permuted's world positions of one part ("Face": the skin by
+    vertex, where `source` is each vertex's `_SRCPOS`; an inner structure's or a scored
+    joint's name) to the new identity's. ICT is linear in identity, so skin, teeth, eyes
+    and joints move alike; the shapes' deltas, weights and correspondence stay (the
+    shapes are the same deltas on every identity). Keeps the landmarks named in `keep`
+    (None: all), at their vertices' new positions."""
     doc = Doc(os.path.join(ict, "target_dev_permuted_truth.glb"))
     src = Doc(os.path.join(ict, "source_rig.glb"))
     lms = load_landmarks(os.path.join(ict, "target_dev_permuted_landmarks.json"))
@@ -427,8 +443,8 @@ def caricature12(ict, out, target_name="caricature12", factor=2.0,
     p = doc.arrays[face["POSITION"]].astype(float)
     srcpos = doc.arrays[face["_SRCPOS"]].astype(float)
     if np.abs(doc.world("Face") - np.eye(4)).max() > 1e-9:
-        raise SystemExit("caricature12 expects the truth's Face at the scene origin")
-    doc.arrays[face["POSITION"]] = srcpos + factor * (p - srcpos)
+        raise SystemExit("%s expects the truth's Face at the scene origin" % target_name)
+    doc.arrays[face["POSITION"]] = identity(srcpos, p, "Face")
     # Inner structures and muscles: same vertex order as the source's.
     for name in meta["inner_names"]:
         tp = doc.arrays[doc.attrs(doc.prim(name))["POSITION"]].astype(float)
@@ -436,15 +452,15 @@ def caricature12(ict, out, target_name="caricature12", factor=2.0,
         t_world = tp @ tw[:3, :3].T + tw[:3, 3]
         sp = src.arrays[src.attrs(src.prim(name))["POSITION"]].astype(float)
         s_world = sp @ sw[:3, :3].T + sw[:3, 3]
-        new_world = s_world + factor * (t_world - s_world)
+        new_world = identity(s_world, t_world, name)
         inv = np.linalg.inv(tw)
         doc.arrays[doc.attrs(doc.prim(name))["POSITION"]] = new_world @ inv[:3, :3].T + inv[:3, 3]
-    # Joints: extrapolated in world space, written back as local translations.
+    # Joints: moved in world space, written back as local translations.
     for name in meta["joint_names"]:
         node = doc.node(name)
         t_world = doc.world(name)[:3, 3]
         s_world = src.world(name)[:3, 3]
-        new_world = s_world + factor * (t_world - s_world)
+        new_world = identity(s_world, t_world, name)
         parent = next((i for i, n in enumerate(doc.g.nodes)
                        if doc.g.nodes.index(node) in (n.children or [])), None)
         pw = np.eye(4) if parent is None else doc.world(doc.g.nodes[parent].name)
@@ -457,10 +473,8 @@ def caricature12(ict, out, target_name="caricature12", factor=2.0,
             node.translation = [float(v) for v in local[:3]]
     world = face_world(doc)
     lms["landmarks"] = [{"name": lm["name"], "position": [float(v) for v in world[lm["vertex"]]]}
-                        for lm in lms["landmarks"] if lm["name"] in keep]
-    save_set(out, target_name, doc, lms, {
-        "derived": "dev_permuted identity offset from the mean face x%g, %d landmarks"
-                   % (factor, len(lms["landmarks"]))})
+                        for lm in lms["landmarks"] if keep is None or lm["name"] in keep]
+    save_set(out, target_name, doc, lms, {"derived": describe(len(lms["landmarks"]))})
 
 
 def closest_on_triangles(q, a, b, c):
