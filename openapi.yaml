@@ -636,7 +636,7 @@ components:
             The `refine` stage: one entry per refit (`iterations`: stiffness, pairs, trusted and
             rejected samples, border pairs), the folds a single stick of the landmark warp would
             have made (`folds_straight`), what the target offered the border pairs
-            (`target_border`: `open`, `creases` for a closed target, or `none`), and the source
+            (`target_border`: `open`, `rim` or `creases` for a closed target (option `match_rims`), or `none`), and the source
             border vertices of the mouth opening whose pairs option `mouth_border_looseness`
             loosens (`mouth_border_vertices`, 0 when no loop lies near the lip landmarks; each
             refit's `mouth_border_pairs` counts those paired), and whether stage
@@ -647,7 +647,7 @@ components:
           properties:
             iterations: { type: array, items: { type: object, additionalProperties: true } }
             folds_straight: { type: integer }
-            target_border: { type: string, enum: [none, open, creases] }
+            target_border: { type: string, enum: [none, open, rim, creases] }
             mouth_border_vertices: { type: integer }
             compatible_matches: { type: boolean }
         relax:

@@ -869,6 +869,149 @@ impl TriMesh {
         mask
     }
 
+    /// The border of the largest piece of the triangles marked `inside` (joined across
+    /// edges with exactly two triangles, both inside): `(t, k)` for each edge from corner
+    /// `k` to `k + 1` of a triangle `t` of that piece whose other side is not in it (an
+    /// open edge, a triangle outside, or a non-manifold edge). On a closed shell whose
+    /// outer sheet is marked, that is the sheet's rim. Empty when nothing is inside.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(3, 3); // 3 × 3 squares, 18 triangles
+    /// // The first two rows of squares, and one lone triangle in the last row.
+    /// let mut inside: Vec<bool> = (0..18).map(|t| t < 12).collect();
+    /// inside[17] = true;
+    /// let border = grid.piece_border(&inside);
+    /// assert_eq!(border.len(), 10); // the 2 × 3 block's rim, not the lone triangle's
+    /// assert!(border.iter().all(|&(t, _)| t < 12));
+    /// ```
+    #[must_use]
+    pub fn piece_border(&self, inside: &[bool]) -> Vec<(u32, u8)> {
+        let (piece, sizes) = self.pieces(inside);
+        let Some(largest) = (0..sizes.len()).max_by_key(|&p| (sizes[p], std::cmp::Reverse(p)))
+        else {
+            return Vec::new();
+        };
+        let in_piece = |slot: u32| piece[(slot / 3) as usize] == largest as u32;
+        let mut border = Vec::new();
+        for slots in self.edge_groups().iter() {
+            if let [a, b] = slots
+                && in_piece(*a)
+                && in_piece(*b)
+            {
+                continue;
+            }
+            border.extend(slots.iter().filter(|&&s| in_piece(s)).map(|&s| (s / 3, (s % 3) as u8)));
+        }
+        border
+    }
+
+    /// The chains of the edges `(t, k)` (from corner `k` to `k + 1` of triangle `t`):
+    /// edges that share a vertex (or copies of one) are one chain. Each edge's chain, and
+    /// each chain's length (summed edge lengths), chains numbered in the order of their
+    /// first edge. A sheet's rim and the holes a rough remesh leaves in it are chains.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(3, 3); // 3 × 3 unit-ninth squares
+    /// // The grid's rim (12 edges), and the diagonal of a middle square apart from it.
+    /// let mut edges = grid.piece_border(&vec![true; 18]);
+    /// edges.push((8, 2));
+    /// let (chain, lengths) = grid.chains(&edges);
+    /// assert_eq!(lengths.len(), 2);
+    /// assert!((lengths[0] - 4.0).abs() < 1e-6 && (lengths[1] - 2f64.sqrt() / 3.0).abs() < 1e-6);
+    /// assert_eq!(chain.iter().filter(|&&c| c == 0).count(), 12);
+    /// ```
+    #[must_use]
+    pub fn chains(&self, edges: &[(u32, u8)]) -> (Vec<u32>, Vec<f64>) {
+        let ends = |&(t, k): &(u32, u8)| {
+            let tri = self.triangles[t as usize];
+            let (a, b) = (tri[k as usize] as usize, tri[(k as usize + 1) % 3] as usize);
+            (self.representative(a), self.representative(b))
+        };
+        // Union-find over the vertices the edges touch.
+        let mut root: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+        let find = |root: &mut std::collections::HashMap<usize, usize>, v: usize| {
+            let mut r = v;
+            while let Some(&up) = root.get(&r).filter(|&&up| up != r) {
+                r = up;
+            }
+            let mut v = v;
+            while v != r {
+                let up = root.insert(v, r).unwrap_or(r);
+                v = up;
+            }
+            r
+        };
+        for e in edges {
+            let (a, b) = ends(e);
+            root.entry(a).or_insert(a);
+            root.entry(b).or_insert(b);
+            let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+            if ra != rb {
+                root.insert(ra.max(rb), ra.min(rb));
+            }
+        }
+        let mut label: std::collections::HashMap<usize, u32> = std::collections::HashMap::new();
+        let mut lengths = Vec::new();
+        let chain = edges
+            .iter()
+            .map(|e| {
+                let (a, b) = ends(e);
+                let r = find(&mut root, a);
+                let c = *label.entry(r).or_insert_with(|| {
+                    lengths.push(0.0);
+                    (lengths.len() - 1) as u32
+                });
+                lengths[c as usize] += f64::from((self.positions[a] - self.positions[b]).norm());
+                c
+            })
+            .collect();
+        (chain, lengths)
+    }
+
+    /// The pieces of the triangles marked `inside`, joined across edges with exactly two
+    /// triangles, both inside: each triangle's piece (`u32::MAX` outside), and each
+    /// piece's triangle count. Pieces are numbered in the order of their lowest triangle.
+    #[must_use]
+    pub fn pieces(&self, inside: &[bool]) -> (Vec<u32>, Vec<usize>) {
+        let n = self.triangles.len();
+        let inside = |t: usize| inside.get(t).copied().unwrap_or(false);
+        let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for slots in self.edge_groups().iter() {
+            if let [a, b] = slots {
+                let (t, u) = ((a / 3) as usize, (b / 3) as usize);
+                if t != u && inside(t) && inside(u) {
+                    neighbours[t].push(u as u32);
+                    neighbours[u].push(t as u32);
+                }
+            }
+        }
+        let mut piece = vec![u32::MAX; n];
+        let mut sizes = Vec::new();
+        let mut queue = Vec::new();
+        for start in (0..n).filter(|&t| inside(t)) {
+            if piece[start] != u32::MAX {
+                continue;
+            }
+            let label = sizes.len() as u32;
+            let mut size = 0;
+            piece[start] = label;
+            queue.push(start as u32);
+            while let Some(t) = queue.pop() {
+                size += 1;
+                for &u in &neighbours[t as usize] {
+                    if piece[u as usize] == u32::MAX {
+                        piece[u as usize] = label;
+                        queue.push(u);
+                    }
+                }
+            }
+            sizes.push(size);
+        }
+        (piece, sizes)
+    }
+
     /// The sharp edges between two triangles: `(t, k, u)` for the edge from corner `k` to
     /// `k + 1` of triangle `t` when exactly one other triangle `u` shares it and their unit
     /// normals meet at more than the angle whose cosine is `max_cos` (a crease: the rim of

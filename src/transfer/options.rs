@@ -208,7 +208,13 @@ pub struct Options {
     /// On a closed target (no open border: a voxel remesh's thin shell, a capped bust),
     /// pair the source's outer cut (its longest border loop, the neck) with the target's
     /// creases (faces meeting at more than 60°: the shell's rim, the cap's seam) instead.
+    /// With `match_rims` on this applies only where no outer sheet is found.
     pub match_creases: bool,
+    /// On a closed target, pair the source's outer cut with the rim of the target's outer
+    /// sheet instead of its creases: the border of the faces that face within 60° of the
+    /// landmark-warped skin nearest them, where a thin shell's outer sheet turns under
+    /// however a voxel remesher rounded it (stage `rim_matches`).
+    pub match_rims: bool,
     /// How loosely the mouth opening's border pairs hold the refits: each is fitted with
     /// this many times the refit's smoothing λ (1: as tightly as every other pair; 0:
     /// interpolated). The mouth is the source border loop nearest the landmarks named
@@ -422,6 +428,7 @@ impl Default for Options {
             refine_symmetric: false,
             match_borders: true,
             match_creases: true,
+            match_rims: true,
             mouth_border_looseness: 100.0,
             match_max_distance: 0.05,
             match_max_angle: 45.0,

@@ -44,6 +44,12 @@
 //! without a third on a 3 mm shell made of dev_decimated (2.42 → 1.82). On an open
 //! target the refused samples are at the lips and lids, where a point facing the same
 //! way a few millimetres off is the wrong lip, so `closed` leaves them refused.
+//!
+//! Stage `rim_matches` (option `match_rims`): a closed target has no border for the
+//! source's neck cut to pair with; its creases stand in ([`BorderMatch`]), but a rough
+//! remesh has creases all over the head. The rim of its outer sheet is found instead
+//! ([`outer_rim`]): voxel_thin4's corr 3.44 → 2.56 mm, voxel_shell3's 2.04 → 1.77,
+//! nearly all of it on the neck.
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -294,9 +300,20 @@ pub fn refine(
     let mouth = mouth_loop(source_mesh, &source_border, landmarks);
     report.refine.mouth_border_vertices = mouth.len();
     report.refine.compatible_matches = filter.seeks_compatible();
+    let rim = (options.match_borders && options.match_rims && filter.border.is_none())
+        .then(|| {
+            let outer_cut = source_border.longest_loop(source_mesh);
+            outer_rim(source_mesh, &outer_cut, landmark_tps, filter)
+        })
+        .flatten();
+    let closed = match &rim {
+        Some(edges) => ClosedBorder::Rim(edges),
+        _ if options.match_creases => ClosedBorder::Creases,
+        _ => ClosedBorder::Nothing,
+    };
     let borders = options
         .match_borders
-        .then(|| BorderMatch::new(source_mesh, &source_border, filter, options.match_creases));
+        .then(|| BorderMatch::new(source_mesh, &source_border, filter, closed));
     report.refine.target_border = borders.as_ref().map_or(TargetBorder::None, |b| b.kind);
     let mut active: Vec<usize> = samples.clone();
     if let Some(b) = &borders {
@@ -570,6 +587,111 @@ type Segment = (Point3, Point3, [Vector3; 2]);
 /// Degrees between face normals beyond which an edge of a closed target is a crease.
 pub const CREASE_ANGLE: f32 = 60.0;
 
+/// Degrees between a closed target's face and the landmark-warped skin's nearest face
+/// beyond which the face is not on the target's outer sheet (`match_rims`): the trust
+/// test's default angle (`match_max_angle`). Measured on the five closed voxel shells of
+/// `make_voxel_targets.py` and two of a new identity (corr): 45° is best or within 0.1 %
+/// on all; 60° is 1–7 % worse on six (voxel_shell3 1.77 → 1.90 mm), 30° and 75° worse
+/// still (voxel_sparse_shell2 9.39 → 11.96 at 30°, voxel_shell3 2.59 at 75°).
+pub const RIM_ANGLE: f32 = 45.0;
+
+/// The share of a closed target's faces that must face away from the skin, in one piece
+/// with the faces that do not face its way, for that piece to be an inner sheet
+/// ([`outer_rim`]): a shell's inner sheet holds nearly half of them, the lining of a
+/// capped target's mouth a few.
+const INNER_SHEET_SHARE: f64 = 0.1;
+
+/// What a closed target (no open border) offers [`BorderMatch`] instead of a border.
+#[derive(Debug, Clone, Copy)]
+pub enum ClosedBorder<'a> {
+    /// Nothing: a closed target is not border-matched.
+    Nothing,
+    /// Its crease edges (`match_creases`).
+    Creases,
+    /// The rim of its outer sheet, these edges (`match_rims`, [`outer_rim`]).
+    Rim(&'a [(u32, u8)]),
+}
+
+/// The rim of a closed target's outer sheet near the source's outer cut: its border
+/// edges, or `None` where it has none.
+///
+/// A face is on the outer sheet when its normal, smoothed as the trust test smooths it,
+/// lies within [`RIM_ANGLE`] of the normal of the landmark-warped skin's face nearest it,
+/// and on the inner sheet when it faces away by more than 180° − [`RIM_ANGLE`]. A thin
+/// shell's rim faces across, between the two, so the border of the outer sheet's largest
+/// piece is the rim where the sheet turns under ([`TriMesh::piece_border`]), wherever a
+/// voxel remesher rounded it. A rough remesh leaves faces on the outer sheet that fail
+/// the test (a coarse voxel on a thin shell: thousands of border edges across the head):
+/// each piece of the other faces that holds less than [`INNER_SHEET_SHARE`] of the
+/// target's faces facing away is such a hole, or a lining, and is taken into the sheet. Of the border's chains ([`TriMesh::chains`]) the rim is the
+/// longest that comes within the match distance of the warped outer cut (the eyes' and
+/// mouth's rims are chains too, and a perforated shell's holes). A closed target with no
+/// inner sheet under its outer cut (a bust whose neck is capped) has none, and its
+/// creases are matched instead (`match_creases`). The warp need not be close: a neck the
+/// landmarks leave 10 mm off still faces the way the target's does.
+#[must_use]
+pub fn outer_rim(
+    source_mesh: &TriMesh,
+    outer_cut: &[u32],
+    landmark_tps: &Tps,
+    filter: &MatchFilter<'_>,
+) -> Option<Vec<(u32, u8)>> {
+    let target = filter.target;
+    let skin = source_mesh.with_positions(landmark_tps.apply_all(source_mesh.positions())).ok()?;
+    let bvh = MeshBvh::build(&skin);
+    let centroids: Vec<Point3> = (0..target.n_triangles())
+        .into_par_iter()
+        .map(|t| {
+            let [a, b, c] = target.triangle_points(t);
+            Point3::from((a.coords + b.coords + c.coords) / 3.0)
+        })
+        .collect();
+    let facing: Vec<f32> = bvh
+        .closest_points(&skin, &centroids)
+        .par_iter()
+        .zip(filter.target_normals.par_iter())
+        .map(|(hit, n)| {
+            skin.face_normal(hit.triangle as usize).try_normalize(0.0).map_or(0.0, |m| m.dot(n))
+        })
+        .collect();
+    let min_cos = RIM_ANGLE.to_radians().cos();
+    let mut outer: Vec<bool> = facing.iter().map(|&c| c >= min_cos).collect();
+    let rest: Vec<bool> = outer.iter().map(|&o| !o).collect();
+    let (piece, sizes) = target.pieces(&rest);
+    let mut under = vec![0usize; sizes.len()];
+    for (p, &c) in piece.iter().zip(&facing) {
+        if *p != u32::MAX && c <= -min_cos {
+            under[*p as usize] += 1;
+        }
+    }
+    let sheet = (INNER_SHEET_SHARE * target.n_triangles() as f64).ceil() as usize;
+    for (o, p) in outer.iter_mut().zip(&piece) {
+        if *p != u32::MAX && under[*p as usize] < sheet {
+            *o = true;
+        }
+    }
+    let border = target.piece_border(&outer);
+    let (chain, lengths) = target.chains(&border);
+    let mut near = vec![false; lengths.len()];
+    let cut: Vec<Point3> = outer_cut.iter().map(|&v| skin.positions()[v as usize]).collect();
+    for (&(t, k), &c) in border.iter().zip(&chain) {
+        if near[c as usize] {
+            continue;
+        }
+        let tri = target.triangles()[t as usize];
+        let (a, b) = (tri[k as usize] as usize, tri[(k as usize + 1) % 3] as usize);
+        let (a, b) = (target.positions()[a], target.positions()[b]);
+        let reach = filter.max_distance * filter.max_distance;
+        near[c as usize] = cut.iter().any(|p| closest_on_segment(p, &a, &b).1 <= reach);
+    }
+    let rim = (0..lengths.len())
+        .filter(|&c| near[c])
+        .max_by(|&a, &b| lengths[a].total_cmp(&lengths[b]))?;
+    Some(
+        border.into_iter().zip(chain).filter(|&(_, c)| c as usize == rim).map(|(e, _)| e).collect(),
+    )
+}
+
 /// What a target offers for border matching.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -581,6 +703,8 @@ pub enum TargetBorder {
     Open,
     /// A closed target: its crease edges.
     Creases,
+    /// A closed target: the rim of its outer sheet ([`outer_rim`]).
+    Rim,
 }
 
 impl BorderMatch {
@@ -593,10 +717,12 @@ impl BorderMatch {
         source_mesh: &TriMesh,
         source_border: &Border,
         filter: &MatchFilter<'_>,
-        creases: bool,
+        closed: ClosedBorder<'_>,
     ) -> Self {
         let target = filter.target;
-        if source_border.is_empty() || (filter.border.is_none() && !creases) {
+        if source_border.is_empty()
+            || (filter.border.is_none() && matches!(closed, ClosedBorder::Nothing))
+        {
             return Self::none();
         }
         let ends = |t: u32, k: u8| {
@@ -622,6 +748,16 @@ impl BorderMatch {
                     .collect(),
                 TargetBorder::Open,
             ),
+            None if let ClosedBorder::Rim(rim) = closed => (
+                rim.par_iter()
+                    .map(|&(t, k)| {
+                        let (a, b) = ends(t, k);
+                        let n = filter.target_normals[t as usize];
+                        (a, b, [n, n])
+                    })
+                    .collect(),
+                TargetBorder::Rim,
+            ),
             None => (
                 target
                     .crease_edges(CREASE_ANGLE.to_radians().cos())
@@ -642,7 +778,7 @@ impl BorderMatch {
             // closed target folds or fills the eye and mouth openings, and the eyelid and
             // lip margins are creases too (a 2 mm closed shell of dev_permuted: eye joints
             // 1.23 → 1.89 mm when the openings were paired as well, 1.23 without).
-            TargetBorder::Creases => source_border.longest_loop(source_mesh),
+            TargetBorder::Creases | TargetBorder::Rim => source_border.longest_loop(source_mesh),
             _ => (0..source_mesh.n_vertices())
                 .filter(|&v| source_border.has_vertex(v))
                 .map(|v| v as u32)
@@ -1184,5 +1320,90 @@ mod tests {
         let kept = drop_near_duplicates(&p, &q);
         assert_eq!(kept, vec![0, 2]);
         assert_eq!(q[kept[1]], Point3d::new(1.0, 0.0, 0.0));
+    }
+
+    /// The upper half (z > 0.05) of the unit icosphere: an open cap, its rim near the
+    /// equator.
+    fn dome() -> TriMesh {
+        let sphere = crate::geometry::test_util::icosphere(3);
+        let up = |v: u32| sphere.positions()[v as usize].z > 0.05;
+        let kept: Vec<[u32; 3]> =
+            sphere.triangles().iter().copied().filter(|t| t.iter().all(|&v| up(v))).collect();
+        TriMesh::new(sphere.positions().to_vec(), kept).expect("a cap of the sphere")
+    }
+
+    /// [`dome`] closed as a voxel remesher closes an open scan: the dome facing out,
+    /// `thickness` under it a second dome facing in, and a strip joining their rims; or,
+    /// `capped`, the dome closed by a flat fan over its rim (no inner sheet).
+    fn closed_dome(thickness: f32, capped: bool) -> (TriMesh, usize) {
+        let outer = dome();
+        let n = outer.n_vertices() as u32;
+        let rim: Vec<(u32, u32)> = Border::of(&outer)
+            .edges()
+            .into_iter()
+            .map(|(t, k)| {
+                let tri = outer.triangles()[t as usize];
+                (tri[k as usize], tri[(k as usize + 1) % 3])
+            })
+            .collect();
+        let mut positions = outer.positions().to_vec();
+        let mut triangles = outer.triangles().to_vec();
+        if capped {
+            positions.push(Point3::new(0.0, 0.0, 0.05));
+            triangles.extend(rim.iter().map(|&(a, b)| [b, a, n]));
+        } else {
+            positions.extend(outer.positions().iter().map(|p| p * (1.0 - thickness)));
+            triangles.extend(outer.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+            triangles.extend(rim.iter().flat_map(|&(a, b)| [[b, a, a + n], [b, a + n, b + n]]));
+        }
+        let shell = TriMesh::new(positions, triangles).expect("a closed dome");
+        (shell, outer.n_triangles())
+    }
+
+    fn identity_warp() -> Tps {
+        let corners = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            .map(|[x, y, z]| Point3d::new(x, y, z));
+        Tps::fit(&corners, &corners, 0.0).expect("well-posed")
+    }
+
+    #[test]
+    fn the_rim_of_a_closed_shell_is_where_its_outer_sheet_turns_under() {
+        let skin = dome();
+        let cut = Border::of(&skin).longest_loop(&skin);
+        let (shell, _) = closed_dome(0.05, false);
+        let filter = MatchFilter::new(&shell, &Options::default());
+        assert!(filter.border.is_none(), "the shell is closed");
+        let rim = outer_rim(&skin, &cut, &identity_warp(), &filter).expect("the shell has a rim");
+        // One loop around the dome, on the outer sheet, near its edge (smoothed normals
+        // turn within a ring or two of the strip).
+        assert!(rim.len() > 20, "{} rim edges", rim.len());
+        let (_, lengths) = shell.chains(&rim);
+        assert_eq!(lengths.len(), 1);
+        for &(t, k) in &rim {
+            let p = shell.positions()[shell.triangles()[t as usize][k as usize] as usize];
+            assert!((p.coords.norm() - 1.0).abs() < 1e-4 && p.z < 0.45, "{p:?} is on the rim");
+        }
+        // The source's cut pairs with it.
+        let matching =
+            BorderMatch::new(&skin, &Border::of(&skin), &filter, ClosedBorder::Rim(&rim));
+        assert_eq!(matching.kind, TargetBorder::Rim);
+        let normals = skin.vertex_normals();
+        let pairs = matching.pairs(skin.positions(), &normals, &filter);
+        assert!(
+            pairs.len() * 2 > matching.vertices.len(),
+            "{} of {} paired",
+            pairs.len(),
+            matching.vertices.len()
+        );
+    }
+
+    #[test]
+    fn a_closed_target_without_an_inner_sheet_has_no_rim() {
+        let (capped, _) = closed_dome(0.05, true);
+        let filter = MatchFilter::new(&capped, &Options::default());
+        assert!(filter.border.is_none(), "the capped dome is closed");
+        let skin = dome();
+        let cut = Border::of(&skin).longest_loop(&skin);
+        assert!(outer_rim(&skin, &cut, &identity_warp(), &filter).is_none());
     }
 }

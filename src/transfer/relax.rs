@@ -533,6 +533,7 @@ impl<'a> RestShape<'a> {
 mod tests {
     use super::*;
     use crate::geometry::test_util::face_grid;
+    use crate::transfer::refine::ClosedBorder;
     use crate::transfer::stick::stick;
 
     /// A flat sheet held above a target folded into a sharp ridge along x = 1/2 (a tent,
@@ -798,8 +799,12 @@ mod tests {
         let target = face_grid(12, 12);
         let options = Options::default();
         let filter = MatchFilter::new(&target, &options);
-        let matching =
-            BorderMatch::new(&source, &crate::geometry::mesh::Border::of(&source), &filter, false);
+        let matching = BorderMatch::new(
+            &source,
+            &crate::geometry::mesh::Border::of(&source),
+            &filter,
+            ClosedBorder::Nothing,
+        );
         let rim: Vec<usize> = (0..source.n_vertices())
             .filter(|&v| {
                 let p = source.positions()[v];
@@ -850,8 +855,12 @@ mod tests {
         let target = face_grid(100, 100);
         let options = Options::default();
         let filter = MatchFilter::new(&target, &options);
-        let matching =
-            BorderMatch::new(&source, &crate::geometry::mesh::Border::of(&source), &filter, false);
+        let matching = BorderMatch::new(
+            &source,
+            &crate::geometry::mesh::Border::of(&source),
+            &filter,
+            ClosedBorder::Nothing,
+        );
         let normals = vec![Vector3::z(); source.n_vertices()];
         // The skin drifts and turns a little each round, beyond the lists' margin every
         // ten rounds, so lists are both reused and renewed.

@@ -521,21 +521,23 @@ fn issue_4_on_a_closed_shell_refine_matches_the_outer_sheet() {
     assert!(compatible > 0, "no sample was matched to the outer sheet: {refine}");
     let last = iterations.last().unwrap();
     assert!(last["rejected_normal"].as_u64().unwrap() < 10, "{last}");
-    // Measured 1.819 / 0.0540 / 2.404 / 1.378 (the open target: 1.545 / 0.0531 / 2.307 /
-    // 1.037; without the stage 2.422 / 0.0560 / 2.328 / 1.451).
+    // Measured 1.700 / 0.0549 / 2.469 / 1.393 (the open target: 1.545 / 0.0531 / 2.307 /
+    // 1.037; without the stage 1.767 / 0.0560 / 2.348 / 1.377; with neither this stage nor
+    // `match_rims` 2.422 / 0.0560 / 2.328 / 1.451).
+    assert_eq!(refine["target_border"], "rim", "{refine}");
     if let Some(figures) = figures {
-        for (got, guard) in figures.iter().zip([1.95, 0.057, 2.50, 1.45]) {
-            assert!(*got <= guard, "shell figures {figures:?}, guards 1.95 / 0.057 / 2.50 / 1.45");
+        for (got, guard) in figures.iter().zip([1.80, 0.057, 2.55, 1.45]) {
+            assert!(*got <= guard, "shell figures {figures:?}, guards 1.80 / 0.057 / 2.55 / 1.45");
         }
     }
-    // Without the stage the refits leave a third of the samples out (measured 50 of 150 in
-    // the last) and the correspondence is a third worse.
+    // Without the stage the refits leave a fifth of the samples out (measured 29 of 150 in
+    // the last) and the correspondence is worse.
     let (refine, figures) = run_shell(r#"{"compatible_matches": "off"}"#);
     assert_eq!(refine["compatible_matches"], false);
     let last = refine["iterations"].as_array().unwrap().last().unwrap().clone();
-    assert!(last["rejected_normal"].as_u64().unwrap() > 30, "{last}");
+    assert!(last["rejected_normal"].as_u64().unwrap() > 20, "{last}");
     if let Some([corr, ..]) = figures {
-        assert!(corr > 2.2, "without compatible matches corr = {corr}, expected above 2.2 mm");
+        assert!(corr > 1.74, "without compatible matches corr = {corr}, expected above 1.74 mm");
     }
     // An open target does not run the stage.
     let open = transfer_ict("decimated", dir.path(), None);

@@ -129,7 +129,8 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
 /// Blender's voxel remesh at a voxel larger than the solidified shell is thick
 /// (`make_voxel_targets.py`: dev_permuted's voxel_thin4, and the same of dev_decimated's
 /// identity): a closed, rough shell whose inner sheet lies under the face. Stage
-/// `compatible_matches` matches the refine samples that lie under the outer sheet to it.
+/// `compatible_matches` matches the refine samples that lie under the outer sheet to it,
+/// and `match_rims` pairs the neck cut with the rim where the outer sheet turns under.
 #[test]
 fn issue_4_blender_voxel_shells_meet_their_guards() {
     let dir = tempfile::tempdir().unwrap();
@@ -139,30 +140,31 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         return;
     }
     let files = |name: &str| unseen_files(dir.path(), name);
-    // Measured 3.442 / 0.1495 / 1.895 / 1.129 and 3.414 / 0.1319 / 2.640 / 1.467 (without
-    // the stage 4.115 / 0.1528 / 1.803 / 1.131 and 4.467 / 0.1367 / 2.637 / 1.424; straight
-    // 5.19 / 0.155 / 2.41 / 1.43 and 5.57 / 0.136 / 2.72 / 1.24). The script sorts Blender's
-    // output, whose order changes from run to run; its positions still differ in the last
-    // bit (corr within 0.005).
+    // Measured 2.563 / 0.1472 / 1.939 / 1.127 and 3.162 / 0.1320 / 2.617 / 1.449 (with the
+    // creases instead of the rim 3.444 / 0.1499 / 1.896 / 1.128 and 3.414 / 0.1319 / 2.640 /
+    // 1.467; neither stage 4.115 / 0.1528 / 1.803 / 1.131 and 4.467 / 0.1367 / 2.637 /
+    // 1.424; straight 5.19 / 0.155 / 2.41 / 1.43 and 5.57 / 0.136 / 2.72 / 1.24). The
+    // script sorts Blender's output, whose order changes from run to run; its positions
+    // still differ in the last bit (corr within 0.005).
     let guards = [
         Guard {
             name: "voxel_thin4",
-            corr_mm: 3.55,
-            shape_rel: 0.155,
-            inner_mm: 1.96,
+            corr_mm: 2.70,
+            shape_rel: 0.152,
+            inner_mm: 2.00,
             eye_joint_mm: 1.17,
         },
         Guard {
             name: "voxel_dec_thin4",
-            corr_mm: 3.52,
-            shape_rel: 0.137,
-            inner_mm: 2.72,
-            eye_joint_mm: 1.52,
+            corr_mm: 3.30,
+            shape_rel: 0.136,
+            inner_mm: 2.70,
+            eye_joint_mm: 1.50,
         },
     ];
     for report in check_guards_on(&guards, None, files) {
         let refine = &report["refine"];
-        assert_eq!(refine["target_border"], "creases", "{refine}");
+        assert_eq!(refine["target_border"], "rim", "{refine}");
         assert_eq!(refine["compatible_matches"], true, "{refine}");
         let iterations = refine["iterations"].as_array().unwrap();
         let sum =
@@ -171,19 +173,30 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         assert!(sum("compatible") > 200, "{refine}");
         assert!(sum("rejected_normal") < 100, "{refine}");
     }
-    // Without the stage the refits go without the refused samples.
-    let off = dir.path().join("off.json");
-    std::fs::write(&off, r#"{"compatible_matches": "off"}"#).unwrap();
+    // Without compatible matches the refits go without the refused samples (measured
+    // 2.874); with the creases instead of the rim the neck cut pairs with creases the
+    // rough remesh left all over the neck and head, and the neck slides up (3.444).
     let [target, landmarks, truth] = files("voxel_thin4");
-    let run =
-        crate::helpers::transfer_onto(&target, &landmarks, "thin4_off", dir.path(), Some(&off));
-    assert!(run.status.success(), "{}", run.stderr);
-    let eval = external::ict_eval(&run.output, &truth);
-    if external::eval_skipped(&eval).is_none() {
-        let corr = eval["summary"]["corr_mean_mm"].as_f64().unwrap();
-        assert!(
-            corr > 3.9,
-            "voxel_thin4 without compatible matches: corr {corr}, expected above 3.9"
+    for (options, floor) in
+        [(r#"{"compatible_matches": "off"}"#, 2.75), (r#"{"match_rims": false}"#, 3.3)]
+    {
+        let path = dir.path().join("off.json");
+        std::fs::write(&path, options).unwrap();
+        let run = crate::helpers::transfer_onto(
+            &target,
+            &landmarks,
+            "thin4_off",
+            dir.path(),
+            Some(&path),
         );
+        assert!(run.status.success(), "{}", run.stderr);
+        let eval = external::ict_eval(&run.output, &truth);
+        if external::eval_skipped(&eval).is_none() {
+            let corr = eval["summary"]["corr_mean_mm"].as_f64().unwrap();
+            assert!(
+                corr > floor,
+                "voxel_thin4 with {options}: corr {corr}, expected above {floor}"
+            );
+        }
     }
 }
