@@ -616,17 +616,14 @@ pub enum ClosedBorder<'a> {
 /// edges, or `None` where it has none.
 ///
 /// A face is on the outer sheet when its normal, smoothed as the trust test smooths it,
-/// lies within [`RIM_ANGLE`] of the normal of the landmark-warped skin's face nearest it,
-/// and on the inner sheet when it faces away by more than 180° − [`RIM_ANGLE`]. A thin
-/// shell's rim faces across, between the two, so the border of the outer sheet's largest
-/// piece is the rim where the sheet turns under ([`TriMesh::piece_border`]), wherever a
-/// voxel remesher rounded it. A rough remesh leaves faces on the outer sheet that fail
-/// the test (a coarse voxel on a thin shell: thousands of border edges across the head):
-/// each piece of the other faces that holds less than [`INNER_SHEET_SHARE`] of the
-/// target's faces facing away is such a hole, or a lining, and is taken into the sheet. Of the border's chains ([`TriMesh::chains`]) the rim is the
-/// longest that comes within the match distance of the warped outer cut (the eyes' and
-/// mouth's rims are chains too, and a perforated shell's holes). A closed target with no
-/// inner sheet under its outer cut (a bust whose neck is capped) has none, and its
+/// lies within [`RIM_ANGLE`] of the normal of the landmark-warped skin's face nearest it
+/// ([`facing_the_skin`]), and on the inner sheet when it faces away by more than
+/// 180° − [`RIM_ANGLE`]. A thin shell's rim faces across, between the two, so the border
+/// of the outer sheet ([`outer_sheet`]) runs where the sheet turns under, wherever a voxel
+/// remesher rounded it. Of that border's chains ([`TriMesh::chains`]) the rim is the
+/// longest that comes within the match distance of the warped outer cut: the eyes' and
+/// mouth's rims are chains too, and so are a perforated shell's holes. A closed target
+/// with no inner sheet under its outer cut (a bust whose neck is capped) has none, and its
 /// creases are matched instead (`match_creases`). The warp need not be close: a neck the
 /// landmarks leave 10 mm off still faces the way the target's does.
 #[must_use]
@@ -636,9 +633,17 @@ pub fn outer_rim(
     landmark_tps: &Tps,
     filter: &MatchFilter<'_>,
 ) -> Option<Vec<(u32, u8)>> {
-    let target = filter.target;
     let skin = source_mesh.with_positions(landmark_tps.apply_all(source_mesh.positions())).ok()?;
-    let bvh = MeshBvh::build(&skin);
+    let facing = facing_the_skin(&skin, filter);
+    let border = filter.target.piece_border(&outer_sheet(filter.target, &facing));
+    let cut: Vec<Point3> = outer_cut.iter().map(|&v| skin.positions()[v as usize]).collect();
+    longest_chain_near(filter.target, border, &cut, filter.max_distance)
+}
+
+/// For each target face, the cosine between its normal (the trust test's, smoothed) and
+/// the normal of `skin`'s face nearest its centroid.
+fn facing_the_skin(skin: &TriMesh, filter: &MatchFilter<'_>) -> Vec<f32> {
+    let target = filter.target;
     let centroids: Vec<Point3> = (0..target.n_triangles())
         .into_par_iter()
         .map(|t| {
@@ -646,43 +651,60 @@ pub fn outer_rim(
             Point3::from((a.coords + b.coords + c.coords) / 3.0)
         })
         .collect();
-    let facing: Vec<f32> = bvh
-        .closest_points(&skin, &centroids)
+    MeshBvh::build(skin)
+        .closest_points(skin, &centroids)
         .par_iter()
         .zip(filter.target_normals.par_iter())
         .map(|(hit, n)| {
             skin.face_normal(hit.triangle as usize).try_normalize(0.0).map_or(0.0, |m| m.dot(n))
         })
-        .collect();
+        .collect()
+}
+
+/// The faces of a closed target's outer sheet, by their cosine to the skin (`facing`):
+/// those within [`RIM_ANGLE`], and every piece of the others that holds less than
+/// [`INNER_SHEET_SHARE`] of the target's faces facing away by more than 180° −
+/// [`RIM_ANGLE`]. Such a piece is a hole, not the way under: a rough remesh leaves faces on
+/// the outer sheet that fail the test (a coarse voxel on a thin shell: thousands of border
+/// edges across the head), and a capped mouth's lining faces the other lip.
+fn outer_sheet(target: &TriMesh, facing: &[f32]) -> Vec<bool> {
     let min_cos = RIM_ANGLE.to_radians().cos();
     let mut outer: Vec<bool> = facing.iter().map(|&c| c >= min_cos).collect();
     let rest: Vec<bool> = outer.iter().map(|&o| !o).collect();
     let (piece, sizes) = target.pieces(&rest);
-    let mut under = vec![0usize; sizes.len()];
-    for (p, &c) in piece.iter().zip(&facing) {
-        if *p != u32::MAX && c <= -min_cos {
-            under[*p as usize] += 1;
+    let mut away = vec![0usize; sizes.len()];
+    for (&p, &c) in piece.iter().zip(facing) {
+        if p != u32::MAX && c <= -min_cos {
+            away[p as usize] += 1;
         }
     }
-    let sheet = (INNER_SHEET_SHARE * target.n_triangles() as f64).ceil() as usize;
-    for (o, p) in outer.iter_mut().zip(&piece) {
-        if *p != u32::MAX && under[*p as usize] < sheet {
+    let inner_sheet = (INNER_SHEET_SHARE * target.n_triangles() as f64).ceil() as usize;
+    for (o, &p) in outer.iter_mut().zip(&piece) {
+        if p != u32::MAX && away[p as usize] < inner_sheet {
             *o = true;
         }
     }
-    let border = target.piece_border(&outer);
+    outer
+}
+
+/// Of the `border` edges, the longest chain that passes within `reach` of a point of
+/// `cut`; `None` if none does.
+fn longest_chain_near(
+    target: &TriMesh,
+    border: Vec<(u32, u8)>,
+    cut: &[Point3],
+    reach: f32,
+) -> Option<Vec<(u32, u8)>> {
     let (chain, lengths) = target.chains(&border);
     let mut near = vec![false; lengths.len()];
-    let cut: Vec<Point3> = outer_cut.iter().map(|&v| skin.positions()[v as usize]).collect();
     for (&(t, k), &c) in border.iter().zip(&chain) {
         if near[c as usize] {
             continue;
         }
         let tri = target.triangles()[t as usize];
-        let (a, b) = (tri[k as usize] as usize, tri[(k as usize + 1) % 3] as usize);
-        let (a, b) = (target.positions()[a], target.positions()[b]);
-        let reach = filter.max_distance * filter.max_distance;
-        near[c as usize] = cut.iter().any(|p| closest_on_segment(p, &a, &b).1 <= reach);
+        let [a, b] =
+            [tri[k as usize], tri[(k as usize + 1) % 3]].map(|v| target.positions()[v as usize]);
+        near[c as usize] = cut.iter().any(|p| closest_on_segment(p, &a, &b).1 <= reach * reach);
     }
     let rim = (0..lengths.len())
         .filter(|&c| near[c])
@@ -1335,7 +1357,7 @@ mod tests {
     /// [`dome`] closed as a voxel remesher closes an open scan: the dome facing out,
     /// `thickness` under it a second dome facing in, and a strip joining their rims; or,
     /// `capped`, the dome closed by a flat fan over its rim (no inner sheet).
-    fn closed_dome(thickness: f32, capped: bool) -> (TriMesh, usize) {
+    fn closed_dome(thickness: f32, capped: bool) -> TriMesh {
         let outer = dome();
         let n = outer.n_vertices() as u32;
         let rim: Vec<(u32, u32)> = Border::of(&outer)
@@ -1356,8 +1378,7 @@ mod tests {
             triangles.extend(outer.triangles().iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
             triangles.extend(rim.iter().flat_map(|&(a, b)| [[b, a, a + n], [b, a + n, b + n]]));
         }
-        let shell = TriMesh::new(positions, triangles).expect("a closed dome");
-        (shell, outer.n_triangles())
+        TriMesh::new(positions, triangles).expect("a closed dome")
     }
 
     fn identity_warp() -> Tps {
@@ -1370,7 +1391,7 @@ mod tests {
     fn the_rim_of_a_closed_shell_is_where_its_outer_sheet_turns_under() {
         let skin = dome();
         let cut = Border::of(&skin).longest_loop(&skin);
-        let (shell, _) = closed_dome(0.05, false);
+        let shell = closed_dome(0.05, false);
         let filter = MatchFilter::new(&shell, &Options::default());
         assert!(filter.border.is_none(), "the shell is closed");
         let rim = outer_rim(&skin, &cut, &identity_warp(), &filter).expect("the shell has a rim");
@@ -1399,7 +1420,7 @@ mod tests {
 
     #[test]
     fn a_closed_target_without_an_inner_sheet_has_no_rim() {
-        let (capped, _) = closed_dome(0.05, true);
+        let capped = closed_dome(0.05, true);
         let filter = MatchFilter::new(&capped, &Options::default());
         assert!(filter.border.is_none(), "the capped dome is closed");
         let skin = dome();
