@@ -973,41 +973,52 @@ impl TriMesh {
     /// The pieces of the triangles marked `inside`, joined across edges with exactly two
     /// triangles, both inside: each triangle's piece (`u32::MAX` outside), and each
     /// piece's triangle count. Pieces are numbered in the order of their lowest triangle.
+    ///
+    /// ```
+    /// use rigtransfer::geometry::test_util::face_grid;
+    /// let grid = face_grid(3, 3);
+    /// let mut inside = vec![false; 18];
+    /// inside[0] = true; // the first square's two triangles
+    /// inside[1] = true;
+    /// inside[17] = true; // a triangle of the last square
+    /// let (piece, sizes) = grid.pieces(&inside);
+    /// assert_eq!(sizes, vec![2, 1]);
+    /// assert_eq!((piece[0], piece[1], piece[17], piece[5]), (0, 0, 1, u32::MAX));
+    /// ```
     #[must_use]
     pub fn pieces(&self, inside: &[bool]) -> (Vec<u32>, Vec<usize>) {
         let n = self.triangles.len();
         let inside = |t: usize| inside.get(t).copied().unwrap_or(false);
-        let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+        // Union-find over the triangles (no list of neighbours per triangle: a closed
+        // film-resolution target has millions).
+        let mut parent: Vec<u32> = (0..n as u32).collect();
+        let root = |parent: &mut [u32], mut t: u32| {
+            while parent[t as usize] != t {
+                parent[t as usize] = parent[parent[t as usize] as usize];
+                t = parent[t as usize];
+            }
+            t
+        };
         for slots in self.edge_groups().iter() {
             if let [a, b] = slots {
-                let (t, u) = ((a / 3) as usize, (b / 3) as usize);
-                if t != u && inside(t) && inside(u) {
-                    neighbours[t].push(u as u32);
-                    neighbours[u].push(t as u32);
+                let (t, u) = (a / 3, b / 3);
+                if t != u && inside(t as usize) && inside(u as usize) {
+                    let (rt, ru) = (root(&mut parent, t), root(&mut parent, u));
+                    parent[rt.max(ru) as usize] = rt.min(ru);
                 }
             }
         }
         let mut piece = vec![u32::MAX; n];
+        let mut label_of_root = vec![u32::MAX; n];
         let mut sizes = Vec::new();
-        let mut queue = Vec::new();
-        for start in (0..n).filter(|&t| inside(t)) {
-            if piece[start] != u32::MAX {
-                continue;
+        for t in (0..n).filter(|&t| inside(t)) {
+            let r = root(&mut parent, t as u32) as usize;
+            if label_of_root[r] == u32::MAX {
+                label_of_root[r] = sizes.len() as u32;
+                sizes.push(0);
             }
-            let label = sizes.len() as u32;
-            let mut size = 0;
-            piece[start] = label;
-            queue.push(start as u32);
-            while let Some(t) = queue.pop() {
-                size += 1;
-                for &u in &neighbours[t as usize] {
-                    if piece[u as usize] == u32::MAX {
-                        piece[u as usize] = label;
-                        queue.push(u);
-                    }
-                }
-            }
-            sizes.push(size);
+            piece[t] = label_of_root[r];
+            sizes[piece[t] as usize] += 1;
         }
         (piece, sizes)
     }
