@@ -924,46 +924,32 @@ impl TriMesh {
     /// ```
     #[must_use]
     pub fn chains(&self, edges: &[(u32, u8)]) -> (Vec<u32>, Vec<f64>) {
-        let ends = |&(t, k): &(u32, u8)| {
-            let tri = self.triangles[t as usize];
-            let (a, b) = (tri[k as usize] as usize, tri[(k as usize + 1) % 3] as usize);
-            (self.representative(a), self.representative(b))
-        };
-        // Union-find over the vertices the edges touch.
-        let mut root: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
-        let find = |root: &mut std::collections::HashMap<usize, usize>, v: usize| {
-            let mut r = v;
-            while let Some(&up) = root.get(&r).filter(|&&up| up != r) {
-                r = up;
-            }
-            let mut v = v;
-            while v != r {
-                let up = root.insert(v, r).unwrap_or(r);
-                v = up;
-            }
-            r
-        };
-        for e in edges {
-            let (a, b) = ends(e);
-            root.entry(a).or_insert(a);
-            root.entry(b).or_insert(b);
-            let (ra, rb) = (find(&mut root, a), find(&mut root, b));
-            if ra != rb {
-                root.insert(ra.max(rb), ra.min(rb));
-            }
-        }
-        let mut label: std::collections::HashMap<usize, u32> = std::collections::HashMap::new();
-        let mut lengths = Vec::new();
-        let chain = edges
+        let ends: Vec<(u32, u32)> = edges
             .iter()
-            .map(|e| {
-                let (a, b) = ends(e);
-                let r = find(&mut root, a);
-                let c = *label.entry(r).or_insert_with(|| {
+            .map(|&(t, k)| {
+                let tri = self.triangles[t as usize];
+                let at = |c: usize| self.representative(tri[c] as usize) as u32;
+                (at(k as usize), at((k as usize + 1) % 3))
+            })
+            .collect();
+        // Union-find over the vertices' representatives, by edge.
+        let mut parent: Vec<u32> = (0..self.positions.len() as u32).collect();
+        for &(a, b) in &ends {
+            union(&mut parent, a, b);
+        }
+        let mut label_of_root = vec![u32::MAX; self.positions.len()];
+        let mut lengths = Vec::new();
+        let chain = ends
+            .iter()
+            .map(|&(a, b)| {
+                let r = find(&mut parent, a) as usize;
+                if label_of_root[r] == u32::MAX {
+                    label_of_root[r] = lengths.len() as u32;
                     lengths.push(0.0);
-                    (lengths.len() - 1) as u32
-                });
-                lengths[c as usize] += f64::from((self.positions[a] - self.positions[b]).norm());
+                }
+                let c = label_of_root[r];
+                let (pa, pb) = (self.positions[a as usize], self.positions[b as usize]);
+                lengths[c as usize] += f64::from((pa - pb).norm());
                 c
             })
             .collect();
@@ -992,19 +978,11 @@ impl TriMesh {
         // Union-find over the triangles (no list of neighbours per triangle: a closed
         // film-resolution target has millions).
         let mut parent: Vec<u32> = (0..n as u32).collect();
-        let root = |parent: &mut [u32], mut t: u32| {
-            while parent[t as usize] != t {
-                parent[t as usize] = parent[parent[t as usize] as usize];
-                t = parent[t as usize];
-            }
-            t
-        };
         for slots in self.edge_groups().iter() {
             if let [a, b] = slots {
                 let (t, u) = (a / 3, b / 3);
                 if t != u && inside(t as usize) && inside(u as usize) {
-                    let (rt, ru) = (root(&mut parent, t), root(&mut parent, u));
-                    parent[rt.max(ru) as usize] = rt.min(ru);
+                    union(&mut parent, t, u);
                 }
             }
         }
@@ -1012,7 +990,7 @@ impl TriMesh {
         let mut label_of_root = vec![u32::MAX; n];
         let mut sizes = Vec::new();
         for t in (0..n).filter(|&t| inside(t)) {
-            let r = root(&mut parent, t as u32) as usize;
+            let r = find(&mut parent, t as u32) as usize;
             if label_of_root[r] == u32::MAX {
                 label_of_root[r] = sizes.len() as u32;
                 sizes.push(0);
@@ -1316,23 +1294,15 @@ impl Border {
         // Union-find over the border vertices' representatives, by edge; a root is its
         // component's lowest vertex.
         let mut parent: Vec<u32> = (0..mesh.n_vertices() as u32).collect();
-        fn root(parent: &mut [u32], mut v: u32) -> u32 {
-            while parent[v as usize] != v {
-                parent[v as usize] = parent[parent[v as usize] as usize];
-                v = parent[v as usize];
-            }
-            v
-        }
         for &(a, b) in &edges {
-            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
-            parent[ra.max(rb) as usize] = ra.min(rb);
+            union(&mut parent, a, b);
         }
         let mut length = vec![0.0f64; mesh.n_vertices()];
         for &(a, b) in &edges {
             let d = (mesh.positions()[a as usize] - mesh.positions()[b as usize]).norm();
-            length[root(&mut parent, a) as usize] += f64::from(d);
+            length[find(&mut parent, a) as usize] += f64::from(d);
         }
-        let mut roots: Vec<u32> = edges.iter().map(|&(a, _)| root(&mut parent, a)).collect();
+        let mut roots: Vec<u32> = edges.iter().map(|&(a, _)| find(&mut parent, a)).collect();
         roots.sort_unstable();
         roots.dedup();
         let mut loops: Vec<BorderLoop> = roots
@@ -1341,7 +1311,7 @@ impl Border {
             .collect();
         for v in 0..mesh.n_vertices() as u32 {
             if self.vertices[v as usize] {
-                let r = root(&mut parent, mesh.representative(v as usize) as u32);
+                let r = find(&mut parent, mesh.representative(v as usize) as u32);
                 if let Ok(k) = roots.binary_search(&r) {
                     loops[k].vertices.push(v);
                 }
