@@ -211,7 +211,7 @@ pub struct Options {
     /// With `match_rims` on this applies only where no outer sheet is found.
     pub match_creases: bool,
     /// On a closed target, pair the source's outer cut with the rim of the target's outer
-    /// sheet instead of its creases: the border of the faces that face within 60° of the
+    /// sheet instead of its creases: the border of the faces that face within 45° of the
     /// landmark-warped skin nearest them, where a thin shell's outer sheet turns under
     /// however a voxel remesher rounded it (stage `rim_matches`).
     pub match_rims: bool,
