@@ -2,8 +2,10 @@
 //! by `tests/tools/make_unseen_targets.py` (see its table): a cropped front scan, a noisy
 //! scan, millimetres in an oblique pose, a dense (45k) subdivision, a doubled caricature
 //! with 12 landmarks, a voxel remesh (vertex clustering, non-manifold in places), a
-//! face-only mask in turned centimetres and a mesh split along UV seams as a textured
-//! asset's exporter writes it. Each has an exact truth file, so the same
+//! face-only mask in turned centimetres, a mesh split along UV seams as a textured
+//! asset's exporter writes it and a scan with seven holes inside its surface (the crown,
+//! under the chin, behind the ears, the nostrils, a cheek). Each has an exact truth file,
+//! so the same
 //! evaluator scores it. Two of Blender's voxel remeshes (`tests/tools/make_voxel_targets.py`,
 //! closed shells) have their own test.
 
@@ -13,7 +15,7 @@ use crate::external;
 use crate::ict::{Guard, check_guards_on};
 
 /// The default pipeline's figures (README's table), with about 3 % headroom.
-const GUARDS: [Guard; 8] = [
+const GUARDS: [Guard; 9] = [
     Guard { name: "cropped", corr_mm: 1.20, shape_rel: 0.055, inner_mm: 2.40, eye_joint_mm: 1.19 },
     // Measured 0.985 / 0.0504 / 1.601 / 0.928 (without `mend_tears` 0.0533; without
     // `denoise_target` too 1.088 / 0.0575 / 1.659 / 0.987); straight 2.50 / 0.103 / 2.23 / 1.22.
@@ -33,6 +35,9 @@ const GUARDS: [Guard; 8] = [
     Guard { name: "seams", corr_mm: 0.92, shape_rel: 0.039, inner_mm: 1.59, eye_joint_mm: 0.93 },
     // Measured 0.617 / 0.0401 / 1.003 / 0.646; straight 1.242 / 0.137 / 3.47 / 1.67.
     Guard { name: "facemask", corr_mm: 0.64, shape_rel: 0.042, inner_mm: 1.04, eye_joint_mm: 0.67 },
+    // Measured 0.839 / 0.0368 / 1.508 / 0.890 (dev_permuted whole: 0.887 / 0.0367 / 1.539 /
+    // 0.899); straight 2.419 / 0.0888 / 2.166 / 1.183.
+    Guard { name: "holed", corr_mm: 0.87, shape_rel: 0.038, inner_mm: 1.55, eye_joint_mm: 0.92 },
     // Measured 1.918 / 0.0845 / 2.908 / 1.932 (without `mend_tears` 0.0856).
     Guard {
         name: "caricature12",
@@ -72,6 +77,11 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
         // A scan's cut is a target border: matches onto it are refused.
         if guard.name == "cropped" || guard.name == "facemask" {
             assert!(n_matches("rejected_border") > 0, "{}", report["refine"]);
+        }
+        // So are a scan's holes: 117 refused over ten refits, against the 30 that
+        // dev_permuted's own openings refuse.
+        if guard.name == "holed" {
+            assert!(n_matches("rejected_border") > 60, "{}", report["refine"]);
         }
         // A UV seam is not: its copies are one surface point, so the seams refuse no more
         // matches than dev_permuted's own border does (30 over ten refits; 35 when the

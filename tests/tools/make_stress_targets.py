@@ -17,7 +17,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `oblique_sparse_nounits` | dev_sparse | x100 (centimetres), turned, no `units` in the landmark file |
 | `cropped_hard` | dev_permuted | cut at the ears' plane and 1 cm below the chin |
 | `cropped_units` | dev_units | cut 1 cm behind the ears and 2 cm below the chin |
-| `holed_perm`, `holed_dec` | dev_permuted / dev_decimated | seven holes inside the surface, as a scan leaves them: the crown (60 mm), under the chin (15), behind the ears (10), the nostrils (5, their landmarks lost), a glare spot on a cheek (8) |
+| `holed_dec` | dev_decimated | make_unseen_targets.py's `holed` (seven holes inside the surface) on dev_decimated |
 | `dec_other12` | dev_decimated | 12 landmarks, none on the brows or at the ears |
 | `units_10` | dev_units | 10 landmarks: the eye corners, nose base, lip corners, chin and jaw ends |
 | `car25` | dev_permuted | identity offset x2.5, the caricature12 landmarks |
@@ -103,64 +103,12 @@ def cropped(ict, out, name, src, behind_ears, below_chin):
     doc = base.Doc(truth_path(ict, src))
     lms = base.load_landmarks(landmarks_path(ict, src))
     p = base.face_world(doc)
-    at = landmark_vertices(p, lms)
+    at = base.landmark_vertices(p, lms)
     ears = 0.5 * (at["jaw_00"][2] + at["jaw_16"][2])
     inside = (p[:, 2] > ears - behind_ears) & (p[:, 1] > at["jaw_08"][1] - below_chin)
-    cut_to(doc, lms, p, inside)
+    base.cut_to(doc, lms, p, inside)
     base.save_set(out, name, doc, lms, {"derived": "%s cropped %g m behind the ears, %g m "
                                         "below the chin" % (src, behind_ears, below_chin)})
-
-
-def landmark_vertices(p, lms):
-    """Each landmark's nearest vertex position, by name."""
-    tree = cKDTree(p)
-    return {lm["name"]: p[int(tree.query(lm["position"])[1])] for lm in lms["landmarks"]}
-
-
-def cut_to(doc, lms, p, inside):
-    """Cuts the truth's Face down to the triangles whose corners are all `inside`; a
-    landmark survives when the vertex nearest it does (renumbered where it names one)."""
-    new_index = base.keep_inside(doc, inside)
-    _, nearest = cKDTree(p).query([lm["position"] for lm in lms["landmarks"]])
-    kept = []
-    for lm, v in zip(lms["landmarks"], nearest):
-        if new_index[v] >= 0:
-            lm = dict(lm)
-            if "vertex" in lm:
-                lm["vertex"] = int(new_index[lm["vertex"]])
-            kept.append(lm)
-    lms["landmarks"] = kept
-
-
-def holed(ict, out, name, src):
-    """A scan with the holes a structured-light or photogrammetry scan leaves inside its
-    surface: the crown under the hair (60 mm radius), under the chin (15 mm), behind each
-    ear (10 mm), both nostrils (5 mm, their landmarks lost) and a glare spot on the right
-    cheek (8 mm). Each hole removes the vertices within its radius of a skin vertex."""
-    doc = base.Doc(truth_path(ict, src))
-    lms = base.load_landmarks(landmarks_path(ict, src))
-    p = base.face_world(doc)
-    at = landmark_vertices(p, lms)
-    up = np.array([0.0, 1.0, 0.0])
-    back = np.array([0.0, 0.0, -1.0])
-    holes = [
-        (p[np.argmax(p[:, 1])], 0.06),
-        (at["jaw_08"] - 0.025 * up + 0.02 * back, 0.015),
-        (at["jaw_00"] + 0.015 * up + 0.025 * back, 0.010),
-        (at["jaw_16"] + 0.015 * up + 0.025 * back, 0.010),
-        (at["nose_base_1"], 0.005),
-        (at["nose_base_3"], 0.005),
-        (0.5 * (at["jaw_03"] + at["nose_base_0"]), 0.008),
-    ]
-    tree = cKDTree(p)
-    inside = np.ones(len(p), bool)
-    for centre, radius in holes:
-        on_skin = p[int(tree.query(centre)[1])]
-        inside &= np.linalg.norm(p - on_skin, axis=1) > radius
-    cut_to(doc, lms, p, inside)
-    base.save_set(out, name, doc, lms, {"derived": "%s with seven scan holes (crown, under "
-                                        "the chin, behind the ears, nostrils, a cheek spot)"
-                                        % src})
 
 
 def landmark_subset(ict, out, name, src, keep):
@@ -277,8 +225,7 @@ BUILDERS = {
                                                  None, [5.0, 5.0, -50.0]),
     "cropped_hard": lambda i, o: cropped(i, o, "cropped_hard", "permuted", 0.0, 0.01),
     "cropped_units": lambda i, o: cropped(i, o, "cropped_units", "units", 0.01, 0.02),
-    "holed_perm": lambda i, o: holed(i, o, "holed_perm", "permuted"),
-    "holed_dec": lambda i, o: holed(i, o, "holed_dec", "decimated"),
+    "holed_dec": lambda i, o: base.holed(i, o, "holed_dec", "decimated"),
     "dec_other12": lambda i, o: landmark_subset(i, o, "dec_other12", "decimated", NO_BROWS_OR_EARS),
     "units_10": lambda i, o: landmark_subset(i, o, "units_10", "units", TEN_WITH_JAW_ENDS),
     "car25": lambda i, o: base.caricature12(i, o, "car25", 2.5),

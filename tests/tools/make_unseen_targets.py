@@ -16,6 +16,7 @@ from the development truth files, by operations whose effect on the truth is kno
 | `caricature12` | dev_permuted | the identity's offset from the mean face (the source) doubled; 12 landmarks | ICT is linear in identity, so skin, teeth, eyes and joints are extrapolated the same way |
 | `facemask` | dev_units | a face-only scan: the narrow face area kept (the source's `_REGION` 0), no forehead above the brows' band, ears, head or neck; centimetres, turned 15 deg | the kept vertices' truth |
 | `remeshed` | dev_permuted | voxel remesh by vertex clustering (4 mm cells): one vertex per occupied cell, at the cell mean's closest point on the surface; triangles between three different cells | each vertex's closest point (triangle, barycentrics) on the original surface, as for the decimated targets |
+| `holed` | dev_permuted | seven holes inside the surface, where a scan loses it: the crown under the hair (60 mm radius), under the chin (15 mm), behind each ear (10 mm), both nostrils (5 mm, their landmarks lost), a glare spot on a cheek (8 mm) | the kept vertices' truth |
 | `seams` | dev_permuted | split along UV seams, as a textured asset's exporter writes it: every vertex where four UV islands meet (left/right of the midline, above/below a ring 5 cm up the head) is one copy per island, so the seams are open borders with coincident sides; normals per island | each copy has its vertex's truth |
 
 Usage: make_unseen_targets.py SHARED_ICT_DIR OUT_DIR [NAME ...]
@@ -281,6 +282,60 @@ def cropped(ict, out):
     lms["landmarks"] = [lm for lm, v in zip(lms["landmarks"], nearest) if new_index[v] >= 0]
     save_set(out, "cropped", doc, lms, {"derived": "dev_decimated cropped to a front scan: "
                                         "z > ears - 2.5 cm, y > chin - 3 cm"})
+
+
+def landmark_vertices(p, lms):
+    """Each landmark's nearest vertex position, by name."""
+    from scipy.spatial import cKDTree
+    tree = cKDTree(p)
+    return {lm["name"]: p[int(tree.query(lm["position"])[1])] for lm in lms["landmarks"]}
+
+
+def cut_to(doc, lms, p, inside):
+    """Cuts the truth's Face down to the triangles whose corners are all `inside`; a
+    landmark survives when the vertex nearest it does (renumbered where it names one)."""
+    from scipy.spatial import cKDTree
+    new_index = keep_inside(doc, inside)
+    _, nearest = cKDTree(p).query([lm["position"] for lm in lms["landmarks"]])
+    kept = []
+    for lm, v in zip(lms["landmarks"], nearest):
+        if new_index[v] >= 0:
+            lm = dict(lm)
+            if "vertex" in lm:
+                lm["vertex"] = int(new_index[lm["vertex"]])
+            kept.append(lm)
+    lms["landmarks"] = kept
+
+
+def holed(ict, out, name, src):
+    """A scan with the holes a structured-light or photogrammetry scan leaves inside its
+    surface: the crown under the hair (60 mm radius), under the chin (15 mm), behind each
+    ear (10 mm), both nostrils (5 mm, their landmarks lost) and a glare spot on the right
+    cheek (8 mm). Each hole removes the vertices within its radius of a skin vertex."""
+    doc = Doc(os.path.join(ict, "target_dev_%s_truth.glb" % src))
+    lms = load_landmarks(os.path.join(ict, "target_dev_%s_landmarks.json" % src))
+    p = face_world(doc)
+    at = landmark_vertices(p, lms)
+    up = np.array([0.0, 1.0, 0.0])
+    back = np.array([0.0, 0.0, -1.0])
+    holes = [
+        (p[np.argmax(p[:, 1])], 0.06),
+        (at["jaw_08"] - 0.025 * up + 0.02 * back, 0.015),
+        (at["jaw_00"] + 0.015 * up + 0.025 * back, 0.010),
+        (at["jaw_16"] + 0.015 * up + 0.025 * back, 0.010),
+        (at["nose_base_1"], 0.005),
+        (at["nose_base_3"], 0.005),
+        (0.5 * (at["jaw_03"] + at["nose_base_0"]), 0.008),
+    ]
+    from scipy.spatial import cKDTree
+    tree = cKDTree(p)
+    inside = np.ones(len(p), bool)
+    for centre, radius in holes:
+        on_skin = p[int(tree.query(centre)[1])]
+        inside &= np.linalg.norm(p - on_skin, axis=1) > radius
+    cut_to(doc, lms, p, inside)
+    save_set(out, name, doc, lms, {"derived": "%s with seven scan holes (crown, under the "
+                                   "chin, behind the ears, nostrils, a cheek spot)" % src})
 
 
 def facemask(ict, out):
@@ -601,7 +656,7 @@ def remeshed(ict, out, target_name="remeshed", cell=0.004):
 
 BUILDERS = {"cropped": cropped, "noisy": noisy, "oblique": oblique, "dense": dense,
             "caricature12": caricature12, "remeshed": remeshed, "facemask": facemask,
-            "seams": seams}
+            "seams": seams, "holed": lambda i, o: holed(i, o, "holed", "permuted")}
 
 
 def main(argv, builders=None, usage=__doc__):
