@@ -13,6 +13,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `noisy_perm015`, `noisy_perm05`, `noisy_perm10` | dev_permuted | Gaussian vertex noise, sigma 0.15 / 0.5 / 1 mm |
 | `noisy_dec03`, `noisy_dec06` | dev_decimated | sigma 0.3 / 0.6 mm |
 | `dense_noisy` | unseen_dense (45k vertices) | sigma 0.3 mm |
+| `full_scan` | dev_permuted | every scan defect at once: unseen_dense's subdivision, unseen_holed's holes, cropped 1 cm behind the ears and 2 cm below the chin, 0.3 mm noise, millimetres, turned −20° about X and 30° about Y, 1.5 m from the origin |
 | `upside_in` | dev_units | inches, turned 90 deg about Y and 170 about X |
 | `oblique_sparse_nounits` | dev_sparse | x100 (centimetres), turned, no `units` in the landmark file |
 | `cropped_hard` | dev_permuted | cut at the ears' plane and 1 cm below the chin |
@@ -203,6 +204,33 @@ def dense_noisy(ict, out):
     shutil.rmtree(scratch)
 
 
+def as_development(scratch, name):
+    """Renames `scratch`'s target_unseen_NAME files to the development names, so the next
+    builder reads them as dev_NAME."""
+    for suffix in (".glb", "_truth.glb", "_landmarks.json"):
+        os.replace(os.path.join(scratch, "target_unseen_%s%s" % (name, suffix)),
+                   os.path.join(scratch, "target_dev_%s%s" % (name, suffix)))
+
+
+def full_scan(ict, out):
+    """Every scan defect at once, as a head scan arrives: unseen_dense's 45k vertices,
+    unseen_holed's holes, cropped 1 cm behind the ears and 2 cm below the chin, 0.3 mm of
+    noise, in millimetres, turned and far from the origin."""
+    scratch = os.path.join(out, "full_scan_steps")
+    os.makedirs(scratch, exist_ok=True)
+    base.dense(ict, scratch)
+    as_development(scratch, "dense")
+    base.holed(scratch, scratch, "holes", "dense")
+    as_development(scratch, "holes")
+    cropped(scratch, scratch, "crop", "holes", 0.01, 0.02)
+    as_development(scratch, "crop")
+    noisy(scratch, scratch, "noise", "crop", 0.0003, 41)
+    as_development(scratch, "noise")
+    posed(scratch, out, "full_scan", "noise", [((1, 0, 0), -20), ((0, 1, 0), 30)], 1000.0, "mm",
+          [10.0, 1500.0, -300.0])
+    shutil.rmtree(scratch)
+
+
 NO_BROWS_OR_EARS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "nose_bridge_0",
                     "lip_outer_00", "lip_outer_06", "lip_outer_03", "lip_outer_09", "jaw_08",
                     "jaw_04"}
@@ -218,6 +246,7 @@ BUILDERS = {
     "noisy_dec03": lambda i, o: noisy(i, o, "noisy_dec03", "decimated", 0.0003, 12),
     "noisy_dec06": lambda i, o: noisy(i, o, "noisy_dec06", "decimated", 0.0006, 7),
     "dense_noisy": dense_noisy,
+    "full_scan": full_scan,
     "upside_in": lambda i, o: posed(i, o, "upside_in", "units", [((0, 1, 0), 90), ((1, 0, 0), 170)],
                                     1 / 2.54, "in", [3.0, -2.0, 10.0]),
     "oblique_sparse_nounits": lambda i, o: posed(i, o, "oblique_sparse_nounits", "sparse",
