@@ -688,6 +688,32 @@ components:
             landmark_spread: { type: number }
             distortion_before: { type: number }
             distortion_after: { type: number }
+        correspondence:
+          type: object
+          description: |
+            Where each target vertex sits on the stuck source skin (§5.5): `n_target_vertices`,
+            their `distance` from it (target units), how far the lookup surface lies from the
+            stuck skin (`lookup_offset`, per skin vertex; option `correspondence_smoothing_steps`),
+            the vertices moved to a triangle facing their way (`refaced`) or left facing away
+            (`facing_kept`; option `facing_correspondence`), the `tears` stage's `candidates`,
+            `torn` and `mended` (option `mend_tears`), and `beyond_source`: the target vertices
+            whose match lies on the skin's border farther than its `threshold` (option
+            `beyond_source_distance` × the stuck skin's diagonal, target units), where the
+            target covers more than the source (a bust, a longer neck), their `count` and
+            `distance` summary; a warning names them when there are any.
+          properties:
+            n_target_vertices: { type: integer, minimum: 0 }
+            distance: { type: object, additionalProperties: true }
+            lookup_offset: { type: object, additionalProperties: true }
+            refaced: { type: integer, minimum: 0 }
+            facing_kept: { type: integer, minimum: 0 }
+            tears: { type: object, additionalProperties: true }
+            beyond_source:
+              type: object
+              properties:
+                count: { type: integer, minimum: 0 }
+                threshold: { type: number }
+                distance: { type: object, additionalProperties: true }
         layers:
           type: object
           description: |

@@ -28,6 +28,26 @@
 //! vertex whose match lies far, on the skin, from its neighbours' matches while theirs
 //! agree is located again among theirs; see [`crate::transfer::tears`].
 //!
+//! Beyond the source (option `beyond_source_distance`): a target that covers more than the
+//! source (a bust's shoulders, a neck modelled longer than the source's cut) has vertices
+//! with no counterpart on the skin; their closest stuck point lies on the skin's border,
+//! as far off as the extra surface reaches. A vertex whose closest point is on the border
+//! and farther than `beyond_source_distance` of the stuck skin's diagonal (3 %: 15 mm on
+//! the ICT head) is counted and named in a warning, the reverse of a cropped scan's
+//! refused matches. Such a vertex keeps that border point's match, so it takes the
+//! border's weights, attributes and shape deltas, which continue the rig across the cut
+//! without a seam (the ICT neck cut's deltas are under 1 mm in every shape).
+//!
+//! The threshold is half again the farthest that targets covering no more than the source
+//! reach: on the four development targets, the unseen ones and the voxel shells every
+//! vertex lies within 10 mm of the stuck skin (dev_sparse 15 mm and voxel_shell3's inner
+//! sheet 9.8 mm, both off the border); at 2 %, 64 rim vertices of voxel_sparse_shell2,
+//! 8.3–10.3 mm past the neck cut its ten landmarks misplace, were counted. Measured on
+//! dev_permuted with its neck continued 4 and 10 cm below the cut and as a flared bust
+//! (`make_stress_targets.py`): the covered vertices' shapes and inner structures are as on
+//! dev_permuted, their correspondence 0.89 → 1.14 mm, because the source's neck cut has
+//! no target border left to pair with.
+//!
 //! Lookup surface (stage `correspondence_smoothing`, beyond the paper; option
 //! `correspondence_smoothing_steps`, 0 = the stuck skin as printed): the stuck skin with
 //! its correction lightly smoothed, warped + S(stuck − warped), S two umbrella steps of
@@ -50,9 +70,9 @@ use rayon::prelude::*;
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
 use crate::geometry::math::{Point3, Vector3};
-use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::mesh::{Border, MeshError, TriMesh};
 use crate::geometry::smooth::smooth_vector_field_weighted;
-use crate::transfer::report::Summary;
+use crate::transfer::report::{BeyondSourceReport, Summary};
 use crate::transfer::stick::Stuck;
 use crate::transfer::tears;
 use crate::transfer::{Options, Report};
@@ -137,7 +157,41 @@ pub fn locate(
     let d: Vec<f64> = hits.iter().map(|h| f64::from(h.distance)).collect();
     report.correspondence.n_target_vertices = hits.len();
     report.correspondence.distance = Summary::of(&d);
+    let threshold = options.beyond_source_distance * stuck_mesh.diagonal();
+    let beyond = beyond_source(&stuck_mesh, &hits, threshold);
+    if beyond.count > 0 {
+        report.warnings.push(beyond_source_warning(&beyond, hits.len()));
+    }
+    report.correspondence.beyond_source = beyond;
     Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec() })
+}
+
+/// The target vertices whose match lies on the skin's border and farther than `threshold`
+/// from it (module docs).
+fn beyond_source(skin: &TriMesh, hits: &[SurfacePoint], threshold: f32) -> BeyondSourceReport {
+    let border = Border::of(skin);
+    let distances: Vec<f64> = hits
+        .iter()
+        .filter(|h| h.distance > threshold && border.contains(skin.triangles(), h))
+        .map(|h| f64::from(h.distance))
+        .collect();
+    BeyondSourceReport {
+        count: distances.len(),
+        threshold: f64::from(threshold),
+        distance: Summary::of(&distances),
+    }
+}
+
+fn beyond_source_warning(beyond: &BeyondSourceReport, n_target_vertices: usize) -> String {
+    format!(
+        "{} of the target's {n_target_vertices} vertices ({:.1} %) lie beyond the source's \
+         surface, up to {:.4} (target units) past the border of its skin: the target covers \
+         more than the source there (a longer neck, shoulders); they take the rig of the \
+         border nearest them (report: correspondence.beyond_source)",
+        beyond.count,
+        100.0 * beyond.count as f64 / n_target_vertices.max(1) as f64,
+        beyond.distance.max,
+    )
 }
 
 /// The surface target vertices are located on (module docs): the warped skin plus its
@@ -271,6 +325,71 @@ mod tests {
         // The shared correction is kept wherever the drag does not reach (two rings).
         let far = skin.positions().len() - 1;
         assert!((lookup[far] - (skin.positions()[far] + shift)).norm() < 1e-6);
+    }
+
+    /// Locates `target` on the unit grid stuck where it lies.
+    fn locate_on_grid(target: &TriMesh) -> Report {
+        let skin = face_grid(4, 4);
+        let stuck = Stuck {
+            positions: skin.positions().to_vec(),
+            target_bvh: MeshBvh::build(target),
+            judged_by: Vec::new(),
+            hits: Vec::new(),
+        };
+        let view = StuckSkin {
+            source_mesh: &skin,
+            stuck: &stuck,
+            warped: skin.positions(),
+            weights: None,
+        };
+        let mut report = Report::default();
+        locate(view, target, &Options::default(), &mut report).expect("finite");
+        report
+    }
+
+    #[test]
+    fn target_vertices_past_the_skins_border_are_counted_beyond_the_source() {
+        // The target continues the unit grid to x = 1.5 in columns 0.25 apart: the
+        // columns at 1.25 and 1.5 (five vertices each) lie past the skin's border at
+        // x = 1, the column at x = 1 on it.
+        let wide = face_grid(6, 4);
+        let target = wide
+            .with_positions(
+                wide.positions().iter().map(|p| Point3::new(p.x * 1.5, p.y, 0.0)).collect(),
+            )
+            .expect("finite");
+        let report = locate_on_grid(&target);
+        let beyond = &report.correspondence.beyond_source;
+        assert_eq!(beyond.count, 10);
+        assert!(
+            0.03f64.mul_add(-2f64.sqrt(), beyond.threshold).abs() < 1e-6,
+            "{}",
+            beyond.threshold
+        );
+        assert!((beyond.distance.max - 0.5).abs() < 1e-6, "{:?}", beyond.distance);
+        assert!((beyond.distance.mean - 0.375).abs() < 1e-6, "{:?}", beyond.distance);
+        let warning = report.warnings.iter().find(|w| w.contains("beyond the source"));
+        assert!(warning.is_some_and(|w| w.starts_with("10 of the target's 35 vertices")));
+    }
+
+    #[test]
+    fn a_target_far_above_the_skins_interior_is_not_beyond_the_source() {
+        // A sheet 0.2 above the middle of the grid (as a voxel shell's inner sheet lies
+        // under the skin): far, but its closest points are inside the skin, not on its border.
+        let small = face_grid(2, 2);
+        let target = small
+            .with_positions(
+                small
+                    .positions()
+                    .iter()
+                    .map(|p| Point3::new(0.4f32.mul_add(p.x, 0.3), 0.4f32.mul_add(p.y, 0.3), 0.2))
+                    .collect(),
+            )
+            .expect("finite");
+        let report = locate_on_grid(&target);
+        assert!((report.correspondence.distance.mean - 0.2).abs() < 1e-6);
+        assert_eq!(report.correspondence.beyond_source.count, 0);
+        assert!(report.warnings.is_empty(), "{:?}", report.warnings);
     }
 
     #[test]

@@ -307,6 +307,12 @@ pub struct Options {
     /// How many source edges from its neighbours' matches a match may lie before it counts
     /// as torn, for `mend_tears`.
     pub tear_hops: usize,
+    /// How far past the source skin's border (a fraction of the stuck skin's bounding-box
+    /// diagonal) a target vertex must lie to count as beyond the source's surface: the
+    /// target covers more than the source there (a longer neck, shoulders). Such vertices
+    /// are counted in the report's `correspondence.beyond_source` and named in a warning;
+    /// like every target vertex they take the rig of the stuck skin's point nearest them.
+    pub beyond_source_distance: f32,
     /// Umbrella steps (λ = ½, over the skin) on the stick's correction (stuck − warped)
     /// before the correspondence is looked up on the corrected skin, stage
     /// `correspondence_smoothing` (beyond the paper, whose lookup surface is the stuck skin
@@ -452,6 +458,7 @@ impl Default for Options {
             facing_max_distance: 0.01,
             mend_tears: true,
             tear_hops: 5,
+            beyond_source_distance: 0.03,
             correspondence_smoothing_steps: 2,
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,
@@ -529,6 +536,7 @@ impl Options {
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
             count("tear_hops", self.tear_hops, 1, 50),
+            real("beyond_source_distance", self.beyond_source_distance, Positive),
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),
             count("shape_smoothing_iterations", self.shape_smoothing_iterations, 0, 1000),
             real("shape_smoothing_lambda", self.shape_smoothing_lambda, Step),

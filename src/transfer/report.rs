@@ -249,6 +249,20 @@ pub struct CorrespondenceReport {
     pub facing_kept: usize,
     /// Stage `mend_tears` (`mend_tears`): matches torn from their neighbours'.
     pub tears: TearReport,
+    /// Target vertices beyond the source's surface (`beyond_source_distance`).
+    pub beyond_source: BeyondSourceReport,
+}
+
+/// Where the target covers more than the source (see [`crate::transfer::correspondence`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct BeyondSourceReport {
+    /// Target vertices located on the source skin's border and farther from it than
+    /// `threshold`.
+    pub count: usize,
+    /// `beyond_source_distance` × the stuck skin's diagonal, target units.
+    pub threshold: f64,
+    /// Their distances from the stuck skin, target units (all zeros for none).
+    pub distance: Summary,
 }
 
 /// Stage `mend_tears` (see [`crate::transfer::tears`]).

@@ -3,6 +3,7 @@
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rigtransfer::geometry::math::Point3;
+use rigtransfer::geometry::mesh::{Border, TriMesh};
 use rigtransfer::gltf_io::{self, Limits};
 use rigtransfer::rig::landmarks::{Landmarks, LengthUnit};
 use rigtransfer::rig::{Channel, Clip, Interpolation, Property, Rig, SurfaceMesh};
@@ -832,4 +833,82 @@ fn faces_a_cleanup_tool_left_turned_over_are_matched_as_their_neighbours_are() {
         .map(|(a, b)| largest_difference(&a.position_deltas, &b.position_deltas))
         .fold(0.0f32, f32::max);
     assert!(worst > 0.01, "without the repair the shapes should differ: {worst}");
+}
+
+/// `surface` with its longest border loop (a head's neck cut) continued `rings` rings of
+/// `spacing` down −y, each ring a copy of the loop's vertices joined to the one above
+/// with the surface's winding. Answers the longer surface and the loop's vertex count.
+fn neck_continued(surface: &SurfaceMesh, rings: usize, spacing: f32) -> (SurfaceMesh, usize) {
+    let mesh = TriMesh::new(surface.positions.clone(), surface.triangles.clone()).unwrap();
+    let border = Border::of(&mesh);
+    let cut = border.longest_loop(&mesh);
+    let edges: Vec<(u32, u32)> = border
+        .edges()
+        .into_iter()
+        .map(|(t, k)| {
+            let tri = surface.triangles[t as usize];
+            (tri[k as usize], tri[(k as usize + 1) % 3])
+        })
+        .filter(|(a, b)| cut.binary_search(a).is_ok() && cut.binary_search(b).is_ok())
+        .collect();
+    let mut longer = surface.clone();
+    longer.normals = None;
+    longer.passthrough.clear();
+    let mut above: Vec<u32> = (0..u32::try_from(surface.positions.len()).unwrap()).collect();
+    for ring in 1..=rings {
+        let mut here = above.clone();
+        for &v in &cut {
+            here[v as usize] = u32::try_from(longer.positions.len()).unwrap();
+            let p = surface.positions[v as usize];
+            longer.positions.push(Point3::new(p.x, (ring as f32).mul_add(-spacing, p.y), p.z));
+        }
+        // Each border edge a → b runs with its triangle's winding; the strip below takes
+        // it b → a.
+        for &(a, b) in &edges {
+            let (up_a, up_b) = (above[a as usize], above[b as usize]);
+            let (down_a, down_b) = (here[a as usize], here[b as usize]);
+            longer.triangles.push([up_b, up_a, down_a]);
+            longer.triangles.push([up_b, down_a, down_b]);
+        }
+        above = here;
+    }
+    (longer, cut.len())
+}
+
+/// A target with more neck than the source (a bust, a neck modelled longer) is the
+/// reverse of a cropped scan: its extra vertices have no counterpart on the skin, lie past
+/// the skin's border and are counted and named; dev_permuted itself has none.
+#[test]
+fn target_vertices_past_the_source_skins_border_are_counted_beyond_the_source() {
+    let (rig, lm) = source();
+    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
+    let (whole, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
+    let target_lm =
+        Landmarks::from_json(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
+            .unwrap();
+    let defaults = Options::default();
+    let out_whole = run_with(&rig, &lm, &whole, &target_lm, &defaults);
+    assert_eq!(out_whole.report.correspondence.beyond_source.count, 0);
+    assert!(!out_whole.report.warnings.iter().any(|w| w.contains("beyond the source")));
+
+    let (rings, spacing) = (3, 0.02);
+    let (longer, per_ring) = neck_continued(&whole, rings, spacing);
+    let extra = rings * per_ring;
+    assert_eq!(longer.positions.len(), whole.positions.len() + extra);
+    let out = run_with(&rig, &lm, &longer, &target_lm, &defaults);
+    let beyond = &out.report.correspondence.beyond_source;
+    // Every added vertex (20–60 mm below the cut, past the 3 % threshold of about 15 mm),
+    // and at most a few of the cut's own, which the skin's cut, unpaired now, may not reach.
+    assert!(beyond.threshold > 0.01 && beyond.threshold < 0.02, "{}", beyond.threshold);
+    assert!(beyond.count >= extra && beyond.count <= extra + per_ring / 4, "{beyond:?}");
+    let deepest = rings as f64 * f64::from(spacing);
+    assert!((beyond.distance.max - deepest).abs() < 0.01, "{beyond:?}");
+    let warning = out.report.warnings.iter().find(|w| w.contains("beyond the source's surface"));
+    assert!(warning.is_some_and(|w| w.starts_with(&format!("{} of the target's", beyond.count))));
+    // They carry the rig of the cut above them: the neck's weights, no expression.
+    let n = whole.positions.len();
+    for shape in &out.rig.skin.shapes {
+        let moved = shape.position_deltas[n..].iter().map(|d| d.norm()).fold(0.0f32, f32::max);
+        assert!(moved < 0.002, "{}: the added neck moves by {moved} m", shape.name);
+    }
 }

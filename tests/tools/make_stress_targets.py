@@ -26,6 +26,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `car15_8` | dev_permuted | x1.5, 8 landmarks |
 | `remesh3`, `remesh6` | dev_permuted | vertex clustering with 3 / 6 mm cells |
 | `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
+| `neck_long4`, `neck_long10`, `bust` | dev_permuted | more surface than the source: the neck continued 4 / 10 cm below its cut (a straight tube, one ring of 54 vertices per neck edge length), and 12 cm flaring to twice the neck's width (shoulders begun); the truth is dev_permuted's, which ict_eval scores on the covered vertices, matched by position |
 | `anti_perm` | dev_permuted | a new identity: dev_permuted's offset from the mean face reversed (x −1), 68 landmarks |
 | `blend_pu`, `blend_pu12` | dev_permuted, dev_units | a new identity: 0.7 × dev_permuted's offset plus 0.7 × dev_units' (its pose and units undone), 68 / the caricature12 landmarks |
 | `blend_p_minus_u` | dev_permuted, dev_units | a new identity: dev_permuted's offset minus dev_units' |
@@ -231,6 +232,68 @@ def full_scan(ict, out):
     shutil.rmtree(scratch)
 
 
+def border_loops(tris):
+    """The open border's loops of a triangle list, each in the winding's direction."""
+    count = {}
+    for t in tris:
+        for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
+            key = (min(a, b), max(a, b))
+            count[key] = count.get(key, 0) + 1
+    after = {}
+    for t in tris:
+        for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
+            if count[(min(a, b), max(a, b))] == 1:
+                after[int(a)] = int(b)
+    loops, seen = [], set()
+    for start in after:
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = after[v]
+        loops.append(np.array(loop))
+    return loops
+
+
+def extended(ict, out, name, length, flare):
+    """dev_permuted with more surface than the source: its neck cut (the lowest border
+    loop) continued `length` metres along the neck's axis in rings one neck edge apart,
+    each ring pushed out from the axis by `flare` × (its depth / length)² of the cut's
+    radius. The target's own vertices keep their indices and positions, so dev_permuted's
+    truth scores them (ict_eval matches by position; the new ones have no truth)."""
+    lms = base.load_landmarks(landmarks_path(ict, "permuted"))
+    doc = base.Doc(truth_path(ict, "permuted"))
+    p = base.face_world(doc)
+    tris = base.face_triangles(doc)
+    cut = min(border_loops(tris), key=lambda loop: p[loop, 1].mean())
+    centre = p[cut].mean(0)
+    above = (p[:, 1] > p[cut, 1].max()) & (p[:, 1] < p[cut, 1].max() + 0.03)
+    axis = centre - p[above].mean(0)
+    axis /= np.linalg.norm(axis)
+    radial = p[cut] - centre
+    radial -= np.outer(radial @ axis, axis)
+    edge = np.linalg.norm(p[cut] - p[np.roll(cut, 1)], axis=1).mean()
+    n_rings = max(1, int(round(length / edge)))
+    rings, points = [cut], [p]
+    for k in range(1, n_rings + 1):
+        depth = k / n_rings
+        points.append(p[cut] + depth * length * axis + flare * depth ** 2 * radial)
+        rings.append(np.arange(len(cut)) + sum(len(x) for x in points[:-1]))
+    new_tris = [tris]
+    for upper, lower in zip(rings, rings[1:]):
+        # The cut runs upper[i] -> upper[i + 1] in the existing triangles; the new ones
+        # take the edge the other way round, so the winding agrees.
+        nxt_u, nxt_l = np.roll(upper, -1), np.roll(lower, -1)
+        new_tris += [np.stack([nxt_u, upper, lower], 1), np.stack([nxt_u, lower, nxt_l], 1)]
+    path = os.path.join(out, "target_unseen_" + name)
+    base.write_target(path + ".glb", np.vstack(points), np.vstack(new_tris))
+    shutil.copyfile(truth_path(ict, "permuted"), path + "_truth.glb")
+    with open(path + "_landmarks.json", "w") as f:
+        json.dump(lms, f, indent=1)
+
+
 NO_BROWS_OR_EARS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "nose_bridge_0",
                     "lip_outer_00", "lip_outer_06", "lip_outer_03", "lip_outer_09", "jaw_08",
                     "jaw_04"}
@@ -265,6 +328,9 @@ BUILDERS = {
     "lm_permuted_15": lambda i, o: clicked_off(i, o, "lm_permuted_15", "permuted", 0.0015, 31),
     "lm_permuted_30": lambda i, o: clicked_off(i, o, "lm_permuted_30", "permuted", 0.003, 33),
     "lm_decimated_15": lambda i, o: clicked_off(i, o, "lm_decimated_15", "decimated", 0.0015, 32),
+    "neck_long4": lambda i, o: extended(i, o, "neck_long4", 0.04, 0.0),
+    "neck_long10": lambda i, o: extended(i, o, "neck_long10", 0.10, 0.0),
+    "bust": lambda i, o: extended(i, o, "bust", 0.12, 1.0),
     "anti_perm": lambda i, o: blended_identity(i, o, "anti_perm", -1.0, 0.0),
     "blend_pu": lambda i, o: blended_identity(i, o, "blend_pu", 0.7, 0.7),
     "blend_p_minus_u": lambda i, o: blended_identity(i, o, "blend_p_minus_u", 1.0, -1.0),
