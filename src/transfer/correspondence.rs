@@ -38,15 +38,16 @@
 //! border's weights, attributes and shape deltas, which continue the rig across the cut
 //! without a seam (the ICT neck cut's deltas are under 1 mm in every shape).
 //!
-//! The threshold is half again the farthest that targets covering no more than the source
-//! reach: on the four development targets, the unseen ones and the voxel shells every
-//! vertex lies within 10 mm of the stuck skin (dev_sparse 15 mm and voxel_shell3's inner
-//! sheet 9.8 mm, both off the border); at 2 %, 64 rim vertices of voxel_sparse_shell2,
-//! 8.3–10.3 mm past the neck cut its ten landmarks misplace, were counted. Measured on
-//! dev_permuted with its neck continued 4 and 10 cm below the cut and as a flared bust
-//! (`make_stress_targets.py`): the covered vertices' shapes and inner structures are as on
-//! dev_permuted, their correspondence 0.89 → 1.14 mm, because the source's neck cut has
-//! no target border left to pair with.
+//! The threshold is half again the farthest border match of a target that covers no more
+//! than the source: on the four development targets, the unseen ones, the voxel shells
+//! and the stress targets of `make_stress_targets.py`, no vertex matched on the border
+//! lies farther than 2 % of the diagonal but 64 rim vertices of voxel_sparse_shell2,
+//! 8.3–10.3 mm past the neck cut its ten landmarks misplace (vertices off the border lie
+//! up to 21 mm off, on the caricatures, and are not counted). Measured on dev_permuted
+//! with its neck continued 4 and 10 cm below the cut and as a flared bust
+//! (`make_stress_targets.py`): every added vertex counted, the covered vertices' shapes
+//! and inner structures as on dev_permuted, their correspondence 0.89 → 1.14 mm, because
+//! the source's neck cut has no target border left to pair with.
 //!
 //! Lookup surface (stage `correspondence_smoothing`, beyond the paper; option
 //! `correspondence_smoothing_steps`, 0 = the stuck skin as printed): the stuck skin with
