@@ -699,8 +699,9 @@ components:
             `torn` and `mended` (option `mend_tears`), and `beyond_source`: the target vertices
             whose match lies on the skin's border farther than its `threshold` (option
             `beyond_source_distance` × the stuck skin's diagonal, target units), where the
-            target covers more than the source (a bust, a longer neck), their `count` and
-            `distance` summary; a warning names them when there are any.
+            target covers more than the source (a bust, a longer neck, eye sockets), their
+            `count` and `distance` summary and how many had their shape deltas `faded` out
+            (option `beyond_source_fade`); a warning names them when there are any.
           properties:
             n_target_vertices: { type: integer, minimum: 0 }
             distance: { type: object, additionalProperties: true }
@@ -714,6 +715,7 @@ components:
                 count: { type: integer, minimum: 0 }
                 threshold: { type: number }
                 distance: { type: object, additionalProperties: true }
+                faded: { type: integer, minimum: 0 }
         layers:
           type: object
           description: |

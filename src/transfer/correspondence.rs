@@ -35,8 +35,16 @@
 //! and farther than `beyond_source_distance` of the stuck skin's diagonal (3 %: 15 mm on
 //! the ICT head) is counted and named in a warning, the reverse of a cropped scan's
 //! refused matches. Such a vertex keeps that border point's match, so it takes the
-//! border's weights, attributes and shape deltas, which continue the rig across the cut
-//! without a seam (the ICT neck cut's deltas are under 1 mm in every shape).
+//! border's weights and attributes, which continue the rig across the cut without a seam.
+//! Its shape deltas too, faded out (stage `beyond_source`, option `beyond_source_fade`):
+//! all of them up to the threshold, by smoothstep down to none at twice it. A border that
+//! moves would otherwise drag all the extra surface with it: a face rig's eye openings
+//! move in a blink, and a head modelled with eye sockets behind them, matched to those
+//! openings, would blink deep inside the head: dev_permuted's openings extruded 4 cm into
+//! such sockets blink by up to 4.9 mm 24 mm in and 0.6 mm at the bottom, faded 1.9 and
+//! 0.1 (the socket vertices matched inside the lids' lining, not past its border, keep
+//! its deltas; `self_transfer.rs` tests it). The ICT neck cut moves under 1 mm in every
+//! shape, so its extensions fade from next to nothing.
 //!
 //! The threshold is half again the farthest border match of a target that covers no more
 //! than the source: on the four development targets, the unseen ones, the voxel shells
@@ -83,6 +91,9 @@ pub struct Correspondence {
     pub hits: Vec<SurfacePoint>,
     /// Source triangles, to turn a hit into corner indices.
     pub source_triangles: Vec<[u32; 3]>,
+    /// The target vertices beyond the source's surface with the share of their border's
+    /// shape deltas they keep (`beyond_source_fade`; empty with it off or none beyond).
+    pub beyond_fade: Vec<(u32, f32)>,
 }
 
 impl Correspondence {
@@ -160,35 +171,56 @@ pub fn locate(
     report.correspondence.distance = Summary::of(&d);
     let threshold = options.beyond_source_distance * stuck_mesh.diagonal();
     let beyond = beyond_source(&stuck_mesh, &hits, threshold);
-    if beyond.count > 0 {
-        report.warnings.push(beyond_source_warning(&beyond, hits.len()));
+    let beyond_fade: Vec<(u32, f32)> = if options.beyond_source_fade {
+        beyond.iter().map(|&v| (v, fade(hits[v as usize].distance, threshold))).collect()
+    } else {
+        Vec::new()
+    };
+    let distances: Vec<f64> =
+        beyond.iter().map(|&v| f64::from(hits[v as usize].distance)).collect();
+    let summary = BeyondSourceReport {
+        count: beyond.len(),
+        threshold: f64::from(threshold),
+        distance: Summary::of(&distances),
+        faded: beyond_fade.len(),
+    };
+    if summary.count > 0 {
+        report.warnings.push(beyond_source_warning(&summary, hits.len()));
     }
-    report.correspondence.beyond_source = beyond;
-    Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec() })
+    report.correspondence.beyond_source = summary;
+    Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec(), beyond_fade })
 }
 
 /// The target vertices whose match lies on the skin's border and farther than `threshold`
-/// from it (module docs).
-fn beyond_source(skin: &TriMesh, hits: &[SurfacePoint], threshold: f32) -> BeyondSourceReport {
+/// from it (module docs), ascending.
+fn beyond_source(skin: &TriMesh, hits: &[SurfacePoint], threshold: f32) -> Vec<u32> {
     let border = Border::of(skin);
-    let distances: Vec<f64> = hits
-        .iter()
-        .filter(|h| h.distance > threshold && border.contains(skin.triangles(), h))
-        .map(|h| f64::from(h.distance))
-        .collect();
-    BeyondSourceReport {
-        count: distances.len(),
-        threshold: f64::from(threshold),
-        distance: Summary::of(&distances),
-    }
+    (0..hits.len())
+        .filter(|&v| hits[v].distance > threshold && border.contains(skin.triangles(), &hits[v]))
+        // The constructor bounds the vertex count by u32.
+        .map(|v| v as u32)
+        .collect()
+}
+
+/// The share of its border's shape deltas a vertex `distance` past the skin keeps: 1 up to
+/// `threshold`, falling by smoothstep to 0 at twice it (module docs).
+fn fade(distance: f32, threshold: f32) -> f32 {
+    let t = ((distance - threshold) / threshold).clamp(0.0, 1.0);
+    (2.0f32.mul_add(-t, 3.0) * t).mul_add(-t, 1.0)
 }
 
 fn beyond_source_warning(beyond: &BeyondSourceReport, n_target_vertices: usize) -> String {
+    let shapes = if beyond.faded > 0 {
+        "the weights and attributes of the border nearest them, and its shapes faded out with \
+         the distance"
+    } else {
+        "the rig of the border nearest them"
+    };
     format!(
         "{} of the target's {n_target_vertices} vertices ({:.1} %) lie beyond the source's \
          surface, up to {:.4} (target units) past the border of its skin: the target covers \
-         more than the source there (a longer neck, shoulders); they take the rig of the \
-         border nearest them (report: correspondence.beyond_source)",
+         more than the source there (a longer neck, shoulders, eye sockets); they take \
+         {shapes} (report: correspondence.beyond_source)",
         beyond.count,
         100.0 * beyond.count as f64 / n_target_vertices.max(1) as f64,
         beyond.distance.max,
@@ -369,8 +401,20 @@ mod tests {
         );
         assert!((beyond.distance.max - 0.5).abs() < 1e-6, "{:?}", beyond.distance);
         assert!((beyond.distance.mean - 0.375).abs() < 1e-6, "{:?}", beyond.distance);
+        assert_eq!(beyond.faded, 10);
         let warning = report.warnings.iter().find(|w| w.contains("beyond the source"));
         assert!(warning.is_some_and(|w| w.starts_with("10 of the target's 35 vertices")));
+    }
+
+    #[test]
+    fn the_fade_keeps_every_delta_to_the_threshold_and_none_from_twice_it() {
+        assert!((fade(0.0, 0.1) - 1.0).abs() < 1e-6);
+        assert!((fade(0.1, 0.1) - 1.0).abs() < 1e-6);
+        assert!((fade(0.15, 0.1) - 0.5).abs() < 1e-6);
+        assert!(fade(0.2, 0.1).abs() < 1e-6);
+        assert!(fade(1.0, 0.1).abs() < 1e-6);
+        let shares: Vec<f32> = (0..=40).map(|k| fade(k as f32 * 0.01, 0.1)).collect();
+        assert!(shares.windows(2).all(|w| w[1] <= w[0]), "{shares:?}");
     }
 
     #[test]

@@ -311,8 +311,14 @@ pub struct Options {
     /// diagonal) a target vertex must lie to count as beyond the source's surface: the
     /// target covers more than the source there (a longer neck, shoulders). Such vertices
     /// are counted in the report's `correspondence.beyond_source` and named in a warning;
-    /// like every target vertex they take the rig of the stuck skin's point nearest them.
+    /// they take the weights and attributes of the stuck skin's point nearest them, on its
+    /// border, and its shapes faded out (`beyond_source_fade`).
     pub beyond_source_distance: f32,
+    /// Stage `beyond_source` (beyond the paper): fade the shape deltas of target vertices
+    /// beyond the source's surface out with their distance past it, from all of their
+    /// border's at `beyond_source_distance` to none at twice that, so extra surface
+    /// (shoulders, eye sockets) stays still where the skin's border moves.
+    pub beyond_source_fade: bool,
     /// Umbrella steps (λ = ½, over the skin) on the stick's correction (stuck − warped)
     /// before the correspondence is looked up on the corrected skin, stage
     /// `correspondence_smoothing` (beyond the paper, whose lookup surface is the stuck skin
@@ -459,6 +465,7 @@ impl Default for Options {
             mend_tears: true,
             tear_hops: 5,
             beyond_source_distance: 0.03,
+            beyond_source_fade: true,
             correspondence_smoothing_steps: 2,
             shape_mapping: ShapeMapping::Similarity,
             shape_scale: ShapeScale::Units,

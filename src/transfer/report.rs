@@ -263,6 +263,8 @@ pub struct BeyondSourceReport {
     pub threshold: f64,
     /// Their distances from the stuck skin, target units (all zeros for none).
     pub distance: Summary,
+    /// Of them, those whose shape deltas were faded out (`beyond_source_fade`).
+    pub faded: usize,
 }
 
 /// Stage `mend_tears` (see [`crate::transfer::tears`]).

@@ -157,14 +157,16 @@ pub fn transfer_shapes(
                 }
                 None => carry(&shape.position_deltas, &blends, &linear),
             };
+            fade_beyond_source(&mut deltas, &corr.beyond_fade);
             if let Some(adj) = &adjacency {
                 smooth_vector_field(adj, &mut deltas, steps, lambda);
             }
-            let mut normal_deltas = shape
-                .normal_deltas
-                .as_ref()
-                .filter(|_| options.shape_normals)
-                .map(|nd| carry(nd, &blends, &rotation));
+            let mut normal_deltas =
+                shape.normal_deltas.as_ref().filter(|_| options.shape_normals).map(|nd| {
+                    let mut carried = carry(nd, &blends, &rotation);
+                    fade_beyond_source(&mut carried, &corr.beyond_fade);
+                    carried
+                });
             let floor = options.shape_delta_floor;
             let target_max_displacement = max_norm(&deltas);
             let positions = apply_floor(&mut deltas, floor * target_max_displacement);
@@ -283,6 +285,14 @@ fn local_maps(
 
 /// Each target vertex's source corners and barycentric weights, gathered once for all
 /// shapes (the correspondence's hits hold them behind a triangle index).
+/// Scales the deltas of the target vertices beyond the source's surface by their share
+/// (stage `beyond_source`, see [`crate::transfer::correspondence`]).
+fn fade_beyond_source(deltas: &mut [Vector3], fade: &[(u32, f32)]) {
+    for &(v, share) in fade {
+        deltas[v as usize] *= share;
+    }
+}
+
 type Blends = Vec<([u32; 3], [f32; 3])>;
 
 /// Target vertices blended per rayon task: an 11k face is one task (its shapes already run

@@ -835,44 +835,64 @@ fn faces_a_cleanup_tool_left_turned_over_are_matched_as_their_neighbours_are() {
     assert!(worst > 0.01, "without the repair the shapes should differ: {worst}");
 }
 
-/// `surface` with its longest border loop (a head's neck cut) continued `rings` rings of
-/// `spacing` down −y, each ring a copy of the loop's vertices joined to the one above
-/// with the surface's winding. Answers the longer surface and the loop's vertex count.
-fn neck_continued(surface: &SurfaceMesh, rings: usize, spacing: f32) -> (SurfaceMesh, usize) {
+/// `surface` with the border loops whose vertices are `loops` (ascending) each continued
+/// `rings` rings further, ring k at the loop's vertices moved by k `step`, joined to the
+/// ring before with the surface's winding (a neck modelled longer, eye sockets).
+fn loops_continued(
+    surface: &SurfaceMesh,
+    loops: &[u32],
+    rings: usize,
+    step: Vector3<f32>,
+) -> SurfaceMesh {
     let mesh = TriMesh::new(surface.positions.clone(), surface.triangles.clone()).unwrap();
-    let border = Border::of(&mesh);
-    let cut = border.longest_loop(&mesh);
-    let edges: Vec<(u32, u32)> = border
+    let edges: Vec<(u32, u32)> = Border::of(&mesh)
         .edges()
         .into_iter()
         .map(|(t, k)| {
             let tri = surface.triangles[t as usize];
             (tri[k as usize], tri[(k as usize + 1) % 3])
         })
-        .filter(|(a, b)| cut.binary_search(a).is_ok() && cut.binary_search(b).is_ok())
+        .filter(|(a, b)| loops.binary_search(a).is_ok() && loops.binary_search(b).is_ok())
         .collect();
     let mut longer = surface.clone();
     longer.normals = None;
     longer.passthrough.clear();
-    let mut above: Vec<u32> = (0..u32::try_from(surface.positions.len()).unwrap()).collect();
+    let mut before: Vec<u32> = (0..u32::try_from(surface.positions.len()).unwrap()).collect();
     for ring in 1..=rings {
-        let mut here = above.clone();
-        for &v in &cut {
+        let mut here = before.clone();
+        for &v in loops {
             here[v as usize] = u32::try_from(longer.positions.len()).unwrap();
-            let p = surface.positions[v as usize];
-            longer.positions.push(Point3::new(p.x, (ring as f32).mul_add(-spacing, p.y), p.z));
+            longer.positions.push(surface.positions[v as usize] + step * ring as f32);
         }
-        // Each border edge a → b runs with its triangle's winding; the strip below takes
+        // Each border edge a → b runs with its triangle's winding; the strip beyond takes
         // it b → a.
         for &(a, b) in &edges {
-            let (up_a, up_b) = (above[a as usize], above[b as usize]);
-            let (down_a, down_b) = (here[a as usize], here[b as usize]);
-            longer.triangles.push([up_b, up_a, down_a]);
-            longer.triangles.push([up_b, down_a, down_b]);
+            let (near_a, near_b) = (before[a as usize], before[b as usize]);
+            let (far_a, far_b) = (here[a as usize], here[b as usize]);
+            longer.triangles.push([near_b, near_a, far_a]);
+            longer.triangles.push([near_b, far_a, far_b]);
         }
-        above = here;
+        before = here;
     }
-    (longer, cut.len())
+    longer
+}
+
+/// dev_permuted's target mesh and landmarks.
+fn dev_permuted() -> (SurfaceMesh, Landmarks) {
+    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
+    let (whole, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
+    let target_lm =
+        Landmarks::from_json(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
+            .unwrap();
+    (whole, target_lm)
+}
+
+/// The border loops of `surface`, shortest first.
+fn border_loops(surface: &SurfaceMesh) -> Vec<Vec<u32>> {
+    let mesh = TriMesh::new(surface.positions.clone(), surface.triangles.clone()).unwrap();
+    let mut loops = Border::of(&mesh).loops(&mesh);
+    loops.sort_by(|a, b| a.length.total_cmp(&b.length));
+    loops.into_iter().map(|l| l.vertices).collect()
 }
 
 /// A target with more neck than the source (a bust, a neck modelled longer) is the
@@ -881,26 +901,25 @@ fn neck_continued(surface: &SurfaceMesh, rings: usize, spacing: f32) -> (Surface
 #[test]
 fn target_vertices_past_the_source_skins_border_are_counted_beyond_the_source() {
     let (rig, lm) = source();
-    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
-    let (whole, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
-    let target_lm =
-        Landmarks::from_json(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
-            .unwrap();
+    let (whole, target_lm) = dev_permuted();
     let defaults = Options::default();
     let out_whole = run_with(&rig, &lm, &whole, &target_lm, &defaults);
     assert_eq!(out_whole.report.correspondence.beyond_source.count, 0);
     assert!(!out_whole.report.warnings.iter().any(|w| w.contains("beyond the source")));
 
+    // The neck cut is the longest loop.
+    let cut = border_loops(&whole).pop().unwrap();
     let (rings, spacing) = (3, 0.02);
-    let (longer, per_ring) = neck_continued(&whole, rings, spacing);
-    let extra = rings * per_ring;
+    let longer = loops_continued(&whole, &cut, rings, Vector3::new(0.0, -spacing, 0.0));
+    let extra = rings * cut.len();
     assert_eq!(longer.positions.len(), whole.positions.len() + extra);
     let out = run_with(&rig, &lm, &longer, &target_lm, &defaults);
     let beyond = &out.report.correspondence.beyond_source;
     // Every added vertex (20–60 mm below the cut, past the 3 % threshold of about 15 mm),
     // and at most a few of the cut's own, which the skin's cut, unpaired now, may not reach.
     assert!(beyond.threshold > 0.01 && beyond.threshold < 0.02, "{}", beyond.threshold);
-    assert!(beyond.count >= extra && beyond.count <= extra + per_ring / 4, "{beyond:?}");
+    assert!(beyond.count >= extra && beyond.count <= extra + cut.len() / 4, "{beyond:?}");
+    assert_eq!(beyond.faded, beyond.count);
     let deepest = rings as f64 * f64::from(spacing);
     assert!((beyond.distance.max - deepest).abs() < 0.01, "{beyond:?}");
     let warning = out.report.warnings.iter().find(|w| w.contains("beyond the source's surface"));
@@ -910,5 +929,50 @@ fn target_vertices_past_the_source_skins_border_are_counted_beyond_the_source() 
     for shape in &out.rig.skin.shapes {
         let moved = shape.position_deltas[n..].iter().map(|d| d.norm()).fold(0.0f32, f32::max);
         assert!(moved < 0.002, "{}: the added neck moves by {moved} m", shape.name);
+    }
+}
+
+/// dev_permuted's eye openings continued 4 cm into the head as sockets (a head modelled
+/// with them, matched to the source's openings, which end in a lining behind the lids):
+/// the sockets' rims blink with the lids, their depths, where matched past the lining's
+/// border, hardly move (stage `beyond_source`), and nothing else changes. Measured: the
+/// deepest ring's largest blink 0.61 mm without the fade, 0.11 with it (the vertices there
+/// matched inside the lining keep its small deltas); the ring 24 mm in 4.9 → 1.9 mm.
+#[test]
+fn eye_sockets_beyond_the_source_blink_at_their_rim_and_hardly_move_deep_inside() {
+    let (rig, lm) = source();
+    let (whole, target_lm) = dev_permuted();
+    let loops = border_loops(&whole);
+    // The eye openings are the two shortest loops.
+    let mut eyes: Vec<u32> = loops[..2].concat();
+    eyes.sort_unstable();
+    let (rings, step) = (5, Vector3::new(0.0, 0.0, -0.008));
+    let sockets = loops_continued(&whole, &eyes, rings, step);
+    let faded = run_with(&rig, &lm, &sockets, &target_lm, &Options::default());
+    let off = Options { beyond_source_fade: false, ..Options::default() };
+    let unfaded = run_with(&rig, &lm, &sockets, &target_lm, &off);
+    let beyond = &faded.report.correspondence.beyond_source;
+    assert!(beyond.count > eyes.len(), "{beyond:?}");
+    assert!((beyond.distance.max - 0.04).abs() < 0.005, "the deepest ring: {beyond:?}");
+    assert_eq!(beyond.faded, beyond.count);
+    assert_eq!(unfaded.report.correspondence.beyond_source.faded, 0);
+    let shape = |out: &transfer::Output, name: &str| {
+        out.rig.skin.shapes.iter().find(|s| s.name == name).unwrap().position_deltas.clone()
+    };
+    let n = whole.positions.len();
+    let ring = |k: usize| n + (k - 1) * eyes.len()..n + k * eyes.len();
+    let largest =
+        |d: &[Vector3<f32>], k: usize| d[ring(k)].iter().map(|v| v.norm()).fold(0.0, f32::max);
+    for name in ["eyeBlink_L", "eyeBlink_R"] {
+        let (with, without) = (shape(&faded, name), shape(&unfaded, name));
+        // Unfaded, the deepest ring still blinks by half a millimetre; faded, by a fifth of that.
+        assert!(largest(&without, rings) > 0.0004, "{name}: {}", largest(&without, rings));
+        assert!(largest(&with, rings) < 0.25 * largest(&without, rings), "{name}");
+        assert!(largest(&with, 3) < 0.5 * largest(&without, 3), "{name}");
+        // The first ring, 8 mm in, is within the threshold and blinks with the lids.
+        assert_eq!(largest(&with, 1), largest(&without, 1), "{name}");
+        assert!(largest(&with, 1) > 0.004, "{name}: {}", largest(&with, 1));
+        // The face itself is the same to the bit.
+        assert_eq!(with[..n], without[..n], "{name}");
     }
 }
