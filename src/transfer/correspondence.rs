@@ -297,16 +297,20 @@ mod tests {
         TriMesh::new(vec![p(0.5, 0.5), p(0.6, 0.5), p(0.5, 0.6)], vec![[0, 1, 2]]).expect("one")
     }
 
+    /// A skin stuck at `positions` onto `target`, with no trust verdicts or hits.
+    fn stuck_at(positions: Vec<Point3>, target: &TriMesh) -> Stuck {
+        Stuck {
+            positions,
+            target_bvh: MeshBvh::build(target),
+            judged_by: Vec::new(),
+            hits: Vec::new(),
+        }
+    }
+
     fn locate_on_lips(options: &Options) -> (Correspondence, Report) {
         let source = lips();
         let target = lower_lip_vertex();
-        let stuck_bvh = MeshBvh::build(&target);
-        let stuck = Stuck {
-            positions: source.positions().to_vec(),
-            target_bvh: stuck_bvh,
-            judged_by: Vec::new(),
-            hits: Vec::new(),
-        };
+        let stuck = stuck_at(source.positions().to_vec(), &target);
         let skin = StuckSkin {
             source_mesh: &source,
             stuck: &stuck,
@@ -339,12 +343,7 @@ mod tests {
         // An interior vertex dragged sideways by its own projection.
         let dragged = 24;
         stuck[dragged].x += 0.5;
-        let stuck = Stuck {
-            positions: stuck,
-            target_bvh: MeshBvh::build(&skin),
-            judged_by: Vec::new(),
-            hits: Vec::new(),
-        };
+        let stuck = stuck_at(stuck, &skin);
         let view = StuckSkin {
             source_mesh: &skin,
             stuck: &stuck,
@@ -363,12 +362,7 @@ mod tests {
     /// Locates `target` on the unit grid stuck where it lies.
     fn locate_on_grid(target: &TriMesh) -> Report {
         let skin = face_grid(4, 4);
-        let stuck = Stuck {
-            positions: skin.positions().to_vec(),
-            target_bvh: MeshBvh::build(target),
-            judged_by: Vec::new(),
-            hits: Vec::new(),
-        };
+        let stuck = stuck_at(skin.positions().to_vec(), target);
         let view = StuckSkin {
             source_mesh: &skin,
             stuck: &stuck,
