@@ -650,6 +650,25 @@ components:
             target_border: { type: string, enum: [none, open, rim, creases] }
             mouth_border_vertices: { type: integer }
             compatible_matches: { type: boolean }
+        stick:
+          type: object
+          description: |
+            STK (§5.3, Eq. 4): `n_source_vertices`, their `projection_distance` to the target
+            (target units) and its `projection_histogram`, the `folds` and `collapsed`
+            triangles, and the skin vertices left at their warped position because their
+            match was not trusted (option `stick_trusted_only`), by reason: `kept_too_far`
+            (no target surface within `match_max_distance`: the part a cropped scan, a face
+            mask or a hole lacks, named in a warning when there are any), `kept_normal`,
+            `kept_border`.
+          properties:
+            n_source_vertices: { type: integer, minimum: 0 }
+            projection_distance: { type: object, additionalProperties: true }
+            projection_histogram: { type: object, additionalProperties: true }
+            folds: { type: integer, minimum: 0 }
+            collapsed: { type: integer, minimum: 0 }
+            kept_too_far: { type: integer, minimum: 0 }
+            kept_normal: { type: integer, minimum: 0 }
+            kept_border: { type: integer, minimum: 0 }
         relax:
           type: object
           description: |

@@ -83,6 +83,26 @@ pub fn fold_warning(report: &Report) -> Option<String> {
     })
 }
 
+/// The warning for skin vertices the stick found no target surface near (`stick_trusted_only`):
+/// the target covers less of the head than the source, the reverse of
+/// [`crate::transfer::correspondence`]'s vertices beyond the source. `None` when every
+/// vertex found some (every complete ICT target: the refused ones there face away or land
+/// on an opening's border).
+#[must_use]
+pub fn uncovered_warning(report: &Report, match_max_distance: f32) -> Option<String> {
+    let (far, total) = (report.stick.kept_too_far, report.stick.n_source_vertices);
+    (far > 0).then(|| {
+        format!(
+            "{far} of the source skin's {total} vertices ({:.1} %) found no target surface \
+             within {:.0} % of the target's diagonal (match_max_distance): the target covers \
+             less than the source there (a cropped scan, a face mask, holes); they stay where \
+             the warp puts them, off the target (report: stick.kept_too_far)",
+            100.0 * far as f64 / total.max(1) as f64,
+            100.0 * match_max_distance,
+        )
+    })
+}
+
 /// How [`project`] finds each point's match on the target.
 #[derive(Clone, Copy)]
 pub enum Search<'a> {
@@ -185,5 +205,21 @@ mod fold_warning_tests {
         assert_eq!(fold_warning(&report), None, "relax unfolded them all");
         report.relax.folds_after = 2;
         assert!(fold_warning(&report).is_some_and(|w| w.starts_with("2 source triangles")));
+    }
+
+    #[test]
+    fn the_uncovered_warning_counts_the_skin_the_target_does_not_reach() {
+        let mut report = Report::default();
+        report.stick.n_source_vertices = 1000;
+        report.stick.kept_normal = 40;
+        report.stick.kept_border = 20;
+        assert_eq!(uncovered_warning(&report, 0.05), None, "refused for other reasons only");
+        report.stick.kept_too_far = 250;
+        let warning = uncovered_warning(&report, 0.05).expect("a quarter uncovered");
+        assert!(
+            warning.starts_with("250 of the source skin's 1000 vertices (25.0 %)"),
+            "{warning}"
+        );
+        assert!(warning.contains("within 5 % of the target's diagonal"), "{warning}");
     }
 }

@@ -90,6 +90,21 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
             assert!(n_matches("rejected_border") <= 32, "{}", report["refine"]);
         }
         assert!(n_matches("trusted") > 0, "{}", guard.name);
+        // A crop, a face mask and holes leave part of the source without target surface
+        // near it (cropped: 2,034 skin vertices, holed: 110), and the report says so;
+        // complete targets leave none. No target here covers more than the source.
+        let far = report["stick"]["kept_too_far"].as_u64().unwrap();
+        let warned = report["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("found no target surface"));
+        if matches!(guard.name, "cropped" | "facemask" | "holed") {
+            assert!(far > 50 && warned, "{}: {far} far, warned {warned}", guard.name);
+        } else {
+            assert!(far == 0 && !warned, "{}: {far} far, warned {warned}", guard.name);
+        }
+        assert_eq!(report["correspondence"]["beyond_source"]["count"], 0, "{}", guard.name);
         // The shape filter smooths the noisy scan and the 12-landmark caricature, whose
         // correspondence is uncertain, and leaves the clean, well-landmarked kinds sharp.
         let smoothing = &report["shape_smoothing"];
