@@ -44,7 +44,10 @@
 //! such sockets blink by up to 4.9 mm 24 mm in and 0.6 mm at the bottom, faded 1.9 and
 //! 0.1 (the socket vertices matched inside the lids' lining, not past its border, keep
 //! its deltas; `self_transfer.rs` tests it). The ICT neck cut moves under 1 mm in every
-//! shape, so its extensions fade from next to nothing.
+//! shape, so its extensions fade from next to nothing. The skin weights are not faded
+//! towards the skeleton's root: that would keep a bust's shoulders still when the head
+//! turns but tear a socket from the head it lies in, and which one an extra surface is
+//! the correspondence cannot tell.
 //!
 //! The threshold is half again the farthest border match of a target that covers no more
 //! than the source: on the four development targets, the unseen ones, the voxel shells
