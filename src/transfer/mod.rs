@@ -481,9 +481,7 @@ fn run_on_worker(
     };
     relax::relax(&source_mesh, warped, &mut stuck, constraints, options, &mut report);
     report.warnings.extend(stick::fold_warning(&report));
-    if options.stick_trusted_only {
-        report.warnings.extend(stick::uncovered_warning(&report, options.match_max_distance));
-    }
+    report.warnings.extend(stick::uncovered_warning(&report, options.match_max_distance));
 
     clock.enter(Stage::Correspondence)?;
     let skin = correspondence::StuckSkin {

@@ -283,8 +283,6 @@ fn local_maps(
     }
 }
 
-/// Each target vertex's source corners and barycentric weights, gathered once for all
-/// shapes (the correspondence's hits hold them behind a triangle index).
 /// Scales the deltas of the target vertices beyond the source's surface by their share
 /// (stage `beyond_source`, see [`crate::transfer::correspondence`]).
 fn fade_beyond_source(deltas: &mut [Vector3], fade: &[(u32, f32)]) {
@@ -293,6 +291,8 @@ fn fade_beyond_source(deltas: &mut [Vector3], fade: &[(u32, f32)]) {
     }
 }
 
+/// Each target vertex's source corners and barycentric weights, gathered once for all
+/// shapes (the correspondence's hits hold them behind a triangle index).
 type Blends = Vec<([u32; 3], [f32; 3])>;
 
 /// Target vertices blended per rayon task: an 11k face is one task (its shapes already run

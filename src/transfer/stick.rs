@@ -83,11 +83,11 @@ pub fn fold_warning(report: &Report) -> Option<String> {
     })
 }
 
-/// The warning for skin vertices the stick found no target surface near (`stick_trusted_only`):
-/// the target covers less of the head than the source, the reverse of
+/// The warning for skin vertices the stick found no target surface near: the target
+/// covers less of the head than the source, the reverse of
 /// [`crate::transfer::correspondence`]'s vertices beyond the source. `None` when every
 /// vertex found some (every complete ICT target: the refused ones there face away or land
-/// on an opening's border).
+/// on an opening's border), and without `stick_trusted_only`, which alone judges them.
 #[must_use]
 pub fn uncovered_warning(report: &Report, match_max_distance: f32) -> Option<String> {
     let (far, total) = (report.stick.kept_too_far, report.stick.n_source_vertices);

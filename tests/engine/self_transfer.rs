@@ -753,11 +753,7 @@ fn triangle_soup(surface: &SurfaceMesh) -> (SurfaceMesh, Vec<usize>, Vec<u32>) {
 #[test]
 fn a_target_written_as_a_triangle_soup_gets_the_rig_its_indexed_mesh_gets() {
     let (rig, lm) = source();
-    let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
-    let (whole, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
-    let target_lm =
-        Landmarks::from_json(&std::fs::read(ict("target_dev_permuted_landmarks.json")).unwrap())
-            .unwrap();
+    let (whole, target_lm) = dev_permuted();
     let (soup, original, first) = triangle_soup(&whole);
     let mut soup_lm = target_lm.clone();
     for entry in &mut soup_lm.entries {
