@@ -29,7 +29,7 @@
 //! their neighbours, so they move alike and stay one point.
 //!
 //! Measured on the noisy targets (corr / shape, off → on, with the shape smoothing
-//! following the scan's noise): see the README's effects table. Every clean target is
+//! following the scan's noise): see the stage table of docs/accuracy-notes.md. Every clean target is
 //! unchanged.
 
 use rayon::prelude::*;

@@ -32,7 +32,7 @@
 //! within 1 %), relax about half the time.
 //!
 //! Two additions make the flow go further in the same rounds without losing what is
-//! known (both measured on the ten ICT targets, see the README):
+//! known (both measured on the ten ICT targets, see docs/accuracy-notes.md):
 //!
 //! - Landmark pins (`relax_pin_landmarks`): the skin vertex nearest each source landmark
 //!   is held at the target point nearest where the landmark warp puts it (the target

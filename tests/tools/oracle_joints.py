@@ -15,7 +15,7 @@ Printed per eye, in mm at the source's scale (as ../shared/eval/ict_eval.py meas
 and, given OUTPUT.glb, the output's own eye-joint error beside them. On the ICT targets
 both oracles leave 0.7-2.8 mm, more than rigtransfer's output on most: where an
 identity's eyeballs sit is not fixed by its skin, so the skin correspondence, however
-good, does not fix the eye joints either (see the README's accuracy section).
+good, does not fix the eye joints either (see docs/accuracy-notes.md).
 """
 import os
 import sys
