@@ -714,7 +714,9 @@ components:
             their `distance` from it (target units), how far the lookup surface lies from the
             stuck skin (`lookup_offset`, per skin vertex; option `correspondence_smoothing_steps`),
             the vertices moved to a triangle facing their way (`refaced`) or left facing away
-            (`facing_kept`; option `facing_correspondence`), the `tears` stage's `candidates`,
+            (`facing_kept`; option `facing_correspondence`), those facing away but farther than
+            `facing_max_offset` from the stuck skin and so not tested (`facing_off_skin`: a
+            closed shell's inner sheet), the `tears` stage's `candidates`,
             `torn` and `mended` (option `mend_tears`), and `beyond_source`: the target vertices
             whose match lies on the skin's border farther than its `threshold` (option
             `beyond_source_distance` × the stuck skin's diagonal, target units), where the
@@ -727,6 +729,7 @@ components:
             lookup_offset: { type: object, additionalProperties: true }
             refaced: { type: integer, minimum: 0 }
             facing_kept: { type: integer, minimum: 0 }
+            facing_off_skin: { type: integer, minimum: 0 }
             tears: { type: object, additionalProperties: true }
             beyond_source:
               type: object

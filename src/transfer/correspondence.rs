@@ -16,6 +16,20 @@
 //! within `facing_max_distance` of the target's diagonal; where there is none, the plain
 //! closest point stands. The report counts both.
 //!
+//! The test is for a vertex *on* the skin, between two sheets of it, so it applies only
+//! to target vertices within `facing_max_offset` (0.3 %) of the target's diagonal of the
+//! stuck skin. A vertex farther off lies on neither sheet: on a closed shell (a voxel
+//! remesh) the inner sheet faces into the head, its nearest stuck point is the skin above
+//! it, facing out, and the nearest triangle facing its way is a lining inside an opening
+//! (the eyelids', the lips'), which is not where it belongs. Measured (shape error, the
+//! test for every vertex → within 0.3 %): voxel_thin4 0.1480 → 0.1281, voxel_dec_thin4
+//! 0.1319 → 0.1235, voxel_sparse_shell2 0.2079 → 0.2070; the four development targets,
+//! the nine unseen ones, the other voxel shells and the 29 stress targets unchanged to
+//! within 0.00003 (dev_sparse's corr 5.652 → 5.655 mm, the one loss; refaced vertices
+//! there lie up to 1 % of the diagonal off, its ten landmarks leaving the stick far from
+//! the target). At 0.2 % voxel_thin4 measures 0.1273 but unseen_remeshed's corr 1.1975 →
+//! 1.1993.
+//!
 //! The default angle, 100°, is past a right angle on purpose: it catches sheets that face
 //! opposite ways (the lips where they meet, normals about 180° apart) but not a surface
 //! met edge-on, such as the seam a voxel remesh leaves where it fused the lips; there the
@@ -141,18 +155,20 @@ pub fn locate(
     if options.facing_correspondence {
         let warped_mesh = source_mesh.with_positions(skin.warped.to_vec())?;
         let max_distance = options.facing_max_distance * target_mesh.diagonal();
+        let max_offset = options.facing_max_offset * target_mesh.diagonal();
         let min_cos = options.facing_max_angle.to_radians().cos();
-        let (refaced, kept) = face_hits(
+        let (refaced, kept, off_skin) = face_hits(
             &mut hits,
             &bvh,
             &stuck_mesh,
             &warped_mesh,
             target_mesh,
             min_cos,
-            max_distance,
+            (max_offset, max_distance),
         );
         report.correspondence.refaced = refaced;
         report.correspondence.facing_kept = kept;
+        report.correspondence.facing_off_skin = off_skin;
     }
     if options.mend_tears {
         report.correspondence.tears =
@@ -249,8 +265,9 @@ fn lookup_surface(skin: StuckSkin<'_>, steps: usize) -> Vec<Point3> {
     skin.warped.iter().zip(&correction).map(|(w, c)| w + c).collect()
 }
 
-/// Moves every hit whose triangle faces away from its target vertex onto the nearest
-/// triangle that faces its way. Returns (moved, left because none was near enough).
+/// Moves every hit within `max_offset` of its target vertex whose triangle faces away
+/// from it onto the nearest triangle that faces its way within `max_distance`. Returns
+/// (moved, left because none was near enough, left because farther than `max_offset`).
 fn face_hits(
     hits: &mut [SurfacePoint],
     bvh: &MeshBvh,
@@ -258,8 +275,8 @@ fn face_hits(
     warped_mesh: &TriMesh,
     target_mesh: &TriMesh,
     min_cos: f32,
-    max_distance: f32,
-) -> (usize, usize) {
+    (max_offset, max_distance): (f32, f32),
+) -> (usize, usize, usize) {
     let orientation: Vec<Vector3> = (0..warped_mesh.n_triangles())
         .into_par_iter()
         .map(|t| warped_mesh.face_normal(t).try_normalize(f32::MIN_POSITIVE).unwrap_or_default())
@@ -267,9 +284,11 @@ fn face_hits(
     let target_normals = target_mesh.vertex_normals();
     let faces = |v: usize, t: u32| orientation[t as usize].dot(&target_normals[v]) >= min_cos;
     // A target vertex without a normal (isolated, degenerate fan) has no side to keep.
-    let away: Vec<usize> = (0..hits.len())
+    let facing_away: Vec<usize> = (0..hits.len())
         .filter(|&v| target_normals[v] != Vector3::zeros() && !faces(v, hits[v].triangle))
         .collect();
+    let (away, off_skin): (Vec<usize>, Vec<usize>) =
+        facing_away.into_iter().partition(|&v| hits[v].distance <= max_offset);
     let queries: Vec<Point3> = away.iter().map(|&v| target_mesh.positions()[v]).collect();
     let found =
         bvh.closest_points_where(stuck_mesh, &queries, max_distance, |i, t| faces(away[i], t));
@@ -280,7 +299,7 @@ fn face_hits(
             moved += 1;
         }
     }
-    (moved, away.len() - moved)
+    (moved, away.len() - moved, off_skin.len())
 }
 
 #[cfg(test)]
@@ -328,7 +347,9 @@ mod tests {
 
     #[test]
     fn a_vertex_is_located_on_the_sheet_that_faces_its_way() {
-        let (corr, report) = locate_on_lips(&Options::default());
+        // The vertex is 4 mm from the nearer sheet, 3 % of the target's 14 cm diagonal.
+        let (corr, report) =
+            locate_on_lips(&Options { facing_max_offset: 0.05, ..Options::default() });
         let lower_triangles = face_grid(4, 4).n_triangles() as u32;
         for hit in &corr.hits {
             assert!(hit.triangle < lower_triangles, "on the lower sheet: {hit:?}");
@@ -336,6 +357,20 @@ mod tests {
         }
         assert_eq!(report.correspondence.refaced, 3);
         assert_eq!(report.correspondence.facing_kept, 0);
+    }
+
+    #[test]
+    fn a_vertex_off_the_skin_keeps_its_nearest_point() {
+        // The same vertex 4 mm from the nearer sheet, with the default offset (0.3 % of
+        // the 14 cm diagonal, 0.4 mm): it lies on neither sheet, as a closed shell's
+        // inner sheet does, and the sheet facing its way is not where it belongs.
+        let (corr, report) = locate_on_lips(&Options::default());
+        let lower_triangles = face_grid(4, 4).n_triangles() as u32;
+        for hit in &corr.hits {
+            assert!(hit.triangle >= lower_triangles, "on the upper sheet: {hit:?}");
+            assert!((hit.distance - 0.004).abs() < 1e-6);
+        }
+        assert_eq!(report.correspondence.refaced, 0);
     }
 
     #[test]

@@ -299,6 +299,11 @@ pub struct Options {
     /// How far (a fraction of the target's bounding-box diagonal) a target vertex may be
     /// moved to reach a triangle facing its way, for `facing_correspondence`.
     pub facing_max_distance: f32,
+    /// How far (a fraction of the target's bounding-box diagonal) from the stuck skin a
+    /// target vertex may lie and still take the facing test, for `facing_correspondence`:
+    /// one farther off is on neither of two touching sheets (the inner sheet of a closed
+    /// shell), and the nearest triangle facing its way is then a lining inside an opening.
+    pub facing_max_offset: f32,
     /// Stage `mend_tears` (beyond the paper): a target vertex whose match lies more than
     /// `tear_hops` source edges from most of its neighbours' matches, while theirs agree,
     /// is located again among theirs (a single vertex put on the other lip or lid by noise
@@ -462,6 +467,7 @@ impl Default for Options {
             facing_correspondence: true,
             facing_max_angle: 100.0,
             facing_max_distance: 0.01,
+            facing_max_offset: 0.003,
             mend_tears: true,
             tear_hops: 5,
             beyond_source_distance: 0.03,
@@ -542,6 +548,7 @@ impl Options {
             count("relax_pin_falloff", self.relax_pin_falloff, 0, 100),
             real("facing_max_angle", self.facing_max_angle, Angle),
             real("facing_max_distance", self.facing_max_distance, Positive),
+            real("facing_max_offset", self.facing_max_offset, Positive),
             count("tear_hops", self.tear_hops, 1, 50),
             real("beyond_source_distance", self.beyond_source_distance, Positive),
             count("correspondence_smoothing_steps", self.correspondence_smoothing_steps, 0, 100),

@@ -247,6 +247,10 @@ pub struct CorrespondenceReport {
     /// Target vertices whose closest triangle faced away but that kept it, because no
     /// triangle facing their way lay within `facing_max_distance`.
     pub facing_kept: usize,
+    /// Target vertices whose closest triangle faced away but that lie farther than
+    /// `facing_max_offset` from the stuck skin (a closed shell's inner sheet), so the test
+    /// left them at their closest point.
+    pub facing_off_skin: usize,
     /// Stage `mend_tears` (`mend_tears`): matches torn from their neighbours'.
     pub tears: TearReport,
     /// Target vertices beyond the source's surface (`beyond_source_distance`).

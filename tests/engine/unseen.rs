@@ -155,7 +155,9 @@ fn issue_4_unseen_kinds_of_target_meet_their_guards() {
 /// (`make_voxel_targets.py`: dev_permuted's voxel_thin4, and the same of dev_decimated's
 /// identity): a closed, rough shell whose inner sheet lies under the face. Stage
 /// `compatible_matches` matches the refine samples that lie under the outer sheet to it,
-/// and `match_rims` pairs the neck cut with the rim where the outer sheet turns under.
+/// and `match_rims` pairs the neck cut with the rim where the outer sheet turns under;
+/// the facing test leaves the inner sheet, off the skin, at its nearest points
+/// (`facing_max_offset`).
 #[test]
 fn issue_4_blender_voxel_shells_meet_their_guards() {
     let dir = tempfile::tempdir().unwrap();
@@ -165,7 +167,9 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         return;
     }
     let files = |name: &str| unseen_files(dir.path(), name);
-    // Measured 2.563 / 0.1472 / 1.939 / 1.127 and 3.162 / 0.1320 / 2.617 / 1.449 (with the
+    // Measured 2.571 / 0.1281 / 1.940 / 1.128 and 3.142 / 0.1235 / 2.618 / 1.449 (the facing
+    // test on every vertex, `facing_max_offset: 1`: 2.584 / 0.1480 / 1.940 / 1.128 and
+    // 3.150 / 0.1319 / 2.618 / 1.449; before the rim 2.563 / 0.1472 and 3.162 / 0.1320, with the
     // creases instead of the rim 3.444 / 0.1499 / 1.896 / 1.128 and 3.414 / 0.1319 / 2.640 /
     // 1.467; neither stage 4.115 / 0.1528 / 1.803 / 1.131 and 4.467 / 0.1367 / 2.637 /
     // 1.424; straight 5.19 / 0.155 / 2.41 / 1.43 and 5.57 / 0.136 / 2.72 / 1.24). The
@@ -175,14 +179,14 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         Guard {
             name: "voxel_thin4",
             corr_mm: 2.70,
-            shape_rel: 0.152,
+            shape_rel: 0.132,
             inner_mm: 2.00,
             eye_joint_mm: 1.17,
         },
         Guard {
             name: "voxel_dec_thin4",
             corr_mm: 3.30,
-            shape_rel: 0.136,
+            shape_rel: 0.127,
             inner_mm: 2.70,
             eye_joint_mm: 1.50,
         },
@@ -197,14 +201,21 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         // Without the stage 46–76 of the 150 samples are refused per refit on voxel_thin4.
         assert!(sum("compatible") > 200, "{refine}");
         assert!(sum("rejected_normal") < 100, "{refine}");
+        // The inner sheet faces away from the skin above it (11,871 and 11,199 vertices).
+        let off_skin = report["correspondence"]["facing_off_skin"].as_u64().unwrap();
+        assert!(off_skin > 5000, "{}", report["correspondence"]);
     }
     // Without compatible matches the refits go without the refused samples (measured
     // 2.874); with the creases instead of the rim the neck cut pairs with creases the
-    // rough remesh left all over the neck and head, and the neck slides up (3.444).
+    // rough remesh left all over the neck and head, and the neck slides up (3.444). With
+    // the facing test on every vertex the inner sheet is looked up on the linings inside
+    // the eye and mouth openings (shape 0.1480).
     let [target, landmarks, truth] = files("voxel_thin4");
-    for (options, floor) in
-        [(r#"{"compatible_matches": "off"}"#, 2.75), (r#"{"match_rims": false}"#, 3.3)]
-    {
+    for (options, metric, floor) in [
+        (r#"{"compatible_matches": "off"}"#, "corr_mean_mm", 2.75),
+        (r#"{"match_rims": false}"#, "corr_mean_mm", 3.3),
+        (r#"{"facing_max_offset": 1}"#, "shape_rel_mean", 0.14),
+    ] {
         let path = dir.path().join("off.json");
         std::fs::write(&path, options).unwrap();
         let run = crate::helpers::transfer_onto(
@@ -217,10 +228,10 @@ fn issue_4_blender_voxel_shells_meet_their_guards() {
         assert!(run.status.success(), "{}", run.stderr);
         let eval = external::ict_eval(&run.output, &truth);
         if external::eval_skipped(&eval).is_none() {
-            let corr = eval["summary"]["corr_mean_mm"].as_f64().unwrap();
+            let value = eval["summary"][metric].as_f64().unwrap();
             assert!(
-                corr > floor,
-                "voxel_thin4 with {options}: corr {corr}, expected above {floor}"
+                value > floor,
+                "voxel_thin4 with {options}: {metric} {value}, expected above {floor}"
             );
         }
     }
