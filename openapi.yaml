@@ -745,12 +745,16 @@ components:
             its `n_centres`, `regularisation` and `residual` against the stuck skin (target
             units), and whether where the influence objects sit under the source skin came
             from an earlier transfer of the same rig (`placement_reused`: the worker kept the
-            parsed rig with what transfers computed from it alone; always false from the CLI).
+            parsed rig with what transfers computed from it alone; always false from the CLI),
+            and the joints that move with the one rigid layer they carry (`rigid_joints`, by
+            name: the jaw hinge with the lower teeth, an eye joint with its eyeball; option
+            `rigid_layer_joints`).
           properties:
             n_centres: { type: integer }
             regularisation: { type: number }
             residual: { type: object, additionalProperties: true }
             placement_reused: { type: boolean }
+            rigid_joints: { type: array, items: { type: string } }
         influence_objects:
           type: array
           description: |
@@ -760,7 +764,10 @@ components:
             of its vertices within `surface_layer_depth` of the source skin (`skin_contact`),
             and for a rigid layer its `rigid_scale`: the `scale` (target units per source unit)
             and where it came `from` (`warp`: the dense warp's fit over the object; `skin`: the
-            skin correspondence around it, option `rigid_layer_scale`); null otherwise; for a
+            skin correspondence around it, option `rigid_layer_scale`) and its `rigid_turn`:
+            where its rotation came `from` (`turn`: the head's, for a layer not pinned at its
+            joint, option `rigid_layer_turn`; `warp`: the dense warp's fit) and that rotation's
+            `angle_from_warp` in degrees; null otherwise; for a
             surface layer its `anchors` on the source skin (option `surface_layer_anchor`):
             vertices turned from a nearest point facing away to the nearest facing one
             (`facing_turned`) and vertices at their foot along the skin's normals (`feet`);
@@ -778,6 +785,11 @@ components:
                 properties:
                   scale: { type: number }
                   from: { type: string, enum: [warp, skin] }
+              rigid_turn:
+                type: [object, 'null']
+                properties:
+                  from: { type: string, enum: [warp, turn] }
+                  angle_from_warp: { type: number, minimum: 0 }
               anchors:
                 type: [object, 'null']
                 properties:

@@ -30,6 +30,18 @@
 //!   their shape as well; the nodes that carry them follow the same similarity (see
 //!   [`crate::transfer::skeleton`]), so an eye joint stays at its eyeball's centre and the
 //!   jaw pivot keeps its place relative to the lower teeth.
+//!
+//!   Rotation (stage `rigid_turn`, option `rigid_layer_turn`): an object not pinned at its
+//!   joint (the teeth, tongue and gums) keeps the head's turn R_h
+//!   ([`crate::transfer::turn`]) instead of the Umeyama rotation, with the least-squares
+//!   scale along it and the centroids matched, s = Σ (y − ȳ)·R_h(x − x̄) / Σ |x − x̄|². In
+//!   the ICT identities the teeth turn 0.2–2.6° from the head's pose, while the dense
+//!   warp's fit, extrapolated under the lips, turned them 2.3–5.5° (1–3.5° from the truth,
+//!   against 0.5–1.3° with R_h on the development targets). The teeth move little for it
+//!   (the error is their position, 1.8–5 mm), but the jaw hinge, 75 mm behind them, moves
+//!   with them (`rigid_layer_joints`) and took that rotation error at its lever arm: see
+//!   the skeleton's figures. An eyeball keeps the warp's rotation about its pinned centre
+//!   (with R_h: eyeball error 0.97 → 2.38 mm on dev_sparse, 0.81 → 1.18 on dev_units).
 //! - **warp** (otherwise): every vertex through the dense TPS, normals by J⁻ᵀn.
 //!
 //! The Fig. 15 figure is computed here: each influence vertex's distance to the source
@@ -193,6 +205,24 @@ pub enum ScaleFrom {
     Skin,
 }
 
+/// Where a rigid layer's rotation came from (`rigid_layer_turn`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RotationFrom {
+    /// The dense warp's fit over the object's vertices.
+    Warp,
+    /// The head's turn ([`crate::transfer::turn`]).
+    Turn,
+}
+
+/// A rigid layer's rotation: where it came from, and how far (degrees) it is from the
+/// dense warp's own fit over the object.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RigidTurn {
+    pub from: RotationFrom,
+    pub angle_from_warp: f64,
+}
+
 /// A rigid layer's scale (target units per source unit) and where it came from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RigidScale {
@@ -225,6 +255,8 @@ pub struct SkinPair<'a> {
     pub scale: f64,
     /// The landmark warp's rotation (polar part of its linear map): how the target is turned.
     pub rotation: Matrix3d,
+    /// The head's turn (`shape_turn`), the rotation of the skin the head bone carries.
+    pub turn: Matrix3d,
 }
 
 /// Where the influence objects sit under the source skin: each object's vertices (all
@@ -284,6 +316,7 @@ pub fn warp_influences(
     let contacts: Vec<f64> = hits.iter().map(|h| skin_contact(h, surface_depth)).collect();
     let mut rigid = Vec::new();
     let mut scales = vec![None; source.influences.len()];
+    let mut turns = vec![None; source.influences.len()];
     let mut anchor_counts = vec![None; source.influences.len()];
     let walk = std::cell::OnceCell::new();
     let carried: Vec<(LayerMapping, Vec<Primitive>)> = source
@@ -293,7 +326,10 @@ pub fn warp_influences(
         .map(|(k, object)| {
             let similarity = deep[k]
                 .then(|| {
-                    let fit = rigid_fit(&before[k], dense, pivots[k])?;
+                    let turned = options.rigid_layer_turn && pivots[k].is_none();
+                    let (fit, turn) =
+                        rigid_fit(&before[k], dense, pivots[k], turned.then_some(&skin.turn))?;
+                    turns[k] = Some(turn);
                     Some(scaled_fit(fit, &before[k], pivots[k], contacts[k], skin, options))
                 })
                 .flatten();
@@ -342,6 +378,7 @@ pub fn warp_influences(
             );
             entry.skin_contact = contacts[k];
             entry.rigid_scale = scales[k];
+            entry.rigid_turn = turns[k].filter(|_| mapping == LayerMapping::Rigid);
             entry.anchors = anchor_counts[k];
             report.influence_objects.push(entry);
             InfluenceObject { node: object.node, mesh_name: object.mesh_name.clone(), primitives }
@@ -393,14 +430,48 @@ fn lies_within(p: &Point3d, points: &[Point3]) -> bool {
 
 /// The similarity that best fits the dense warp over an object's `points`; with a
 /// `pivot`, its translation is then set so the pivot goes where the dense warp puts it.
-fn rigid_fit(points: &[Point3], dense: &DenseWarp, pivot: Option<Point3d>) -> Option<Similarity> {
+fn rigid_fit(
+    points: &[Point3],
+    dense: &DenseWarp,
+    pivot: Option<Point3d>,
+    turn: Option<&Matrix3d>,
+) -> Option<(Similarity, RigidTurn)> {
     let from: Vec<Point3d> = points.iter().map(to_f64).collect();
     let to: Vec<Point3d> = dense.tps.apply_all(points).iter().map(to_f64).collect();
     let mut sim = fit_similarity(&from, &to)?;
+    let mut rotation_from = RotationFrom::Warp;
+    let mut angle_from_warp = 0.0;
+    if let Some(turned) = turn.and_then(|rotation| fit_with_rotation(&from, &to, rotation)) {
+        angle_from_warp = rotation_angle(&(turned.rotation * sim.rotation.transpose()));
+        rotation_from = RotationFrom::Turn;
+        sim = turned;
+    }
     if let Some(pivot) = pivot {
         sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
     }
-    Some(sim)
+    Some((sim, RigidTurn { from: rotation_from, angle_from_warp }))
+}
+
+/// The similarity x ↦ s R x + t with the given rotation R that best fits `from` onto `to`
+/// in least squares: t matches the centroids and s = Σ (y − ȳ)·R(x − x̄) / Σ |x − x̄|².
+/// `None` for coincident points or a scale that is not positive.
+fn fit_with_rotation(from: &[Point3d], to: &[Point3d], rotation: &Matrix3d) -> Option<Similarity> {
+    if from.is_empty() || from.len() != to.len() {
+        return None;
+    }
+    let n = from.len() as f64;
+    let from_centre = from.iter().map(|p| p.coords).sum::<Vector3d>() / n;
+    let to_centre = to.iter().map(|p| p.coords).sum::<Vector3d>() / n;
+    let (along, spread) = from.iter().zip(to).fold((0.0, 0.0), |(along, spread), (f, t)| {
+        let offset = f.coords - from_centre;
+        (along + (rotation * offset).dot(&(t.coords - to_centre)), spread + offset.norm_squared())
+    });
+    let scale = along / spread;
+    (spread > 0.0 && scale.is_finite() && scale > 0.0).then(|| Similarity {
+        scale,
+        rotation: *rotation,
+        translation: to_centre - rotation * from_centre * scale,
+    })
 }
 
 /// The share of an object's vertices within `depth` of the source skin: how much of it the
@@ -730,8 +801,14 @@ fn influence_report(
         depth_change_mean,
         skin_contact: 0.0,
         rigid_scale: None,
+        rigid_turn: None,
         anchors: None,
     }
+}
+
+/// The angle of a rotation matrix, in degrees.
+fn rotation_angle(rotation: &Matrix3d) -> f64 {
+    ((rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
 }
 
 #[cfg(test)]
@@ -769,6 +846,42 @@ mod tests {
         assert!((moved.norm() - 1.5).abs() < 1e-12, "{moved}");
     }
 
+    /// Points of a box corner and three arms, not coplanar.
+    fn arms() -> Vec<Point3d> {
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0], [1.0, 1.0, 1.0]]
+            .iter()
+            .map(|&[x, y, z]| Point3d::new(x, y, z))
+            .collect()
+    }
+
+    #[test]
+    fn a_fit_with_the_right_rotation_recovers_the_scale_and_the_translation() {
+        let sim = turned();
+        let from = arms();
+        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
+        let fit = fit_with_rotation(&from, &to, &sim.rotation).expect("a fit");
+        assert!((fit.scale - 2.0).abs() < 1e-12, "{}", fit.scale);
+        assert!((fit.translation - sim.translation).norm() < 1e-12);
+        assert!((rotation_angle(&sim.rotation) - 0.5f64.to_degrees()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_fit_with_another_rotation_keeps_it_and_matches_the_centroids() {
+        let sim = turned();
+        let from = arms();
+        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
+        // The head turned 0.1 rad less than the object: the rotation given is kept, the
+        // centroids still meet and the scale is what that rotation explains (cos 0.1 of it).
+        let head = *nalgebra::Rotation3::from_axis_angle(&Vector3d::z_axis(), 0.4).matrix();
+        let fit = fit_with_rotation(&from, &to, &head).expect("a fit");
+        assert_eq!(fit.rotation, head);
+        let centre = |ps: &[Point3d]| ps.iter().map(|p| p.coords).sum::<Vector3d>() / 5.0;
+        let moved: Vec<Point3d> = from.iter().map(|p| fit.apply(p)).collect();
+        assert!((centre(&moved) - centre(&to)).norm() < 1e-12);
+        assert!(fit.scale < 2.0 && fit.scale > 1.9, "{}", fit.scale);
+        assert!(fit_with_rotation(&from[..1], &to[..1], &head).is_none(), "one point: no scale");
+    }
+
     /// A skin grown 1.2× about its centre: a deep object the skin barely touches takes
     /// that scale with `auto`, keeps the warp's with `warp`, and one it wraps keeps the
     /// warp's too.
@@ -777,7 +890,13 @@ mod tests {
         let source_mesh = icosphere(2);
         let stuck: Vec<Point3> = source_mesh.positions().iter().map(|p| p * 1.2).collect();
         let rotation = Matrix3d::identity();
-        let skin = SkinPair { source_mesh: &source_mesh, stuck: &stuck, scale: 1.0, rotation };
+        let skin = SkinPair {
+            source_mesh: &source_mesh,
+            stuck: &stuck,
+            scale: 1.0,
+            rotation,
+            turn: rotation,
+        };
         let inside: Vec<Point3> =
             source_mesh.positions().iter().map(|p| Point3::from(p.coords * 0.5)).collect();
         let fit = Similarity { scale: 0.9, rotation, translation: Vector3d::zeros() };
@@ -828,6 +947,7 @@ mod tests {
             stuck: &stuck,
             scale: 1.0,
             rotation: Matrix3d::identity(),
+            turn: Matrix3d::identity(),
         };
         let frames = SkinFrames::of(&skin);
         let mut options = Options::default();

@@ -494,6 +494,15 @@ fn run_on_worker(
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;
+    let turn = turn::shape_turn(
+        input.source,
+        &source_mesh,
+        &target_mesh,
+        &corr,
+        &warp,
+        options,
+        &mut report,
+    );
     let refit = refined.as_ref().and_then(|r| Some((r.last.as_ref()?, r.warped.as_slice())));
     let dense = match refit {
         Some(refit) if options.layers_from_refine => {
@@ -510,6 +519,7 @@ fn run_on_worker(
             stuck: &stuck.positions,
             scale: layers::depth_scale(&warp, options, &mut report),
             rotation: warp.rotation,
+            turn,
         },
         (&stuck.target_bvh, &target_mesh),
         options,
@@ -522,15 +532,6 @@ fn run_on_worker(
     let weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
 
     clock.enter(Stage::Shapes)?;
-    let turn = turn::shape_turn(
-        input.source,
-        &source_mesh,
-        &target_mesh,
-        &corr,
-        &warp,
-        options,
-        &mut report,
-    );
     let delta = shapes::DeltaMap::of(&warp, &turn, options, &mut report);
     let shapes = shapes::transfer_shapes(
         &input.source.skin.shapes,
@@ -550,7 +551,15 @@ fn run_on_worker(
     );
 
     clock.enter(Stage::Skeleton)?;
-    let frames = skeleton::move_nodes(input.source, &dense, &turn, &layers.rigid);
+    let frames = skeleton::move_nodes(
+        input.source,
+        &dense,
+        &turn,
+        &layers.rigid,
+        options.rigid_layer_joints,
+    );
+    report.layers.rigid_joints =
+        frames.following.iter().map(|j| input.source.nodes[j.0].name.clone()).collect();
 
     clock.enter(Stage::Animation)?;
     let clips = animation::adapt_clips(input.source, &frames, &delta, &mut report);

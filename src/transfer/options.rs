@@ -183,6 +183,16 @@ pub struct Options {
     /// head the dense TPS extrapolates from the lips and cheeks, whose soft tissue varies
     /// by identity, so the teeth take the head's scale around them.
     pub rigid_layer_scale: RigidLayerScale,
+    /// Stage `rigid_turn` (beyond the paper): a rigid layer not pinned at the joint that
+    /// carries it (the teeth, the tongue; not an eyeball, turned about its centre) turns
+    /// with the head (`shape_turn`) instead of by the dense warp's rotation over it, which
+    /// extrapolates 20 mm under the lips (see [`crate::transfer::layers`]).
+    pub rigid_layer_turn: bool,
+    /// Stage `rigid_joints` (beyond the paper): a joint that carries exactly one rigid
+    /// layer and lies outside it (the jaw hinge behind the lower teeth) moves with that
+    /// layer's similarity, so the hinge keeps its place relative to the teeth it opens;
+    /// off, the dense warp places it (see [`crate::transfer::skeleton`]).
+    pub rigid_layer_joints: bool,
     /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
     /// the warp is re-fitted on trusted closest-point matches this many times before the
     /// final stick. 0 is the paper's single STK step.
@@ -435,6 +445,8 @@ impl Default for Options {
             rigid_layers: true,
             surface_layer_anchor: SurfaceAnchor::Normal,
             rigid_layer_scale: RigidLayerScale::Auto,
+            rigid_layer_turn: true,
+            rigid_layer_joints: true,
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,

@@ -295,6 +295,9 @@ pub struct LayerReport {
     /// transfer of the same rig ([`crate::transfer::SourceWork`]) instead of being
     /// searched again.
     pub placement_reused: bool,
+    /// The joints that move with the one rigid layer they carry (`rigid_layer_joints`:
+    /// the jaw with the lower teeth, an eye joint with its eyeball), by name.
+    pub rigid_joints: Vec<String>,
 }
 
 /// The paper's Fig. 15 figure for one influence object: the distance of each of its
@@ -320,6 +323,10 @@ pub struct InfluenceReport {
     /// A rigid layer's scale (target units per source unit) and where it came from
     /// (`warp` or `skin`); null for the other mappings.
     pub rigid_scale: Option<crate::transfer::layers::RigidScale>,
+    /// A rigid layer's rotation (`rigid_layer_turn`): `from` `turn` (the head's) or `warp`
+    /// (the dense warp's fit over it, as for a layer pinned at its joint: an eyeball) and
+    /// its `angle_from_warp` in degrees; null for the other mappings.
+    pub rigid_turn: Option<crate::transfer::layers::RigidTurn>,
     /// A surface layer's anchors on the source skin (`surface_layer_anchor`): vertices
     /// turned to a facing skin point and vertices at their foot along the skin's normals;
     /// null for the other mappings.

@@ -12,9 +12,22 @@
 //! reproduces the target mesh exactly.
 //!
 //! Rigid layers (see [`crate::transfer::layers`]) move by one similarity each, and their
-//! own node's origin follows it, so the node stays where it was relative to its mesh. The
-//! joint carrying a rigid layer needs nothing special: the layer's similarity is pinned at
-//! that joint's dense-warp position.
+//! own node's origin follows it, so the node stays where it was relative to its mesh. A
+//! joint carrying one rigid layer pinned at it (an eye joint at its eyeball's centre)
+//! goes where the dense warp puts it, and so does the layer's pivot.
+//!
+//! A joint that carries exactly one rigid layer and lies outside it (the jaw hinge,
+//! 75 mm behind the lower teeth; option `rigid_layer_joints`) follows that layer's
+//! similarity instead: the hinge is part of the bone the teeth are set in, and it must
+//! stay where it was relative to them, or the jaw opens them along another arc. The dense
+//! warp, extrapolated deep under the cheek, put it 2.2–12 mm from the truth's hinge (the
+//! source hinge carried by the lower teeth's similarity) on the development targets.
+//! With the teeth turned by the head (`rigid_layer_turn`) following them gives (mm,
+//! warp → followed) 4.61 → 2.83 on dev_permuted, 11.95 → 8.02 on dev_decimated, 2.22 →
+//! 1.95 on dev_units and 8.30 → 7.45 on dev_sparse, better on 47 of the 48 development,
+//! unseen, voxel and stress targets (mean 6.59 → 4.46; voxel_sparse_shell2 7.61 → 8.52
+//! the loss). With the teeth turned by the warp's fit the lever arm carries that fit's
+//! 1–3.5° of rotation error to the hinge, and following is worse (6.55 on dev_permuted).
 
 use crate::geometry::math::{Matrix3d, Matrix4d, Point3d, Quaternion, Vector3d};
 use crate::geometry::procrustes::Similarity;
@@ -29,20 +42,24 @@ pub struct Frames {
     pub world: Vec<Matrix4d>,
     /// Source world matrix per node.
     pub source_world: Vec<Matrix4d>,
+    /// The joints that follow the one rigid layer they carry (`rigid_layer_joints`).
+    pub following: Vec<NodeId>,
 }
 
 /// Moves every node frame with the dense warp, its axes by `turn`; `rigid` holds the
-/// similarity of each rigid layer by its node.
+/// similarity of each rigid layer by its node, and with `joints_follow` a joint carrying
+/// exactly one of them follows it (module docs).
 #[must_use]
 pub fn move_nodes(
     source: &Rig,
     dense: &DenseWarp,
     turn: &Matrix3d,
     rigid: &[(NodeId, Similarity)],
+    joints_follow: bool,
 ) -> Frames {
     let source_world = source.world_matrices();
     let skin_node = source.skin.node.0;
-    let followed = rigid_origins(source, rigid);
+    let (followed, following) = rigid_origins(source, rigid, joints_follow);
     let world: Vec<Matrix4d> = source_world
         .iter()
         .enumerate()
@@ -71,18 +88,47 @@ pub fn move_nodes(
             Node { name: node.name.clone(), parent, local: decompose(&local, &node.local) }
         })
         .collect();
-    Frames { nodes, world, source_world }
+    Frames { nodes, world, source_world, following }
 }
 
-/// Per node, the similarity its origin follows: a rigid layer's own node.
-fn rigid_origins(source: &Rig, rigid: &[(NodeId, Similarity)]) -> Vec<Option<Similarity>> {
-    let mut followed: Vec<Option<Similarity>> = vec![None; source.nodes.len()];
+/// Per node, the similarity its origin follows: a rigid layer's own node, and with
+/// `joints_follow` the joint carrying exactly one rigid layer (when it is not a rigid
+/// layer's node itself); and those joints.
+fn rigid_origins(
+    source: &Rig,
+    rigid: &[(NodeId, Similarity)],
+    joints_follow: bool,
+) -> (Vec<Option<Similarity>>, Vec<NodeId>) {
+    let n = source.nodes.len();
+    let mut followed: Vec<Option<Similarity>> = vec![None; n];
     for (node, sim) in rigid {
         if let Some(slot) = followed.get_mut(node.0) {
             *slot = Some(*sim);
         }
     }
-    followed
+    if !joints_follow {
+        return (followed, Vec::new());
+    }
+    let mut carried: Vec<Vec<Similarity>> = vec![Vec::new(); n];
+    for (node, sim) in rigid {
+        if let Some(NodeId(p)) = source.nodes.get(node.0).and_then(|node| node.parent)
+            && p < n
+        {
+            carried[p].push(*sim);
+        }
+    }
+    let mut following = Vec::new();
+    for (p, sims) in carried.iter().enumerate() {
+        // A layer pinned at its joint (an eyeball) sends the joint where the dense warp
+        // does, so following it changes nothing there.
+        if let [sim] = sims.as_slice()
+            && followed[p].is_none()
+        {
+            followed[p] = Some(*sim);
+            following.push(NodeId(p));
+        }
+    }
+    (followed, following)
 }
 
 fn moved_frame(m: &Matrix4d, moved: Point3d, rotation: &Matrix3d) -> Matrix4d {

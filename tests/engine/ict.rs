@@ -285,6 +285,49 @@ fn issue_4_coincident_target_landmarks_close_the_gap_instead_of_failing() {
     }
 }
 
+/// The jaw hinge (`rigid_layer_joints`) moves with the lower teeth it opens, whose
+/// rotation is the head's (`rigid_layer_turn`): measured 2.83 / 8.02 mm from the truth's
+/// hinge on dev_permuted / dev_decimated, against 4.61 / 11.95 where the dense warp
+/// placed it (straight: 4.66 / 11.94). The teeth, tongue and gums turn with the head, the
+/// eyeballs, pinned at their joints, keep the warp's rotation.
+#[test]
+fn issue_4_the_jaw_hinge_moves_with_the_lower_teeth() {
+    let dir = tempfile::tempdir().unwrap();
+    let off = dir.path().join("off.json");
+    std::fs::write(&off, r#"{"rigid_layer_turn": false, "rigid_layer_joints": false}"#).unwrap();
+    for (name, guard, warped) in [("permuted", 2.95, 4.5), ("decimated", 8.3, 11.5)] {
+        let [target, landmarks, truth] = dev_target(name);
+        let run = transfer_onto(&target, &landmarks, name, dir.path(), None);
+        assert!(run.status.success(), "{}", run.stderr);
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+        let joints = report["layers"]["rigid_joints"].as_array().unwrap();
+        assert!(joints.iter().any(|j| j == "Jaw"), "{joints:?}");
+        for object in report["influence_objects"].as_array().unwrap() {
+            let turned = &object["rigid_turn"]["from"];
+            match object["name"].as_str().unwrap() {
+                "TeethLower" | "TeethUpper" | "GumsTongue" => assert_eq!(turned, "turn"),
+                "Eyeball_L" | "Eyeball_R" => assert_eq!(turned, "warp"),
+                _ => assert!(turned.is_null(), "{object}"),
+            }
+        }
+        let before =
+            transfer_onto(&target, &landmarks, &format!("{name}_off"), dir.path(), Some(&off));
+        assert!(before.status.success(), "{}", before.stderr);
+        let eval = external::ict_eval(&run.output, &truth);
+        if external::eval_skipped(&eval).is_some() {
+            continue;
+        }
+        let jaw = figure(&eval, "jaw_joint_mm");
+        let jaw_before = figure(&external::ict_eval(&before.output, &truth), "jaw_joint_mm");
+        assert!(jaw < guard, "{name}: jaw {jaw} mm, guard {guard}");
+        assert!(
+            jaw_before > warped,
+            "{name}: the warp's jaw {jaw_before} mm, expected above {warped}"
+        );
+    }
+}
+
 /// dev_`name`'s landmark file with the labels of each pair in `swapped` exchanged (as a
 /// hurried click-through leaves them), written into `dir`.
 fn landmarks_with_labels_swapped(name: &str, swapped: &[[&str; 2]], dir: &Path) -> PathBuf {
