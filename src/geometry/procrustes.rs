@@ -4,6 +4,10 @@
 //! With centroids ā, b̄ and the cross-covariance Σ = Σᵢ (bᵢ − b̄)(aᵢ − ā)ᵀ = U S Vᵀ:
 //! R = U D Vᵀ with D = diag(1, 1, sign det(U Vᵀ)), so R is a rotation, never a reflection;
 //! s = tr(D S) / Σᵢ |aᵢ − ā|²; t = b̄ − s R ā.
+//!
+//! With the rotation R given ([`fit_similarity_with_rotation`]): s = Σᵢ (bᵢ − b̄)·R(aᵢ − ā)
+//! / Σᵢ |aᵢ − ā|² and t = b̄ − s R ā, the least-squares scale along R with the centroids
+//! matched.
 
 use crate::geometry::math::{Matrix3d, Point3d, Vector3d};
 
@@ -37,8 +41,7 @@ pub fn fit_similarity(from: &[Point3d], to: &[Point3d]) -> Option<Similarity> {
         return None;
     }
     let n = from.len() as f64;
-    let ca = from.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
-    let cb = to.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / n;
+    let (ca, cb) = (centroid(from), centroid(to));
     let mut cross = Matrix3d::zeros();
     let mut spread = 0.0;
     for (a, b) in from.iter().zip(to) {
@@ -58,6 +61,42 @@ pub fn fit_similarity(from: &[Point3d], to: &[Point3d]) -> Option<Similarity> {
     let scale = trace / spread;
     let translation = cb - rotation * ca * scale;
     Some(Similarity { scale, rotation, translation })
+}
+
+/// The least-squares similarity with the given `rotation` taking `from[i]` to `to[i]`
+/// (module docs), or `None` when the slices are empty or differ in length, `from` has no
+/// extent, or the scale is not positive.
+#[must_use]
+pub fn fit_similarity_with_rotation(
+    from: &[Point3d],
+    to: &[Point3d],
+    rotation: &Matrix3d,
+) -> Option<Similarity> {
+    if from.is_empty() || from.len() != to.len() {
+        return None;
+    }
+    let (ca, cb) = (centroid(from), centroid(to));
+    let (along, spread) = from.iter().zip(to).fold((0.0, 0.0), |(along, spread), (a, b)| {
+        let da = a.coords - ca;
+        (along + (rotation * da).dot(&(b.coords - cb)), spread + da.norm_squared())
+    });
+    let scale = along / spread;
+    (spread > 0.0 && scale.is_finite() && scale > 0.0).then(|| Similarity {
+        scale,
+        rotation: *rotation,
+        translation: cb - rotation * ca * scale,
+    })
+}
+
+/// The angle in degrees of the rotation taking `b` to `a`.
+#[must_use]
+pub fn angle_between(a: &Matrix3d, b: &Matrix3d) -> f64 {
+    let cos = (((a * b.transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    cos.acos().to_degrees()
+}
+
+fn centroid(points: &[Point3d]) -> Vector3d {
+    points.iter().fold(Vector3d::zeros(), |acc, p| acc + p.coords) / points.len() as f64
 }
 
 #[cfg(test)]
@@ -86,6 +125,54 @@ mod tests {
         assert!((fit.scale - 12.5).abs() < 1e-9, "{}", fit.scale);
         assert!((fit.rotation - rotation).norm() < 1e-9);
         assert!((fit.translation - truth.translation).norm() < 1e-8);
+    }
+
+    /// A similarity turning half a radian about z, scaling by 2, moving by (1, 2, 3).
+    fn half_turned() -> Similarity {
+        let rotation = *Rotation3::from_axis_angle(&Vector3::z_axis(), 0.5).matrix();
+        Similarity { scale: 2.0, rotation, translation: Vector3d::new(1.0, 2.0, 3.0) }
+    }
+
+    /// Points of a box corner and three arms, not coplanar.
+    fn arms() -> Vec<Point3d> {
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0], [1.0, 1.0, 1.0]]
+            .iter()
+            .map(|&[x, y, z]| Point3d::new(x, y, z))
+            .collect()
+    }
+
+    #[test]
+    fn a_fit_with_the_right_rotation_recovers_the_scale_and_the_translation() {
+        let sim = half_turned();
+        let from = arms();
+        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
+        let fit = fit_similarity_with_rotation(&from, &to, &sim.rotation).expect("a fit");
+        assert!((fit.scale - 2.0).abs() < 1e-12, "{}", fit.scale);
+        assert!((fit.translation - sim.translation).norm() < 1e-12);
+        assert!(
+            (angle_between(&sim.rotation, &Matrix3d::identity()) - 0.5f64.to_degrees()).abs()
+                < 1e-9
+        );
+    }
+
+    #[test]
+    fn a_fit_with_another_rotation_keeps_it_and_matches_the_centroids() {
+        let sim = half_turned();
+        let from = arms();
+        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
+        // The head turned 0.1 rad less than the object: the rotation given is kept, the
+        // centroids still meet and the scale is what that rotation explains (cos 0.1 of it).
+        let head = *Rotation3::from_axis_angle(&Vector3::z_axis(), 0.4).matrix();
+        let fit = fit_similarity_with_rotation(&from, &to, &head).expect("a fit");
+        assert_eq!(fit.rotation, head);
+        let centre = |ps: &[Point3d]| ps.iter().map(|p| p.coords).sum::<Vector3d>() / 5.0;
+        let moved: Vec<Point3d> = from.iter().map(|p| fit.apply(p)).collect();
+        assert!((centre(&moved) - centre(&to)).norm() < 1e-12);
+        assert!(fit.scale < 2.0 && fit.scale > 1.9, "{}", fit.scale);
+        assert!(
+            fit_similarity_with_rotation(&from[..1], &to[..1], &head).is_none(),
+            "one point: no scale"
+        );
     }
 
     #[test]

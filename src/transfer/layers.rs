@@ -58,7 +58,9 @@ use crate::geometry::math::{
     Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, centroid_and_radius, to_f32, to_f64,
 };
 use crate::geometry::mesh::{Adjacency, TriMesh};
-use crate::geometry::procrustes::{Similarity, fit_similarity};
+use crate::geometry::procrustes::{
+    Similarity, angle_between, fit_similarity, fit_similarity_with_rotation,
+};
 use crate::geometry::sampling::farthest_point_sample;
 use crate::geometry::smooth::smooth_vector_field;
 use crate::geometry::tps::Tps;
@@ -441,8 +443,10 @@ fn rigid_fit(
     let mut sim = fit_similarity(&from, &to)?;
     let mut rotation_from = RotationFrom::Warp;
     let mut angle_from_warp = 0.0;
-    if let Some(turned) = turn.and_then(|rotation| fit_with_rotation(&from, &to, rotation)) {
-        angle_from_warp = rotation_angle(&(turned.rotation * sim.rotation.transpose()));
+    if let Some(turned) =
+        turn.and_then(|rotation| fit_similarity_with_rotation(&from, &to, rotation))
+    {
+        angle_from_warp = angle_between(&turned.rotation, &sim.rotation);
         rotation_from = RotationFrom::Turn;
         sim = turned;
     }
@@ -450,28 +454,6 @@ fn rigid_fit(
         sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
     }
     Some((sim, RigidTurn { from: rotation_from, angle_from_warp }))
-}
-
-/// The similarity x ↦ s R x + t with the given rotation R that best fits `from` onto `to`
-/// in least squares: t matches the centroids and s = Σ (y − ȳ)·R(x − x̄) / Σ |x − x̄|².
-/// `None` for coincident points or a scale that is not positive.
-fn fit_with_rotation(from: &[Point3d], to: &[Point3d], rotation: &Matrix3d) -> Option<Similarity> {
-    if from.is_empty() || from.len() != to.len() {
-        return None;
-    }
-    let n = from.len() as f64;
-    let from_centre = from.iter().map(|p| p.coords).sum::<Vector3d>() / n;
-    let to_centre = to.iter().map(|p| p.coords).sum::<Vector3d>() / n;
-    let (along, spread) = from.iter().zip(to).fold((0.0, 0.0), |(along, spread), (f, t)| {
-        let offset = f.coords - from_centre;
-        (along + (rotation * offset).dot(&(t.coords - to_centre)), spread + offset.norm_squared())
-    });
-    let scale = along / spread;
-    (spread > 0.0 && scale.is_finite() && scale > 0.0).then(|| Similarity {
-        scale,
-        rotation: *rotation,
-        translation: to_centre - rotation * from_centre * scale,
-    })
 }
 
 /// The share of an object's vertices within `depth` of the source skin: how much of it the
@@ -806,11 +788,6 @@ fn influence_report(
     }
 }
 
-/// The angle of a rotation matrix, in degrees.
-fn rotation_angle(rotation: &Matrix3d) -> f64 {
-    ((rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -844,42 +821,6 @@ mod tests {
         let other = Point3d::new(1.3, -0.2, 0.7);
         let moved = out.apply(&other) - out.apply(&anchor);
         assert!((moved.norm() - 1.5).abs() < 1e-12, "{moved}");
-    }
-
-    /// Points of a box corner and three arms, not coplanar.
-    fn arms() -> Vec<Point3d> {
-        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0], [1.0, 1.0, 1.0]]
-            .iter()
-            .map(|&[x, y, z]| Point3d::new(x, y, z))
-            .collect()
-    }
-
-    #[test]
-    fn a_fit_with_the_right_rotation_recovers_the_scale_and_the_translation() {
-        let sim = turned();
-        let from = arms();
-        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
-        let fit = fit_with_rotation(&from, &to, &sim.rotation).expect("a fit");
-        assert!((fit.scale - 2.0).abs() < 1e-12, "{}", fit.scale);
-        assert!((fit.translation - sim.translation).norm() < 1e-12);
-        assert!((rotation_angle(&sim.rotation) - 0.5f64.to_degrees()).abs() < 1e-9);
-    }
-
-    #[test]
-    fn a_fit_with_another_rotation_keeps_it_and_matches_the_centroids() {
-        let sim = turned();
-        let from = arms();
-        let to: Vec<Point3d> = from.iter().map(|p| sim.apply(p)).collect();
-        // The head turned 0.1 rad less than the object: the rotation given is kept, the
-        // centroids still meet and the scale is what that rotation explains (cos 0.1 of it).
-        let head = *nalgebra::Rotation3::from_axis_angle(&Vector3d::z_axis(), 0.4).matrix();
-        let fit = fit_with_rotation(&from, &to, &head).expect("a fit");
-        assert_eq!(fit.rotation, head);
-        let centre = |ps: &[Point3d]| ps.iter().map(|p| p.coords).sum::<Vector3d>() / 5.0;
-        let moved: Vec<Point3d> = from.iter().map(|p| fit.apply(p)).collect();
-        assert!((centre(&moved) - centre(&to)).norm() < 1e-12);
-        assert!(fit.scale < 2.0 && fit.scale > 1.9, "{}", fit.scale);
-        assert!(fit_with_rotation(&from[..1], &to[..1], &head).is_none(), "one point: no scale");
     }
 
     /// A skin grown 1.2× about its centre: a deep object the skin barely touches takes

@@ -23,7 +23,7 @@
 use crate::geometry::interp::interpolate;
 use crate::geometry::math::{Matrix3d, Point3, Point3d, Vector3, to_f64};
 use crate::geometry::mesh::TriMesh;
-use crate::geometry::procrustes::fit_similarity;
+use crate::geometry::procrustes::{angle_between, fit_similarity};
 use crate::rig::Rig;
 use crate::transfer::correspondence::Correspondence;
 use crate::transfer::options::{MIN_RIGID_SKIN_PAIRS, ShapeTurn};
@@ -130,10 +130,4 @@ fn dominant_joint_weights(source: &Rig) -> Option<(usize, Vec<f32>)> {
         .map(|v| weights.vertex(v).filter(|&(j, _)| usize::from(j) == joint).map(|(_, w)| w).sum())
         .collect();
     Some((joint, per_vertex))
-}
-
-/// The angle in degrees of the rotation taking `b` to `a`.
-fn angle_between(a: &Matrix3d, b: &Matrix3d) -> f64 {
-    let cos = (((a * b.transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
-    cos.acos().to_degrees()
 }
