@@ -795,6 +795,42 @@ components:
                 properties:
                   facing_turned: { type: integer, minimum: 0 }
                   feet: { type: integer, minimum: 0 }
+        target_parts:
+          type: object
+          description: |
+            Stage `target_parts` (option `bind_target_parts`): connected pieces of the target
+            that hold no landmark and are not the largest (`loose_parts`, their
+            `loose_vertices`), and per influence object those bound to it (`bound`): a part
+            whose vertices lie at a median `median_offset` (target units) of at most
+            `target_part_max_offset` × the object's RMS radius (`object_radius`) from its
+            surface, and nearer it than the skin, follows the `joint` carrying the object with
+            weight 1 and takes no shape deltas (eyes, teeth or tongue modelled in the head
+            mesh). `fit` (option `fit_target_parts`): how a rigid object was fitted onto its
+            parts (`iterations`, the parts' RMS distance to it `rms_before` and `rms_after`,
+            how far its centroid `moved`, its `scale` factor); null when it was not.
+          properties:
+            ran: { type: boolean }
+            loose_parts: { type: integer, minimum: 0 }
+            loose_vertices: { type: integer, minimum: 0 }
+            bound:
+              type: array
+              items:
+                type: object
+                properties:
+                  object: { type: string }
+                  joint: { type: string }
+                  parts: { type: integer, minimum: 1 }
+                  vertices: { type: integer, minimum: 1 }
+                  median_offset: { type: number, minimum: 0 }
+                  object_radius: { type: number, minimum: 0 }
+                  fit:
+                    type: [object, 'null']
+                    properties:
+                      iterations: { type: integer, minimum: 1 }
+                      rms_before: { type: number, minimum: 0 }
+                      rms_after: { type: number, minimum: 0 }
+                      moved: { type: number, minimum: 0 }
+                      scale: { type: number, exclusiveMinimum: 0 }
         denoise:
           type: object
           description: |

@@ -31,6 +31,47 @@ impl Similarity {
     pub fn turn(&self, v: &Vector3d) -> Vector3d {
         self.rotation * v
     }
+
+    /// The inverse map, p ↦ Rᵀ(p − t) / s (not finite for a zero scale, which no fit
+    /// returns).
+    ///
+    /// ```
+    /// use nalgebra::{Rotation3, Vector3};
+    /// use rigtransfer::geometry::math::Point3d;
+    /// use rigtransfer::geometry::procrustes::Similarity;
+    /// let a = Similarity { scale: 2.0, rotation: Rotation3::from_euler_angles(0.1, 0.2, 0.3).into_inner(), translation: Vector3::new(1.0, 0.0, 0.0) };
+    /// let p = Point3d::new(0.3, -0.4, 0.5);
+    /// assert!((a.inverse().apply(&a.apply(&p)) - p).norm() < 1e-12);
+    /// ```
+    #[must_use]
+    pub fn inverse(&self) -> Self {
+        let rotation = self.rotation.transpose();
+        Self {
+            scale: 1.0 / self.scale,
+            rotation,
+            translation: -(rotation * self.translation) / self.scale,
+        }
+    }
+
+    /// This similarity followed by `next`: `next.apply(self.apply(p))` for every p.
+    ///
+    /// ```
+    /// use nalgebra::{Rotation3, Vector3};
+    /// use rigtransfer::geometry::math::Point3d;
+    /// use rigtransfer::geometry::procrustes::Similarity;
+    /// let a = Similarity { scale: 2.0, rotation: Rotation3::from_euler_angles(0.1, 0.2, 0.3).into_inner(), translation: Vector3::new(1.0, 0.0, 0.0) };
+    /// let b = Similarity { scale: 0.5, rotation: Rotation3::from_euler_angles(-0.3, 0.0, 0.7).into_inner(), translation: Vector3::new(0.0, 2.0, -1.0) };
+    /// let p = Point3d::new(0.3, -0.4, 0.5);
+    /// assert!((a.then(&b).apply(&p) - b.apply(&a.apply(&p))).norm() < 1e-12);
+    /// ```
+    #[must_use]
+    pub fn then(&self, next: &Self) -> Self {
+        Self {
+            scale: next.scale * self.scale,
+            rotation: next.rotation * self.rotation,
+            translation: next.rotation * self.translation * next.scale + next.translation,
+        }
+    }
 }
 
 /// The least-squares similarity taking `from[i]` to `to[i]`, or `None` when there are

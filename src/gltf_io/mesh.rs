@@ -236,7 +236,7 @@ pub(crate) fn triangulate(
             multiple: 3,
         }),
         Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan => {
-            Ok(triangles_of(primitive_mode(mode), indices))
+            Ok(primitive_mode(mode).triangles(indices))
         }
         other => Err(GltfError::PrimitiveMode {
             mesh: mesh.label.clone(),
@@ -244,39 +244,6 @@ pub(crate) fn triangulate(
             mode: mode_name(other).to_owned(),
         }),
     }
-}
-
-/// The triangles of a triangle-based index sequence (none for points and lines).
-///
-/// TRIANGLES takes whole triples. Strips and fans follow the glTF spec §3.7.2.1: strip
-/// triangle `i` is `(v_i, v_{i+1+i%2}, v_{i+2−i%2})`, fan triangle `i` is
-/// `(v_{i+1}, v_{i+2}, v_0)`; their degenerate triangles (restarts) are dropped.
-pub(crate) fn triangles_of(mode: PrimitiveMode, indices: &[u32]) -> Vec<[u32; 3]> {
-    let n = indices.len();
-    let non_degenerate = |t: &[u32; 3]| t[0] != t[1] && t[1] != t[2] && t[0] != t[2];
-    match mode {
-        PrimitiveMode::Triangles => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
-        PrimitiveMode::TriangleStrip => (0..n.saturating_sub(2))
-            .map(|i| [indices[i], indices[i + 1 + i % 2], indices[i + 2 - i % 2]])
-            .filter(non_degenerate)
-            .collect(),
-        PrimitiveMode::TriangleFan => (0..n.saturating_sub(2))
-            .map(|i| [indices[i + 1], indices[i + 2], indices[0]])
-            .filter(non_degenerate)
-            .collect(),
-        PrimitiveMode::Points
-        | PrimitiveMode::Lines
-        | PrimitiveMode::LineLoop
-        | PrimitiveMode::LineStrip => Vec::new(),
-    }
-}
-
-/// True for the modes that draw triangles.
-pub(crate) fn is_triangle_mode(mode: PrimitiveMode) -> bool {
-    matches!(
-        mode,
-        PrimitiveMode::Triangles | PrimitiveMode::TriangleStrip | PrimitiveMode::TriangleFan
-    )
 }
 
 /// Reverses the winding of every triangle (for frames that mirror).
@@ -472,11 +439,11 @@ pub(crate) fn scene_winding(
     n_vertices: usize,
     frame: &Frame,
 ) -> (PrimitiveMode, Option<Vec<u32>>) {
-    if !frame.mirrors() || !is_triangle_mode(mode) {
+    if !frame.mirrors() || !mode.draws_triangles() {
         return (mode, indices);
     }
     let sequence = indices.unwrap_or_else(|| (0..n_vertices as u32).collect());
-    let mut triangles = triangles_of(mode, &sequence);
+    let mut triangles = mode.triangles(&sequence);
     flip_winding(&mut triangles);
     (PrimitiveMode::Triangles, Some(triangles.into_iter().flatten().collect()))
 }

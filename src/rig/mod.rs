@@ -165,6 +165,44 @@ pub enum PrimitiveMode {
     TriangleFan,
 }
 
+impl PrimitiveMode {
+    /// The triangles of an index sequence read in this mode (none for points and lines).
+    ///
+    /// TRIANGLES takes whole triples. Strips and fans follow the glTF spec §3.7.2.1: strip
+    /// triangle `i` is `(v_i, v_{i+1+i%2}, v_{i+2−i%2})`, fan triangle `i` is
+    /// `(v_{i+1}, v_{i+2}, v_0)`; their degenerate triangles (restarts) are dropped.
+    ///
+    /// ```
+    /// use rigtransfer::rig::PrimitiveMode;
+    /// assert_eq!(PrimitiveMode::TriangleStrip.triangles(&[0, 1, 2, 3]), vec![[0, 1, 2], [1, 3, 2]]);
+    /// assert_eq!(PrimitiveMode::TriangleFan.triangles(&[0, 1, 2, 3]), vec![[1, 2, 0], [2, 3, 0]]);
+    /// assert!(PrimitiveMode::Lines.triangles(&[0, 1, 2, 3]).is_empty());
+    /// ```
+    #[must_use]
+    pub fn triangles(self, indices: &[u32]) -> Vec<[u32; 3]> {
+        let n = indices.len();
+        let non_degenerate = |t: &[u32; 3]| t[0] != t[1] && t[1] != t[2] && t[0] != t[2];
+        match self {
+            Self::Triangles => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            Self::TriangleStrip => (0..n.saturating_sub(2))
+                .map(|i| [indices[i], indices[i + 1 + i % 2], indices[i + 2 - i % 2]])
+                .filter(non_degenerate)
+                .collect(),
+            Self::TriangleFan => (0..n.saturating_sub(2))
+                .map(|i| [indices[i + 1], indices[i + 2], indices[0]])
+                .filter(non_degenerate)
+                .collect(),
+            Self::Points | Self::Lines | Self::LineLoop | Self::LineStrip => Vec::new(),
+        }
+    }
+
+    /// True for the modes that draw triangles.
+    #[must_use]
+    pub fn draws_triangles(self) -> bool {
+        matches!(self, Self::Triangles | Self::TriangleStrip | Self::TriangleFan)
+    }
+}
+
 /// One primitive of an influence object: points, lines or triangles in scene space.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Primitive {
@@ -188,6 +226,31 @@ impl InfluenceObject {
     #[must_use]
     pub fn n_vertices(&self) -> usize {
         self.primitives.iter().map(|p| p.positions.len()).sum()
+    }
+
+    /// Every vertex of its triangle primitives and their triangles, indexed into that
+    /// list (points and lines left out); empty when it draws no triangles.
+    #[must_use]
+    pub fn triangle_soup(&self) -> (Vec<Point3>, Vec<[u32; 3]>) {
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for primitive in self.primitives.iter().filter(|p| p.mode.draws_triangles()) {
+            let offset = positions.len() as u32;
+            let n = primitive.positions.len();
+            let sequence: Vec<u32> =
+                primitive.indices.clone().unwrap_or_else(|| (0..n as u32).collect());
+            let in_range = |t: &[u32; 3]| t.iter().all(|&v| (v as usize) < n);
+            triangles.extend(
+                primitive
+                    .mode
+                    .triangles(&sequence)
+                    .into_iter()
+                    .filter(in_range)
+                    .map(|t| t.map(|v| v + offset)),
+            );
+            positions.extend_from_slice(&primitive.positions);
+        }
+        (positions, triangles)
     }
 }
 

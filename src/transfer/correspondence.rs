@@ -111,9 +111,24 @@ pub struct Correspondence {
     /// The target vertices beyond the source's surface with the share of their border's
     /// shape deltas they keep (`beyond_source_fade`; empty with it off or none beyond).
     pub beyond_fade: Vec<(u32, f32)>,
+    /// The target vertices beyond the source's surface, ascending.
+    pub beyond: Vec<u32>,
 }
 
 impl Correspondence {
+    /// The report of the vertices beyond the source (`threshold` as measured).
+    #[must_use]
+    pub fn beyond_report(&self, threshold: f64) -> BeyondSourceReport {
+        let distances: Vec<f64> =
+            self.beyond.iter().map(|&v| f64::from(self.hits[v as usize].distance)).collect();
+        BeyondSourceReport {
+            count: self.beyond.len(),
+            threshold,
+            distance: Summary::of(&distances),
+            faded: self.beyond_fade.len(),
+        }
+    }
+
     /// Source corner indices and barycentric weights of target vertex `vertex_idx`.
     #[must_use]
     pub fn corners(&self, vertex_idx: usize) -> ([u32; 3], [f32; 3]) {
@@ -195,19 +210,24 @@ pub fn locate(
     } else {
         Vec::new()
     };
-    let distances: Vec<f64> =
-        beyond.iter().map(|&v| f64::from(hits[v as usize].distance)).collect();
-    let summary = BeyondSourceReport {
-        count: beyond.len(),
-        threshold: f64::from(threshold),
-        distance: Summary::of(&distances),
-        faded: beyond_fade.len(),
+    let corr = Correspondence {
+        hits,
+        source_triangles: source_mesh.triangles().to_vec(),
+        beyond_fade,
+        beyond,
     };
-    if summary.count > 0 {
-        report.warnings.push(beyond_source_warning(&summary, hits.len()));
+    report.correspondence.beyond_source = corr.beyond_report(f64::from(threshold));
+    Ok(corr)
+}
+
+/// Warns of the target vertices beyond the source's surface, if any (once every stage
+/// that may take vertices out of that count, `target_parts`, has run).
+pub fn warn_beyond_source(report: &mut Report) {
+    let beyond = &report.correspondence.beyond_source;
+    if beyond.count > 0 {
+        let warning = beyond_source_warning(beyond, report.correspondence.n_target_vertices);
+        report.warnings.push(warning);
     }
-    report.correspondence.beyond_source = summary;
-    Ok(Correspondence { hits, source_triangles: source_mesh.triangles().to_vec(), beyond_fade })
 }
 
 /// The target vertices whose match lies on the skin's border and farther than `threshold`
@@ -423,7 +443,8 @@ mod tests {
                 wide.positions().iter().map(|p| Point3::new(p.x * 1.5, p.y, 0.0)).collect(),
             )
             .expect("finite");
-        let report = locate_on_grid(&target);
+        let mut report = locate_on_grid(&target);
+        warn_beyond_source(&mut report);
         let beyond = &report.correspondence.beyond_source;
         assert_eq!(beyond.count, 10);
         assert!(

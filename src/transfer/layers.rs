@@ -522,7 +522,8 @@ fn rescaled(sim: Similarity, scale: f64, anchor: Point3d) -> Similarity {
     Similarity { scale, rotation: sim.rotation, translation }
 }
 
-fn move_rigidly(p: &Primitive, sim: &Similarity) -> Primitive {
+/// `p` moved by `sim`, its normals turned.
+pub(crate) fn move_rigidly(p: &Primitive, sim: &Similarity) -> Primitive {
     let positions = p.positions.iter().map(|x| to_f32(&sim.apply(&to_f64(x)))).collect();
     let normals = p
         .normals

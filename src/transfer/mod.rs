@@ -41,6 +41,7 @@ pub mod denoise;
 pub mod layers;
 pub mod options;
 pub mod orientation;
+pub mod parts;
 pub mod refine;
 pub mod relax;
 pub mod report;
@@ -490,7 +491,7 @@ fn run_on_worker(
         warped,
         weights: skin_weights.as_deref(),
     };
-    let corr = correspondence::locate(skin, &target_mesh, options, &mut report)
+    let mut corr = correspondence::locate(skin, &target_mesh, options, &mut report)
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
 
     clock.enter(Stage::Layers)?;
@@ -526,10 +527,30 @@ fn run_on_worker(
         &mut report,
     );
 
+    let bound = if options.bind_target_parts {
+        let loose = parts::loose_parts(&target_mesh, &stuck.target_bvh, &pairs.target);
+        let scene = parts::Scene {
+            source: input.source,
+            positions: &input.target.positions,
+            objects: &layers.objects,
+            source_mesh: &source_mesh,
+            stuck: &stuck.positions,
+        };
+        parts::bind(&loose, &scene, options, &mut report)
+    } else {
+        Vec::new()
+    };
+    let mut layers = layers;
+    if options.fit_target_parts {
+        parts::fit_objects(&bound, &input.target.positions, &mut layers, &mut report);
+    }
+
     clock.enter(Stage::Attributes)?;
     let attributes =
         attributes::transfer_attributes(&input.source.skin, &corr, options, &mut report);
-    let weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
+    let mut weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
+    parts::apply(&bound, &mut weights, &mut corr, &mut report);
+    correspondence::warn_beyond_source(&mut report);
 
     clock.enter(Stage::Shapes)?;
     let delta = shapes::DeltaMap::of(&warp, &turn, options, &mut report);

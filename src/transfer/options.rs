@@ -193,6 +193,20 @@ pub struct Options {
     /// layer's similarity, so the hinge keeps its place relative to the teeth it opens;
     /// off, the dense warp places it (see [`crate::transfer::skeleton`]).
     pub rigid_layer_joints: bool,
+    /// Stage `target_parts` (beyond the paper): a connected piece of the target that holds
+    /// no landmark, is not the largest and lies on a transferred influence object (an
+    /// eyeball or teeth modelled in the head mesh) takes weight 1 on the joint carrying
+    /// that object and no shape deltas; off, it is located on the skin like the rest (see
+    /// [`crate::transfer::parts`]).
+    pub bind_target_parts: bool,
+    /// With `bind_target_parts`, a rigid object (eyeball, teeth) bound to loose parts is
+    /// moved onto them by an ICP of its similarity, and the joints that follow it with it
+    /// (see [`crate::transfer::parts::fit_objects`]); off, it stays where the skin put it.
+    pub fit_target_parts: bool,
+    /// How near a loose part must lie to an influence object to be bound to it: the
+    /// median distance of its vertices to the object's surface, as a fraction of the
+    /// object's RMS radius.
+    pub target_part_max_offset: f64,
     /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
     /// the warp is re-fitted on trusted closest-point matches this many times before the
     /// final stick. 0 is the paper's single STK step.
@@ -447,6 +461,9 @@ impl Default for Options {
             rigid_layer_scale: RigidLayerScale::Auto,
             rigid_layer_turn: true,
             rigid_layer_joints: true,
+            bind_target_parts: true,
+            fit_target_parts: true,
+            target_part_max_offset: 0.25,
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,
@@ -544,6 +561,7 @@ impl Options {
             real("dense_regularisation", self.dense_regularisation, NonNegative),
             count("dense_centres", self.dense_centres, 10, 5000),
             real("surface_layer_depth", self.surface_layer_depth, Fraction),
+            real("target_part_max_offset", self.target_part_max_offset, Fraction),
             count("refine_iterations", self.refine_iterations, 0, 50),
             count("refine_centres", self.refine_centres, 10, 5000),
             real("refine_stiffness_start", self.refine_stiffness_start, NonNegative),

@@ -484,6 +484,8 @@ pub struct Report {
     pub correspondence: CorrespondenceReport,
     pub layers: LayerReport,
     pub influence_objects: Vec<InfluenceReport>,
+    /// Stage `target_parts`: inner structures modelled in the target mesh.
+    pub target_parts: crate::transfer::parts::TargetPartsReport,
     pub weights: WeightReport,
     pub shapes: Vec<ShapeReport>,
     pub shape_smoothing: ShapeSmoothingReport,
