@@ -8,7 +8,8 @@ use rigtransfer::rig::landmarks::Landmarks;
 use rigtransfer::rig::{Rig, SurfaceMesh};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
-use crate::helpers::ict;
+use crate::external;
+use crate::helpers::{ict, transfer_onto};
 
 fn read_rig(name: &str) -> Rig {
     gltf_io::read_rig(&std::fs::read(ict(name)).unwrap(), None, &Limits::default()).unwrap().0
@@ -177,4 +178,43 @@ fn issue_4_a_target_of_one_piece_has_no_loose_parts() {
     assert!(out.report.target_parts.ran);
     assert_eq!(out.report.target_parts.loose_parts, 0);
     assert!(out.report.target_parts.bound.is_empty());
+}
+
+/// The target as a Wavefront OBJ (positions and triangles).
+fn write_obj(target: &SurfaceMesh, path: &std::path::Path) {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    for p in &target.positions {
+        writeln!(text, "v {:.9} {:.9} {:.9}", p.x, p.y, p.z).unwrap();
+    }
+    for t in &target.triangles {
+        writeln!(text, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1).unwrap();
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+/// Through the CLI from an OBJ, and into Blender 3.4: the bound eyeballs and lower teeth
+/// weigh 1 on their joints alone and turn rigidly with them in Blender's own skinning;
+/// the Khronos validator accepts the file.
+#[test]
+fn issue_4_blender_turns_the_parts_bound_to_a_joint_with_it() {
+    let truth = read_rig("target_dev_permuted_truth.glb");
+    let names = ["Eyeball_L", "Eyeball_R", "TeethUpper", "TeethLower", "GumsTongue"];
+    let (target, ranges) = permuted_with(&truth, &names);
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("all_in.obj");
+    write_obj(&target, &obj);
+    let run =
+        transfer_onto(&obj, &ict("target_dev_permuted_landmarks.json"), "all_in", dir.path(), None);
+    assert!(run.status.success(), "{}", run.stderr);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
+    let bound = report["target_parts"]["bound"].as_array().unwrap();
+    assert_eq!(bound.len(), names.len(), "{bound:?}");
+    external::require(external::validate_gltf(&run.output), "the output with bound parts");
+    let count = |name: &str| ranges.iter().find(|r| r.0 == name).unwrap().2;
+    let expect = serde_json::json!({
+        "bone_turns": {"Eye_L": count("Eyeball_L"), "Eye_R": count("Eyeball_R"), "Jaw": count("TeethLower")},
+    });
+    external::require(external::blender_import_check(&run.output, &expect), "Blender");
 }

@@ -12,7 +12,8 @@ empty list checks nothing:
      "shape_keys": ["jawOpen", ...],
      "actions": ["Talk"],
      "meshes": ["TeethUpper", ...],
-     "shape_key_extents": {"jawOpen": 0.0213, ...}}
+     "shape_key_extents": {"jawOpen": 0.0213, ...},
+     "bone_turns": {"Eye_L": 1570, ...}}
 
 The checks are:
 
@@ -31,6 +32,11 @@ The checks are:
   0.1 % (and 1e-7). A key that came through as zeros, or with its values at the wrong
   vertices, fails: it checks that Blender decoded the morph data, dense or sparse, and
   not only the names.
+- ``bone_turns`` (an object): on the checked skinned mesh, exactly that many vertices
+  weigh 1 on the named bone and nothing on any other, and when the bone alone is posed turned by 20°
+  they move, rigidly (the distances between them kept within 10⁻⁴ of their reach from
+  the bone's head): parts of the mesh bound to the bone (an eyeball modelled in the head
+  mesh) turn with it in Blender's own skinning.
 
 Output: one JSON line on stdout that starts with ``{"check": "blender_import_check"``
 and holds what was found, what is missing and the exit status. Blender prints its own
@@ -55,6 +61,7 @@ EXIT_IMPORT_FAILED = 2
 
 EXPECT_KEYS = ("armature_bones", "shape_keys", "actions", "meshes")
 EXTENT_KEY = "shape_key_extents"
+TURN_KEY = "bone_turns"
 EXTENT_TOLERANCE = (1e-3, 1e-7)  # relative, absolute
 
 
@@ -91,7 +98,7 @@ def parse_args(argv):
         expect = json.load(f)
     if not isinstance(expect, dict):
         raise ValueError("%s must hold a JSON object" % expect_path)
-    unknown = sorted(set(expect) - set(EXPECT_KEYS) - {EXTENT_KEY})
+    unknown = sorted(set(expect) - set(EXPECT_KEYS) - {EXTENT_KEY, TURN_KEY})
     if unknown:
         raise ValueError("unknown keys in %s: %s (allowed: %s)"
                          % (expect_path, ", ".join(unknown), ", ".join(EXPECT_KEYS)))
@@ -106,6 +113,12 @@ def parse_args(argv):
         raise ValueError("%s: '%s' must map shape key names to numbers"
                          % (expect_path, EXTENT_KEY))
     expect[EXTENT_KEY] = extents
+    turns = expect.get(TURN_KEY, {})
+    if not isinstance(turns, dict) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in turns.values()):
+        raise ValueError("%s: '%s' must map bone names to vertex counts"
+                         % (expect_path, TURN_KEY))
+    expect[TURN_KEY] = turns
     return glb_path, expect
 
 
@@ -158,6 +171,45 @@ def shape_key_extents(obj):
         offsets = (co - basis).reshape(-1, 3) @ rotation.T
         extents[key.name] = float(numpy.linalg.norm(offsets, axis=1).max()) if n else 0.0
     return extents
+
+
+def bone_turn(bpy, mesh, bone):
+    """Poses `bone` alone turned by 20° and returns (vertices weighing 1 on it alone, how far
+    they moved at the most and on average, the largest change of the distance between two
+    of them, their largest distance to the bone's head), all in world space; the pose is
+    undone."""
+    import math
+    from mathutils import Euler
+    armature = next(m.object for m in mesh.modifiers if m.type == "ARMATURE")
+    group = mesh.vertex_groups.get(bone)
+    if group is None or bone not in armature.pose.bones:
+        return None
+    def only_on_bone(vertex):
+        weights = [(g.group, g.weight) for g in vertex.groups if g.weight > 1e-6]
+        return len(weights) == 1 and weights[0][0] == group.index and weights[0][1] > 1 - 1e-6
+
+    bound = [v.index for v in mesh.data.vertices if only_on_bone(v)]
+    rest = [mesh.matrix_world @ mesh.data.vertices[i].co for i in bound]
+    pose_bone = armature.pose.bones[bone]
+    saved = (pose_bone.rotation_mode, pose_bone.rotation_euler.copy())
+    pose_bone.rotation_mode = "XYZ"
+    pose_bone.rotation_euler = Euler((math.radians(20.0), 0.0, 0.0), "XYZ")
+    bpy.context.view_layer.update()
+    evaluated = mesh.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    posed_mesh = evaluated.to_mesh()
+    posed = [evaluated.matrix_world @ posed_mesh.vertices[i].co for i in bound]
+    evaluated.to_mesh_clear()
+    head = armature.matrix_world @ pose_bone.head
+    pose_bone.rotation_mode, pose_bone.rotation_euler = saved
+    bpy.context.view_layer.update()
+    moved = [(p - r).length for p, r in zip(posed, rest)]
+    # Rigid: every vertex keeps its distance to a vertex half the list away.
+    half = len(bound) // 2
+    kept = [abs((posed[i] - posed[i - half]).length - (rest[i] - rest[i - half]).length)
+            for i in range(len(bound))]
+    reach = max(((r - head).length for r in rest), default=0.0)
+    return (len(bound), max(moved, default=0.0), sum(moved) / max(len(moved), 1),
+            max(kept, default=0.0), reach)
 
 
 def is_blender_rename(object_name, name):
@@ -217,6 +269,32 @@ def check(bpy, expect):
                  if k not in have or abs(have[k] - v) > relative * abs(v) + absolute]
         if wrong:
             missing[EXTENT_KEY] = wrong
+
+    # Bones that turn the parts bound to them.
+    want = expect[TURN_KEY]
+    if want:
+        mesh = next((o for o in skinned
+                     if any(m.type == "ARMATURE" and m.object is not None for m in o.modifiers)),
+                    None)
+        turns = {}
+        wrong = []
+        for bone, count in sorted(want.items()):
+            turn = bone_turn(bpy, mesh, bone) if mesh is not None else None
+            if turn is None:
+                wrong.append("%s (no such bone or vertex group)" % bone)
+                continue
+            n, largest, mean, kept, reach = turn
+            turns[bone] = dict(vertices=n, moved_max=largest, moved_mean=mean,
+                               distance_change_max=kept, reach=reach)
+            if n != count:
+                wrong.append("%s (%d vertices weigh 1 on it alone, expected %d)"
+                             % (bone, n, count))
+            elif n and (mean <= 0.05 * reach or kept > 1e-4 * reach):
+                wrong.append("%s (its vertices moved %.3g on average, the distances between "
+                             "them by up to %.3g of %.3g)" % (bone, mean, kept, reach))
+        found[TURN_KEY] = turns
+        if wrong:
+            missing[TURN_KEY] = wrong
 
     # Actions: Blender names them after the clip, often with "_<object>" appended.
     actions = [a.name for a in bpy.data.actions]
