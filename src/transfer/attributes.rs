@@ -137,6 +137,19 @@ fn report_weights(
     unweighted: usize,
     report: &mut Report,
 ) {
+    report.weights.max_influences = keep;
+    report.weights.n_unweighted = unweighted;
+    count_weights(source, out, report);
+    if unweighted > 0 {
+        report.warnings.push(format!(
+            "{unweighted} target vertices landed on unweighted source skin and were bound to the first joint"
+        ));
+    }
+}
+
+/// The report's influence histogram and per-joint dominant counts of `out` (again after
+/// a later stage changed some weights: `target_parts`).
+pub fn count_weights(source: &Rig, out: &SkinWeights, report: &mut Report) {
     let mut hist = vec![0usize; out.influences_per_vertex + 1];
     for v in 0..out.n_vertices() {
         hist[out.vertex(v).filter(|(_, w)| *w > 0.0).count()] += 1;
@@ -144,9 +157,7 @@ fn report_weights(
     let dominant = |w: &SkinWeights, joint: u16| {
         (0..w.n_vertices()).filter(|&v| w.vertex(v).any(|(j, x)| j == joint && x > 0.5)).count()
     };
-    report.weights.max_influences = keep;
     report.weights.influence_count_histogram = hist;
-    report.weights.n_unweighted = unweighted;
     report.weights.dominant_vertices = source
         .skin
         .joints
@@ -158,9 +169,4 @@ fn report_weights(
             target: dominant(out, slot as u16),
         })
         .collect();
-    if unweighted > 0 {
-        report.warnings.push(format!(
-            "{unweighted} target vertices landed on unweighted source skin and were bound to the first joint"
-        ));
-    }
 }

@@ -549,7 +549,10 @@ fn run_on_worker(
     let attributes =
         attributes::transfer_attributes(&input.source.skin, &corr, options, &mut report);
     let mut weights = attributes::transfer_weights(input.source, &corr, options, &mut report);
-    parts::apply(&bound, &mut weights, &mut corr, &mut report);
+    if !bound.is_empty() {
+        parts::apply(&bound, &mut weights, &mut corr, &mut report);
+        attributes::count_weights(input.source, &weights, &mut report);
+    }
     correspondence::warn_beyond_source(&mut report);
 
     clock.enter(Stage::Shapes)?;

@@ -93,6 +93,9 @@ fn issue_4_eyeballs_modelled_in_the_target_turn_with_their_eye_joints_and_place_
             let slots: Vec<(u16, f32)> = skin.weights.vertex(v).filter(|s| s.1 > 0.0).collect();
             assert_eq!(slots, vec![(joint as u16, 1.0)], "vertex {v} of {name}");
         }
+        // The report counts the weights as written (the skin gives the eye joints none).
+        let dominant = out.report.weights.dominant_vertices.iter().find(|c| c.joint == joint_name);
+        assert_eq!(dominant.map(|c| (c.source, c.target)), Some((0, *count)));
         for shape in &skin.shapes {
             let largest = shape.position_deltas[*start..start + count]
                 .iter()
