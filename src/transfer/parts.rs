@@ -32,9 +32,9 @@
 //! Then the target says where its eyes and teeth are, which the skin does not
 //! ([`fit_objects`], option `fit_target_parts`): each rigid object bound to parts is
 //! fitted onto them by a point-to-plane ICP of its similarity, and the nodes following
-//! that similarity move with it. On that test, eye joints 0.90 → 0.014 mm from the
-//! truth's, eyeballs 1.14 → 0.05 mm, teeth and tongue 2.4–2.7 → 0.05–0.07 mm, the jaw
-//! hinge 3.09 → 0.008 mm.
+//! that similarity move with it. On `make_stress_targets.py`'s eyes_in / mouth_in (GLB),
+//! eye joints 0.90 → 0.014 mm from the truth's, eyeballs 1.14 → 0.05 mm, teeth and
+//! tongue 2.4–2.7 → 0.05–0.07 mm, the jaw hinge 3.12 → 0.008 mm.
 
 use rayon::prelude::*;
 use serde::Serialize;

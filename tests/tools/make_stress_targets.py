@@ -27,6 +27,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `remesh3`, `remesh6` | dev_permuted | vertex clustering with 3 / 6 mm cells |
 | `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
 | `neck_long4`, `neck_long10`, `bust` | dev_permuted | more surface than the source: the neck continued 4 / 10 cm below its cut (a straight tube, one ring of 54 vertices per neck edge length), and 12 cm flaring to twice the neck's width (shoulders begun); the truth is dev_permuted's, which ict_eval scores on the covered vertices, matched by position |
+| `eyes_in`, `mouth_in`, `all_in` | dev_permuted | the truth's eyeballs, its teeth, gums and tongue, or all five appended to the target's one mesh (a head exported with its eyes); the truth is dev_permuted's, scored on the face's vertices |
 | `anti_perm` | dev_permuted | a new identity: dev_permuted's offset from the mean face reversed (x −1), 68 landmarks |
 | `blend_pu`, `blend_pu12` | dev_permuted, dev_units | a new identity: 0.7 × dev_permuted's offset plus 0.7 × dev_units' (its pose and units undone), 68 / the caricature12 landmarks |
 | `blend_p_minus_u` | dev_permuted, dev_units | a new identity: dev_permuted's offset minus dev_units' |
@@ -294,6 +295,28 @@ def extended(ict, out, name, length, flare):
         json.dump(lms, f, indent=1)
 
 
+def with_structures(ict, out, name, nodes):
+    """dev_permuted with the truth's inner structures `nodes` appended to its one mesh, as
+    a head exported with its eyes or teeth is; the face's vertices keep their indices and
+    positions, so dev_permuted's truth scores them (the appended ones have no truth)."""
+    doc = base.Doc(truth_path(ict, "permuted"))
+    points, tris = [base.face_world(doc)], [base.face_triangles(doc)]
+    for node in nodes:
+        prim = doc.prim(node)
+        m = doc.world(node)
+        p = doc.arrays[doc.attrs(prim)["POSITION"]].astype(float)
+        tris.append(doc.arrays[prim.indices].reshape(-1, 3).astype(np.int64)
+                    + sum(len(x) for x in points))
+        points.append(p @ m[:3, :3].T + m[:3, 3])
+    path = os.path.join(out, "target_unseen_" + name)
+    base.write_target(path + ".glb", np.vstack(points), np.vstack(tris))
+    shutil.copyfile(truth_path(ict, "permuted"), path + "_truth.glb")
+    shutil.copyfile(landmarks_path(ict, "permuted"), path + "_landmarks.json")
+
+
+EYES = ["Eyeball_L", "Eyeball_R"]
+MOUTH = ["TeethUpper", "TeethLower", "GumsTongue"]
+
 NO_BROWS_OR_EARS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "nose_bridge_0",
                     "lip_outer_00", "lip_outer_06", "lip_outer_03", "lip_outer_09", "jaw_08",
                     "jaw_04"}
@@ -328,6 +351,9 @@ BUILDERS = {
     "lm_permuted_15": lambda i, o: clicked_off(i, o, "lm_permuted_15", "permuted", 0.0015, 31),
     "lm_permuted_30": lambda i, o: clicked_off(i, o, "lm_permuted_30", "permuted", 0.003, 33),
     "lm_decimated_15": lambda i, o: clicked_off(i, o, "lm_decimated_15", "decimated", 0.0015, 32),
+    "eyes_in": lambda i, o: with_structures(i, o, "eyes_in", EYES),
+    "mouth_in": lambda i, o: with_structures(i, o, "mouth_in", MOUTH),
+    "all_in": lambda i, o: with_structures(i, o, "all_in", EYES + MOUTH),
     "neck_long4": lambda i, o: extended(i, o, "neck_long4", 0.04, 0.0),
     "neck_long10": lambda i, o: extended(i, o, "neck_long10", 0.10, 0.0),
     "bust": lambda i, o: extended(i, o, "bust", 0.12, 1.0),
