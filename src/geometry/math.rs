@@ -75,6 +75,21 @@ where
     (centroid, (spread / n).sqrt())
 }
 
+/// The median (upper middle element) of `values`, 0 when empty; reorders `values`.
+///
+/// ```
+/// use rigtransfer::geometry::math::median;
+/// assert_eq!(median(&mut [1.0, 100.0, 2.0, 3.0, 200.0]), 3.0);
+/// assert_eq!(median(&mut []), 0.0);
+/// ```
+pub fn median(values: &mut [f32]) -> f32 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let middle = values.len() / 2;
+    *values.select_nth_unstable_by(middle, f32::total_cmp).1
+}
+
 /// Largest absolute coordinate [`crate::geometry::mesh::TriMesh`] accepts.
 ///
 /// Squared distances and squared cross products of edges stay far from `f32` overflow

@@ -28,6 +28,7 @@
 
 use rayon::prelude::*;
 
+use crate::geometry::math::median;
 use crate::geometry::mesh::TriMesh;
 
 /// The surface's noise level (module docs): `median |ρ_i| / median edge length`, 0 for a
@@ -82,15 +83,6 @@ pub fn surface_noise(mesh: &TriMesh) -> f32 {
         .collect();
     let h = median(&mut edge_lengths);
     if h > 0.0 { median(&mut residuals) / h } else { 0.0 }
-}
-
-/// The median (upper middle element) of `values`, 0 when empty; reorders `values`.
-fn median(values: &mut [f32]) -> f32 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    let middle = values.len() / 2;
-    *values.select_nth_unstable_by(middle, f32::total_cmp).1
 }
 
 #[cfg(test)]

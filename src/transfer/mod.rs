@@ -511,7 +511,7 @@ fn run_on_worker(
         }
         _ => layers::fit_dense_warp(&source_mesh, &stuck.positions, &pairs, options, &mut report)?,
     };
-    let layers = layers::warp_influences(
+    let mut layers = layers::warp_influences(
         input.source,
         placement,
         &dense,
@@ -540,7 +540,6 @@ fn run_on_worker(
     } else {
         Vec::new()
     };
-    let mut layers = layers;
     if options.fit_target_parts {
         parts::fit_objects(&bound, &input.target.positions, &mut layers, &mut report);
     }

@@ -41,7 +41,9 @@ use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::math::{Matrix3d, Point3, Point3d, Vector3d, to_f32, to_f64};
+use crate::geometry::math::{
+    Matrix3d, Point3, Point3d, Vector3d, centroid_and_radius, median, to_f32, to_f64,
+};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::procrustes::{Similarity, angle_between};
 use crate::rig::{InfluenceObject, NodeId, Rig, SkinWeights};
@@ -205,25 +207,19 @@ impl ObjectSurface {
         }
         let distances: Vec<f32> =
             self.bvh.closest_points(&self.mesh, points).iter().map(|h| h.distance).collect();
-        Some(median(distances))
+        Some(median_of(distances))
     }
 }
 
 /// The centroid of `points` and their RMS distance to it.
 fn centroid_and_rms_radius(points: &[Point3]) -> (Point3, f32) {
-    let n = points.len().max(1) as f32;
-    let sum = points.iter().fold(nalgebra::Vector3::zeros(), |s, p| s + p.coords);
-    let centroid = Point3::from(sum / n);
-    let square = points.iter().map(|p| (p - centroid).norm_squared()).sum::<f32>() / n;
-    (centroid, square.sqrt())
+    let (centroid, radius) = centroid_and_radius(points.iter().map(to_f64));
+    (to_f32(&centroid), radius as f32)
 }
 
-fn median(mut values: Vec<f32>) -> f32 {
-    if values.is_empty() {
-        return f32::INFINITY;
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f32::total_cmp).1
+/// The median of a list of distances (every list here has at least one).
+fn median_of(mut values: Vec<f32>) -> f32 {
+    median(&mut values)
 }
 
 /// The index among the skin's joints of the joint that carries `node`: itself or its
@@ -301,7 +297,7 @@ pub fn bind(
             Some((mesh, bvh))
         });
         let to_skin = skin.as_ref().map_or(f32::INFINITY, |(mesh, bvh)| {
-            median(bvh.closest_points(mesh, &points).iter().map(|h| h.distance).collect())
+            median_of(bvh.closest_points(mesh, &points).iter().map(|h| h.distance).collect())
         });
         if d < to_skin {
             chosen.push((p, s, d));
@@ -468,7 +464,7 @@ fn plane_step(
     targets: &[Point3d],
     fit: &Similarity,
 ) -> Option<Similarity> {
-    let cut = 2.5f32.mul_add(median(hits.iter().map(|h| h.distance).collect()), f32::EPSILON);
+    let cut = 2.5f32.mul_add(median_of(hits.iter().map(|h| h.distance).collect()), f32::EPSILON);
     let pairs: Vec<(Point3d, Vector3d, Point3d)> = hits
         .iter()
         .zip(targets)
@@ -537,9 +533,6 @@ pub fn apply(
     corr: &mut Correspondence,
     report: &mut Report,
 ) {
-    if bound.is_empty() {
-        return;
-    }
     let mut is_bound = vec![false; corr.hits.len()];
     for &v in bound.iter().flat_map(|b| &b.vertices) {
         is_bound[v as usize] = true;
@@ -641,11 +634,5 @@ mod tests {
             assert!((a - b).norm() < 2e-6, "{a} vs {b}");
         }
         assert!((report.scale - 1.04).abs() < 1e-4);
-    }
-
-    #[test]
-    fn the_median_ignores_a_few_far_points() {
-        assert_eq!(median(vec![1.0, 100.0, 2.0, 3.0, 200.0]), 3.0);
-        assert_eq!(median(Vec::new()), f32::INFINITY);
     }
 }
