@@ -425,7 +425,7 @@ fn fit_onto(surface: &ObjectSurface, points: &[Point3]) -> Option<(Similarity, P
         iterations += 1;
         let step = plane_step(surface, &hits, &targets, &fit)?;
         let next = fit.then(&step);
-        let turned = angle_between(&next.rotation, &fit.rotation);
+        let turned = angle_between(&next.rotation, &fit.rotation).to_radians();
         let shift = turned
             .mul_add(f64::from(surface.radius), (next.apply(&centre) - fit.apply(&centre)).norm());
         fit = next;
@@ -499,9 +499,10 @@ fn plane_step(
         normal += row * row.transpose();
         rhs -= row * n.dot(&(q - p));
     }
-    // Levenberg–Marquardt on the turn: damped more until a round turns by at most
-    // MAX_TURN, so an eyeball whose cornea barely constrains its spin does not swing
-    // through the rounds.
+    // The turn damped by 10⁻³ of the spread: with 10⁻⁶ an eyeball, whose cornea barely
+    // constrains its spin, kept turning 0.7° a round and never settled (on eyes_in).
+    // Levenberg–Marquardt beyond that: damped more until a round turns by at most
+    // MAX_TURN, a guard the ICT structures never reach (their first rounds turn ≤ 1.8°).
     let mut damping = 1e-3 * spread;
     let delta = loop {
         let mut damped = normal;
