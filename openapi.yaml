@@ -795,6 +795,40 @@ components:
                 properties:
                   facing_turned: { type: integer, minimum: 0 }
                   feet: { type: integer, minimum: 0 }
+        open_mouth:
+          type: object
+          description: |
+            Stage `open_mouth` (option `match_open_mouth`): whether it ran (the source has
+            `open_mouth_shape`), the opening of that shape read off the `pairs` of landmarks
+            close together on the source (`opening`), and whether the source was posed to
+            it (`posed`, from 0.1): the `joint` turned with it by `degrees` and the influence
+            objects moved with the pose (`moved_objects`).
+          properties:
+            ran: { type: boolean }
+            shape: { type: [string, 'null'] }
+            pairs: { type: integer, minimum: 0 }
+            opening: { type: number }
+            posed: { type: boolean }
+            joint: { type: [string, 'null'] }
+            degrees: { type: number, minimum: 0 }
+            moved_objects: { type: array, items: { type: string } }
+        open_mouth:
+          type: object
+          description: |
+            Stage `open_mouth` (option `match_open_mouth`): whether it ran (the source has
+            `open_mouth_shape`), the opening of that shape read off the `pairs` of landmarks
+            close together on the source (`opening`), and whether the source was posed to
+            it (`posed`, from 0.1): the `joint` turned with it by `degrees` and the influence
+            objects moved with the pose (`moved_objects`).
+          properties:
+            ran: { type: boolean }
+            shape: { type: [string, 'null'] }
+            pairs: { type: integer, minimum: 0 }
+            opening: { type: number }
+            posed: { type: boolean }
+            joint: { type: [string, 'null'] }
+            degrees: { type: number, minimum: 0 }
+            moved_objects: { type: array, items: { type: string } }
         target_parts:
           type: object
           description: |

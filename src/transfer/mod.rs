@@ -42,6 +42,7 @@ pub mod layers;
 pub mod options;
 pub mod orientation;
 pub mod parts;
+pub mod pose;
 pub mod refine;
 pub mod relax;
 pub mod report;
@@ -367,6 +368,20 @@ fn run_on_worker(
     let mut report = Report { version: 1, ..Report::default() };
 
     clock.enter(Stage::Landmarks)?;
+    let (mut pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
+    // A target sculpted with its mouth open is matched by the source posed so (`open_mouth`):
+    // every later stage runs on the posed rig.
+    let posed = pose::posed_source(input.source, &pairs, options, &mut report)
+        .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
+    let posed_rig;
+    let input = match posed {
+        Some((rig, landmarks)) => {
+            posed_rig = rig;
+            pairs.source = landmarks;
+            Input { source: &posed_rig, ..input }
+        }
+        None => input,
+    };
     let source_skin = &input.source.skin.surface;
     let source_mesh = TriMesh::new(source_skin.positions.clone(), source_skin.triangles.clone())
         .map_err(|source| TransferError::Mesh { side: Side::Source, source })?;
@@ -377,7 +392,6 @@ fn run_on_worker(
     let denoise::Denoised { target_mesh, noise: target_noise } =
         denoise::denoised(target_mesh, options, &mut report)
             .map_err(|source| TransferError::Mesh { side: Side::Target, source })?;
-    let (pairs, target_landmarks) = sparse::pair_landmarks(&input, &mut report)?;
     let pairs = sparse::drop_outliers(pairs, &source_mesh, options, &mut report);
     // Landmarks that name a vertex or a triangle lie on the skin; only positions can be
     // off it, and only then is the source skin's tree built here.

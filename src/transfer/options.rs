@@ -207,6 +207,14 @@ pub struct Options {
     /// median distance of its vertices to the object's surface, as a fraction of the
     /// object's RMS radius.
     pub target_part_max_offset: f64,
+    /// Stage `open_mouth` (beyond the paper): a target modelled with its mouth open (read
+    /// off close landmark pairs, the inner lips) is matched by the source posed the same
+    /// way, its `open_mouth_shape` at that weight and the jaw turned with it (see
+    /// [`crate::transfer::pose`]); off, the closed source is warped onto the open mouth.
+    pub match_open_mouth: bool,
+    /// The source shape that opens the jaw, for `match_open_mouth` (ARKit's and ICT's
+    /// name); a source without it leaves the stage out.
+    pub open_mouth_shape: String,
     /// Iterations of the `refine` stage (iterated warp and projection, a non-rigid ICP):
     /// the warp is re-fitted on trusted closest-point matches this many times before the
     /// final stick. 0 is the paper's single STK step.
@@ -464,6 +472,8 @@ impl Default for Options {
             bind_target_parts: true,
             fit_target_parts: true,
             target_part_max_offset: 0.25,
+            match_open_mouth: true,
+            open_mouth_shape: "jawOpen".into(),
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,

@@ -476,6 +476,8 @@ pub struct Report {
     pub version: u32,
     pub scale: ScaleReport,
     pub landmarks: LandmarkReport,
+    /// Stage `open_mouth`: the source posed to a target modelled with its mouth open.
+    pub open_mouth: crate::transfer::pose::OpenMouthReport,
     /// The `orient_target` vote (zeros when the option is off).
     pub orientation: crate::transfer::orientation::OrientationReport,
     pub refine: RefineReport,

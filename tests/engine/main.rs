@@ -13,6 +13,7 @@ mod gltfpack;
 mod cli;
 mod helpers;
 mod ict;
+mod open_mouth;
 mod parts;
 mod self_transfer;
 mod tidy;

@@ -28,6 +28,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
 | `neck_long4`, `neck_long10`, `bust` | dev_permuted | more surface than the source: the neck continued 4 / 10 cm below its cut (a straight tube, one ring of 54 vertices per neck edge length), and 12 cm flaring to twice the neck's width (shoulders begun); the truth is dev_permuted's, which ict_eval scores on the covered vertices, matched by position |
 | `eyes_in`, `mouth_in`, `all_in` | dev_permuted | the truth's eyeballs, its teeth, gums and tongue, or all five appended to the target's one mesh (a head exported with its eyes); the truth is dev_permuted's, scored on the face's vertices |
+| `open_mouth3`, `open_mouth6` | dev_permuted | modelled with the mouth open: the truth's own `jawOpen` at 0.3 / 0.6 added to the skin, the lower teeth turned with it (7.6 / 15.2 degrees about the truth's hinge); shape figures not meaningful (the truth keeps the closed neutral's deltas) |
 | `anti_perm` | dev_permuted | a new identity: dev_permuted's offset from the mean face reversed (x −1), 68 landmarks |
 | `blend_pu`, `blend_pu12` | dev_permuted, dev_units | a new identity: 0.7 × dev_permuted's offset plus 0.7 × dev_units' (its pose and units undone), 68 / the caricature12 landmarks |
 | `blend_p_minus_u` | dev_permuted, dev_units | a new identity: dev_permuted's offset minus dev_units' |
@@ -314,8 +315,56 @@ def with_structures(ict, out, name, nodes):
     shutil.copyfile(landmarks_path(ict, "permuted"), path + "_landmarks.json")
 
 
+def open_mouth(ict, out, name, weight):
+    """dev_permuted sculpted with its mouth open: the truth's own `jawOpen` shape at
+    `weight` added to its skin (ICT's expressions are that identity's), its muscle sheets
+    moved with the skin vertex each lies under, its lower teeth
+    turned with the jaw, weight x the source hinge's 25.33 degrees about +X through the
+    truth's Jaw joint; the landmarks at their vertices' new places. The skin's shape deltas
+    and the jaw hinge's place stay the truth's (the deltas of a mouth-open neutral are not
+    defined by ICT; ict_eval's shape figure is not meaningful here, corr and inner are)."""
+    doc = base.Doc(truth_path(ict, "permuted"))
+    lms = base.load_landmarks(landmarks_path(ict, "permuted"))
+    face = doc.prim("Face")
+    names = doc.g.meshes[doc.node("Face").mesh].extras["targetNames"]
+    target = face.targets[names.index("jawOpen")]
+    delta = target["POSITION"] if isinstance(target, dict) else target.POSITION
+    pos = doc.attrs(face)["POSITION"]
+    before = base.face_world(doc)
+    skin_depth = 0.004 * np.cbrt(abs(np.linalg.det(doc.world("Face")[:3, :3])))
+    under_skin = cKDTree(before - skin_depth * base.vertex_normals(before, base.face_triangles(doc)))
+    doc.arrays[pos] = doc.arrays[pos].astype(float) + weight * doc.arrays[delta].astype(float)
+    p = base.face_world(doc)
+    # A muscle sheet is its skin's triangles 4 mm in: each vertex moves with its skin vertex.
+    for node in MUSCLES:
+        muscle = doc.attrs(doc.prim(node))["POSITION"]
+        m = doc.world(node)
+        world = doc.arrays[muscle].astype(float) @ m[:3, :3].T + m[:3, 3]
+        skin_vertex = under_skin.query(world)[1]
+        world += p[skin_vertex] - before[skin_vertex]
+        doc.arrays[muscle] = (world - m[:3, 3]) @ np.linalg.inv(m[:3, :3]).T
+    for lm in lms["landmarks"]:
+        lm["position"] = [float(x) for x in p[lm["vertex"]]]
+    hinge = doc.world("Jaw")[:3, 3]
+    turn = base.rotation((1.0, 0.0, 0.0), weight * JAW_OPEN_DEGREES)
+    teeth = doc.attrs(doc.prim("TeethLower"))["POSITION"]
+    m = doc.world("TeethLower")
+    world = doc.arrays[teeth].astype(float) @ m[:3, :3].T + m[:3, 3]
+    turned = (world - hinge) @ turn.T + hinge
+    doc.arrays[teeth] = (turned - m[:3, 3]) @ np.linalg.inv(m[:3, :3]).T
+    base.save_set(out, name, doc, lms, {"derived": "dev_permuted with jawOpen x%g in its neutral"
+                                        " (lower teeth turned %.1f degrees)"
+                                        % (weight, weight * JAW_OPEN_DEGREES)})
+
+
+# The source rig's hinge: jawOpen turns the lower teeth 25.33 degrees about +X (ICT README).
+JAW_OPEN_DEGREES = 25.33
+
+
 EYES = ["Eyeball_L", "Eyeball_R"]
 MOUTH = ["TeethUpper", "TeethLower", "GumsTongue"]
+MUSCLES = ["Muscle_Zygomaticus_L", "Muscle_Zygomaticus_R", "Muscle_Frontalis",
+           "Muscle_OrbicularisOris"]
 
 NO_BROWS_OR_EARS = {"eye_r_0", "eye_r_3", "eye_l_0", "eye_l_3", "nose_base_2", "nose_bridge_0",
                     "lip_outer_00", "lip_outer_06", "lip_outer_03", "lip_outer_09", "jaw_08",
@@ -354,6 +403,8 @@ BUILDERS = {
     "eyes_in": lambda i, o: with_structures(i, o, "eyes_in", EYES),
     "mouth_in": lambda i, o: with_structures(i, o, "mouth_in", MOUTH),
     "all_in": lambda i, o: with_structures(i, o, "all_in", EYES + MOUTH),
+    "open_mouth3": lambda i, o: open_mouth(i, o, "open_mouth3", 0.3),
+    "open_mouth6": lambda i, o: open_mouth(i, o, "open_mouth6", 0.6),
     "neck_long4": lambda i, o: extended(i, o, "neck_long4", 0.04, 0.0),
     "neck_long10": lambda i, o: extended(i, o, "neck_long10", 0.10, 0.0),
     "bust": lambda i, o: extended(i, o, "bust", 0.12, 1.0),

@@ -1,0 +1,297 @@
+//! Stage `open_mouth` (option `match_open_mouth`, beyond the paper): a target modelled with
+//! its mouth open is matched by the source posed the same way.
+//!
+//! Characters are often sculpted with the mouth a little open (the inner mouth is easier
+//! to model and to reach), while a face rig's neutral has it closed. The landmark warp
+//! then has to tear the source's closed lips apart and bend the chin down, and everything
+//! it carries follows that bend: on dev_permuted with its own `jawOpen` at 0.3 / 0.6 in
+//! its neutral (`make_stress_targets.py`'s open_mouth3 / open_mouth6) the correspondence
+//! went 0.89 → 1.16 / 1.62 mm, the jaw hinge 2.8 → 6.1 / 12.6 mm and the lower teeth
+//! stayed closed inside an open mouth.
+//!
+//! The opening w of the source's jaw-opening shape Δ (option `open_mouth_shape`, default
+//! ARKit's and ICT's `jawOpen`) is read off landmark pairs that lie close together on the
+//! source, each pair's offset being what an identity barely changes and an open mouth
+//! changes most (the inner lips):
+//!
+//! ```text
+//! w = Σ_(i,j) r_ij · g_ij / Σ_(i,j) |g_ij|²,   over |a_i − a_j| < LOCAL_REACH · ρ
+//! r_ij = S⁻¹(b_i) − S⁻¹(b_j) − (a_i − a_j),    g_ij = Δ(a_i) − Δ(a_j)
+//! ```
+//!
+//! with a, b the source and target landmarks, S their least-squares similarity and ρ the
+//! source landmarks' mean distance from their centroid. Fitted through S alone (every
+//! landmark's residual) the identity leaks in: w = 0.13 on the closed dev_permuted, 0.56
+//! on the caricatured dev_sparse; the close pairs give |w| ≤ 0.04 on the four closed
+//! development targets and 0.30 / 0.57 on open_mouth3 / 6. Only w ≥ `MIN_OPENING` poses
+//! the source (an identity's own lips stay below it); a landmark set without close pairs
+//! that Δ moves (dev_sparse's ten) leaves the stage out.
+//!
+//! The posed source is the rest source with
+//! - the skin at p + w Δ (normals with the shape's normal deltas);
+//! - the joint whose skin Δ moves most (Σ weight² |Δ|², the jaw) turned about its origin h
+//!   by exp(w ω), ω the small rotation that through the rig's own skin weights best
+//!   reproduces Δ, `min Σ_v |a_v ω × (p_v − h) − Δ_v|²` (a_v the weight of that joint and
+//!   the joints under it), and with it every node and influence object under it (the
+//!   lower teeth); for the ICT rig 22.1° about +X at w = 1 (its teeth turn 25.3°);
+//! - every other influence object within `surface_layer_depth` of the skin (a muscle
+//!   sheet) moved by w Δ at its closest skin point, as it follows the skin; deeper ones
+//!   (upper teeth, eyeballs) stay.
+//!
+//! The whole pipeline then runs on the posed source. Shape deltas, weights and attributes
+//! are the rest rig's (`_SRCPOS` keeps naming rest positions), and the output's jaw joint
+//! keeps the pose: its bind frame is open as the target is, so a clip's jaw rotation means
+//! the same angle from closed on both characters. On open_mouth3 / 6: corr 0.88 / 0.89 mm,
+//! jaw hinge 2.9 / 2.4 mm (eye joints 0.1 mm worse, see docs/accuracy-notes.md).
+
+use serde::Serialize;
+
+use crate::geometry::bvh::MeshBvh;
+use crate::geometry::math::{Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, to_f64};
+use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::procrustes::fit_similarity;
+use crate::rig::landmarks::LandmarkPairs;
+use crate::rig::{Node, NodeId, Rig, Shape};
+use crate::transfer::{Options, Report};
+
+/// Landmark pairs closer than this fraction of the landmarks' mean distance from their
+/// centroid read the opening (0.1–0.3 gave the same w to within 0.01 on the ICT targets).
+const LOCAL_REACH: f64 = 0.2;
+
+/// The smallest opening that poses the source: the closed ICT identities read |w| ≤ 0.04.
+pub const MIN_OPENING: f64 = 0.1;
+
+/// Stage `open_mouth`: the opening read off the landmarks and how the source was posed.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct OpenMouthReport {
+    /// Whether the stage ran (`match_open_mouth` and the source has the shape).
+    pub ran: bool,
+    /// The source's jaw-opening shape (`open_mouth_shape`), when it has one.
+    pub shape: Option<String>,
+    /// Close landmark pairs the opening was read from.
+    pub pairs: usize,
+    /// The opening w read off them (the shape's weight; 0 when not read).
+    pub opening: f64,
+    /// Whether the source was posed (w ≥ 0.1), and then with w capped at 1.
+    pub posed: bool,
+    /// The joint turned with the opening, and by how many degrees.
+    pub joint: Option<String>,
+    pub degrees: f64,
+    /// The influence objects moved with the pose (under the joint, or on the skin).
+    pub moved_objects: Vec<String>,
+}
+
+/// The source posed to the target's opening, and its landmarks moved with it; `None`
+/// when the stage is off, the source lacks the shape, or the mouth reads closed.
+///
+/// # Errors
+/// The posed skin's mesh error (a pose can only move vertices, so as the rest skin's).
+pub fn posed_source(
+    source: &Rig,
+    pairs: &LandmarkPairs,
+    options: &Options,
+    report: &mut Report,
+) -> Result<Option<(Rig, Vec<Point3>)>, MeshError> {
+    let out = &mut report.open_mouth;
+    if !options.match_open_mouth {
+        return Ok(None);
+    }
+    let Some(shape) = source.skin.shapes.iter().find(|s| s.name == options.open_mouth_shape) else {
+        return Ok(None);
+    };
+    out.ran = true;
+    out.shape = Some(shape.name.clone());
+    let skin = &source.skin.surface;
+    let mesh = TriMesh::new(skin.positions.clone(), skin.triangles.clone())?;
+    let bvh = MeshBvh::build(&mesh);
+    let delta_at = |p: &Point3| {
+        let hit = bvh.closest(&mesh, *p);
+        let t = mesh.triangles()[hit.triangle as usize];
+        (0..3).map(|k| shape.position_deltas[t[k] as usize] * hit.bary[k]).sum::<Vector3>()
+    };
+    let deltas: Vec<Vector3> = pairs.source.iter().map(delta_at).collect();
+    let Some((opening, used)) = read_opening(pairs, &deltas) else {
+        return Ok(None);
+    };
+    out.opening = opening;
+    out.pairs = used;
+    if opening < MIN_OPENING {
+        return Ok(None);
+    }
+    let w = opening.min(1.0) as f32;
+    out.posed = true;
+    let mut posed = source.clone();
+    pose_skin(&mut posed, shape, w);
+    if let Some((joint, turn)) = jaw_turn(source, shape) {
+        let turn = Quaternion::from_scaled_axis(turn * f64::from(w));
+        out.joint = Some(source.nodes[joint.0].name.clone());
+        out.degrees = turn.angle().to_degrees();
+        turn_subtree(&mut posed, source, joint, &turn, &mut out.moved_objects);
+    }
+    let depth = options.surface_layer_depth * mesh.diagonal();
+    move_surface_objects(&mut posed, &mesh, &bvh, shape, w, depth, &mut out.moved_objects);
+    let landmarks = pairs.source.iter().zip(&deltas).map(|(p, d)| p + d * w).collect();
+    Ok(Some((posed, landmarks)))
+}
+
+/// The opening w (module docs) and the pairs it was read from; `None` without close pairs
+/// that the shape moves, or without a similarity of the landmarks.
+fn read_opening(pairs: &LandmarkPairs, deltas: &[Vector3]) -> Option<(f64, usize)> {
+    let a: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
+    let b: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
+    let fit = fit_similarity(&a, &b)?;
+    let inverse = fit.inverse();
+    let back: Vec<Point3d> = b.iter().map(|p| inverse.apply(p)).collect();
+    let centroid = a.iter().map(|p| p.coords).sum::<Vector3d>() / a.len() as f64;
+    let spread = a.iter().map(|p| (p.coords - centroid).norm()).sum::<f64>() / a.len() as f64;
+    let reach = LOCAL_REACH * spread;
+    let (mut num, mut den, mut used) = (0.0, 0.0, 0);
+    for i in 0..a.len() {
+        for j in i + 1..a.len() {
+            if (a[i] - a[j]).norm() >= reach {
+                continue;
+            }
+            let g = to_f64(&Point3::from(deltas[i] - deltas[j])).coords;
+            let r = (back[i] - back[j]) - (a[i] - a[j]);
+            num += r.dot(&g);
+            den += g.norm_squared();
+            used += 1;
+        }
+    }
+    (den > f64::EPSILON * spread * spread).then(|| (num / den, used))
+}
+
+fn pose_skin(posed: &mut Rig, shape: &Shape, w: f32) {
+    let surface = &mut posed.skin.surface;
+    for (p, d) in surface.positions.iter_mut().zip(&shape.position_deltas) {
+        *p += d * w;
+    }
+    if let (Some(normals), Some(deltas)) = (&mut surface.normals, &shape.normal_deltas) {
+        for (n, d) in normals.iter_mut().zip(deltas) {
+            *n = (*n + d * w).try_normalize(0.0).unwrap_or(*n);
+        }
+    }
+}
+
+/// The joint whose skin the shape moves most and the small rotation ω about its origin
+/// that reproduces the shape through the skin weights (module docs); `None` when the shape
+/// moves no weighted skin or the rotation is not determined.
+fn jaw_turn(source: &Rig, shape: &Shape) -> Option<(NodeId, Vector3d)> {
+    let skin = &source.skin;
+    let n_joints = skin.joints.len();
+    let mut moved = vec![0.0f64; n_joints];
+    for (v, d) in shape.position_deltas.iter().enumerate() {
+        for (slot, weight) in skin.weights.vertex(v) {
+            moved[usize::from(slot)] += f64::from(weight * weight * d.norm_squared());
+        }
+    }
+    let (slot, _) =
+        moved.iter().enumerate().filter(|(_, m)| **m > 0.0).max_by(|a, b| a.1.total_cmp(b.1))?;
+    let joint = skin.joints[slot];
+    let in_subtree: Vec<bool> =
+        skin.joints.iter().map(|&j| is_under(&source.nodes, j, joint)).collect();
+    let world = source.world_matrices();
+    let hinge = world[joint.0].fixed_view::<3, 1>(0, 3).into_owned();
+    let (mut normal, mut rhs) = (Matrix3d::zeros(), Vector3d::zeros());
+    for (v, (p, d)) in skin.surface.positions.iter().zip(&shape.position_deltas).enumerate() {
+        let a: f64 = skin
+            .weights
+            .vertex(v)
+            .filter(|(slot, _)| in_subtree[usize::from(*slot)])
+            .map(|(_, w)| f64::from(w))
+            .sum();
+        if a == 0.0 {
+            continue;
+        }
+        // a ω × x = −a [x]× ω; the normal equations of min |−a [x]× ω − Δ|².
+        let cross = (to_f64(p).coords - hinge).cross_matrix();
+        normal += cross.transpose() * cross * (a * a);
+        rhs -= cross.transpose() * to_f64(&Point3::from(*d)).coords * a;
+    }
+    let turn = normal.try_inverse()? * rhs;
+    turn.iter().all(|x| x.is_finite()).then_some((joint, turn))
+}
+
+/// Whether `node` is `root` or lies under it.
+fn is_under(nodes: &[Node], node: NodeId, root: NodeId) -> bool {
+    let mut at = Some(node);
+    for _ in 0..=nodes.len() {
+        match at {
+            Some(n) if n == root => return true,
+            Some(n) => at = nodes[n.0].parent,
+            None => return false,
+        }
+    }
+    false
+}
+
+/// Turns `joint` (in its parent's frame, so everything under it follows) and the influence
+/// objects under it by `turn` about the joint's origin.
+fn turn_subtree(
+    posed: &mut Rig,
+    source: &Rig,
+    joint: NodeId,
+    turn: &Quaternion,
+    moved: &mut Vec<String>,
+) {
+    let world = source.world_matrices();
+    let hinge = Point3d::from(world[joint.0].fixed_view::<3, 1>(0, 3).into_owned());
+    let parent_turn = source.nodes[joint.0].parent.map_or_else(Quaternion::identity, |p| {
+        let mut linear = world[p.0].fixed_view::<3, 3>(0, 0).into_owned();
+        for mut column in linear.column_iter_mut() {
+            column.normalize_mut();
+        }
+        Quaternion::from_matrix(&linear)
+    });
+    let local = &mut posed.nodes[joint.0].local;
+    local.rotation = parent_turn.inverse() * turn * parent_turn * local.rotation;
+    let (rotation, hinge32) = (turn.to_rotation_matrix().cast::<f32>(), hinge.cast::<f32>());
+    for object in &mut posed.influences {
+        if !is_under(&source.nodes, object.node, joint) {
+            continue;
+        }
+        for primitive in &mut object.primitives {
+            for p in &mut primitive.positions {
+                *p = hinge32 + rotation * (*p - hinge32);
+            }
+            for n in primitive.normals.iter_mut().flatten() {
+                *n = rotation * *n;
+            }
+        }
+        moved.push(source.nodes[object.node.0].name.clone());
+    }
+}
+
+/// Moves every influence object not yet moved whose mean distance to the skin is within
+/// `depth` by `w Δ` at each vertex's closest skin point.
+fn move_surface_objects(
+    posed: &mut Rig,
+    mesh: &TriMesh,
+    bvh: &MeshBvh,
+    shape: &Shape,
+    w: f32,
+    depth: f32,
+    moved: &mut Vec<String>,
+) {
+    for object in &mut posed.influences {
+        let name = &posed.nodes[object.node.0].name;
+        if moved.contains(name) || object.n_vertices() == 0 {
+            continue;
+        }
+        let points: Vec<Point3> =
+            object.primitives.iter().flat_map(|p| p.positions.iter().copied()).collect();
+        let hits = bvh.closest_points(mesh, &points);
+        let mean = hits.iter().map(|h| f64::from(h.distance)).sum::<f64>() / hits.len() as f64;
+        if mean > f64::from(depth) {
+            continue;
+        }
+        let positions = object.primitives.iter_mut().flat_map(|p| p.positions.iter_mut());
+        for (p, hit) in positions.zip(&hits) {
+            let t = mesh.triangles()[hit.triangle as usize];
+            let d: Vector3 =
+                (0..3).map(|k| shape.position_deltas[t[k] as usize] * hit.bary[k]).sum();
+            *p += d * w;
+        }
+        moved.push(name.clone());
+    }
+}
