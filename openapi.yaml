@@ -801,8 +801,10 @@ components:
             Stage `open_mouth` (option `match_open_mouth`): whether it ran (the source has
             `open_mouth_shape`), the opening of that shape read off the `pairs` of landmarks
             close together on the source (`opening`), and whether the source was posed to
-            it (`posed`, from 0.1): the `joint` turned with it by `degrees` and the influence
-            objects moved with the pose (`moved_objects`).
+            it (`posed`, from 0.1): the `joint` turned with it by `degrees`, the share of the
+            shape's squared motion that turn reproduces through the skin weights
+            (`explained`; a joint is turned from 0.5, never the skin's dominant one), and the
+            influence objects moved with the pose (`moved_objects`).
           properties:
             ran: { type: boolean }
             shape: { type: [string, 'null'] }
@@ -811,6 +813,7 @@ components:
             posed: { type: boolean }
             joint: { type: [string, 'null'] }
             degrees: { type: number, minimum: 0 }
+            explained: { type: number, maximum: 1 }
             moved_objects: { type: array, items: { type: string } }
         open_mouth:
           type: object

@@ -33,7 +33,10 @@
 //!   by exp(w ω), ω the small rotation that through the rig's own skin weights best
 //!   reproduces Δ, `min Σ_v |a_v ω × (p_v − h) − Δ_v|²` (a_v the weight of that joint and
 //!   the joints under it), and with it every node and influence object under it (the
-//!   lower teeth); for the ICT rig 22.1° about +X at w = 1 (its teeth turn 25.3°);
+//!   lower teeth); for the ICT rig 22.1° about +X at w = 1 (its teeth turn 25.3°),
+//!   reproducing 86 % of Δ's squared motion. A joint whose turn reproduces less than half
+//!   (`MIN_EXPLAINED`), or the skin's dominant joint (a rig without a jaw bone, whose
+//!   head would turn), is not turned;
 //! - every other influence object within `surface_layer_depth` of the skin (a muscle
 //!   sheet) moved by w Δ at its closest skin point, as it follows the skin; deeper ones
 //!   (upper teeth, eyeballs) stay.
@@ -61,6 +64,9 @@ const LOCAL_REACH: f64 = 0.2;
 /// The smallest opening that poses the source: the closed ICT identities read |w| ≤ 0.04.
 pub const MIN_OPENING: f64 = 0.1;
 
+/// The least share of the shape's motion the jaw's turn must reproduce to be used.
+const MIN_EXPLAINED: f64 = 0.5;
+
 /// Stage `open_mouth`: the opening read off the landmarks and how the source was posed.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct OpenMouthReport {
@@ -74,9 +80,11 @@ pub struct OpenMouthReport {
     pub opening: f64,
     /// Whether the source was posed (w ≥ 0.1), and then with w capped at 1.
     pub posed: bool,
-    /// The joint turned with the opening, and by how many degrees.
+    /// The joint turned with the opening, by how many degrees, and the share of the
+    /// shape's squared motion that turn reproduces through the skin weights.
     pub joint: Option<String>,
     pub degrees: f64,
+    pub explained: f64,
     /// The influence objects moved with the pose (under the joint, or on the skin).
     pub moved_objects: Vec<String>,
 }
@@ -122,10 +130,11 @@ pub fn posed_source(
     out.posed = true;
     let mut posed = source.clone();
     pose_skin(&mut posed, shape, w);
-    if let Some((joint, turn)) = jaw_turn(source, shape) {
+    if let Some(JawTurn { joint, turn, explained }) = jaw_turn(source, shape) {
         let turn = Quaternion::from_scaled_axis(turn * f64::from(w));
         out.joint = Some(source.nodes[joint.0].name.clone());
         out.degrees = turn.angle().to_degrees();
+        out.explained = explained;
         turn_subtree(&mut posed, source, joint, &turn, &mut out.moved_objects);
     }
     let depth = options.surface_layer_depth * mesh.diagonal();
@@ -174,42 +183,68 @@ fn pose_skin(posed: &mut Rig, shape: &Shape, w: f32) {
 }
 
 /// The joint whose skin the shape moves most and the small rotation ω about its origin
-/// that reproduces the shape through the skin weights (module docs); `None` when the shape
-/// moves no weighted skin or the rotation is not determined.
-fn jaw_turn(source: &Rig, shape: &Shape) -> Option<(NodeId, Vector3d)> {
+/// that reproduces the shape through the skin weights (module docs), with the share of the
+/// shape's squared motion it reproduces; `None` when the shape moves no weighted skin but
+/// the dominant joint's (a rig without a jaw bone: turning the head would not open the
+/// mouth), the rotation is not determined, or it reproduces less than `MIN_EXPLAINED`.
+fn jaw_turn(source: &Rig, shape: &Shape) -> Option<JawTurn> {
     let skin = &source.skin;
     let n_joints = skin.joints.len();
-    let mut moved = vec![0.0f64; n_joints];
+    let (mut moved, mut carried) = (vec![0.0f64; n_joints], vec![0.0f64; n_joints]);
     for (v, d) in shape.position_deltas.iter().enumerate() {
         for (slot, weight) in skin.weights.vertex(v) {
             moved[usize::from(slot)] += f64::from(weight * weight * d.norm_squared());
+            carried[usize::from(slot)] += f64::from(weight);
         }
     }
+    let dominant = carried.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?.0;
     let (slot, _) =
         moved.iter().enumerate().filter(|(_, m)| **m > 0.0).max_by(|a, b| a.1.total_cmp(b.1))?;
+    if slot == dominant {
+        return None;
+    }
     let joint = skin.joints[slot];
     let in_subtree: Vec<bool> =
         skin.joints.iter().map(|&j| is_under(&source.nodes, j, joint)).collect();
     let world = source.world_matrices();
     let hinge = world[joint.0].fixed_view::<3, 1>(0, 3).into_owned();
+    // Each vertex's weight on the subtree, its offset from the hinge and its delta.
+    let lever: Vec<(f64, Vector3d, Vector3d)> = (0..skin.weights.n_vertices())
+        .map(|v| {
+            let a = skin
+                .weights
+                .vertex(v)
+                .filter(|(slot, _)| in_subtree[usize::from(*slot)])
+                .map(|(_, w)| f64::from(w))
+                .sum();
+            let x = to_f64(&skin.surface.positions[v]).coords - hinge;
+            (a, x, to_f64(&Point3::from(shape.position_deltas[v])).coords)
+        })
+        .collect();
     let (mut normal, mut rhs) = (Matrix3d::zeros(), Vector3d::zeros());
-    for (v, (p, d)) in skin.surface.positions.iter().zip(&shape.position_deltas).enumerate() {
-        let a: f64 = skin
-            .weights
-            .vertex(v)
-            .filter(|(slot, _)| in_subtree[usize::from(*slot)])
-            .map(|(_, w)| f64::from(w))
-            .sum();
-        if a == 0.0 {
-            continue;
-        }
+    for (a, x, d) in &lever {
         // a ω × x = −a [x]× ω; the normal equations of min |−a [x]× ω − Δ|².
-        let cross = (to_f64(p).coords - hinge).cross_matrix();
+        let cross = x.cross_matrix();
         normal += cross.transpose() * cross * (a * a);
-        rhs -= cross.transpose() * to_f64(&Point3::from(*d)).coords * a;
+        rhs -= cross.transpose() * d * *a;
     }
     let turn = normal.try_inverse()? * rhs;
-    turn.iter().all(|x| x.is_finite()).then_some((joint, turn))
+    let total: f64 = lever.iter().map(|(_, _, d)| d.norm_squared()).sum();
+    let missed: f64 = lever.iter().map(|(a, x, d)| (turn.cross(x) * *a - d).norm_squared()).sum();
+    let explained = 1.0 - missed / total;
+    (turn.iter().all(|x| x.is_finite()) && explained >= MIN_EXPLAINED).then_some(JawTurn {
+        joint,
+        turn,
+        explained,
+    })
+}
+
+struct JawTurn {
+    joint: NodeId,
+    /// ω: axis times radians at full weight of the shape.
+    turn: Vector3d,
+    /// The share of the shape's squared motion the turn reproduces.
+    explained: f64,
 }
 
 /// Whether `node` is `root` or lies under it.

@@ -147,3 +147,28 @@ fn issue_4_a_closed_mouth_reads_closed_and_leaves_the_source_at_rest() {
         assert!(stage.opening.abs() < 0.05, "{target_name}: opening {}", stage.opening);
     }
 }
+
+#[test]
+fn issue_4_a_rig_without_a_jaw_bone_poses_its_skin_and_turns_no_joint() {
+    // Every skin vertex on the head bone alone: the opening cannot be a turn of any joint
+    // (turning the head would not open the mouth), so only the skin is posed.
+    let mut source = read_rig("source_rig.glb");
+    let weights = &mut source.skin.weights;
+    let k = weights.influences_per_vertex;
+    let head = source.skin.joints.iter().position(|j| source.nodes[j.0].name == "Head").unwrap();
+    for v in 0..weights.n_vertices() {
+        weights.joints[v * k..(v + 1) * k].fill(0);
+        weights.weights[v * k..(v + 1) * k].fill(0.0);
+        weights.joints[v * k] = u16::try_from(head).unwrap();
+        weights.weights[v * k] = 1.0;
+    }
+    let truth = read_rig("target_dev_permuted_truth.glb");
+    let (posed, out) = figures(&source, &truth, &Options::default());
+    let stage = &out.report.open_mouth;
+    assert!(stage.posed && stage.joint.is_none(), "{stage:?}");
+    assert!(!stage.moved_objects.iter().any(|o| o == "TeethLower"), "{:?}", stage.moved_objects);
+    let jaw = |rig: &Rig| rig.nodes.iter().find(|n| n.name == "Jaw").unwrap().local.rotation;
+    assert!(jaw(&out.rig).angle_to(&jaw(&source)) < 1e-6);
+    // The skin's correspondence gains all the same (1.29 mm unposed with the real weights).
+    assert!(posed.corr_mm < 0.95, "{}", posed.corr_mm);
+}
