@@ -28,7 +28,7 @@ guarded by tests. The README's "Stress variants" table lists what they gave.
 | `lm_permuted_15`, `lm_permuted_30`, `lm_decimated_15` | dev_permuted / dev_decimated | every target landmark moved by Gaussian noise of 1.5 / 3 mm and snapped back onto the surface (clicking error) |
 | `neck_long4`, `neck_long10`, `bust` | dev_permuted | more surface than the source: the neck continued 4 / 10 cm below its cut (a straight tube, one ring of 54 vertices per neck edge length), and 12 cm flaring to twice the neck's width (shoulders begun); the truth is dev_permuted's, which ict_eval scores on the covered vertices, matched by position |
 | `eyes_in`, `mouth_in`, `all_in` | dev_permuted | the truth's eyeballs, its teeth, gums and tongue, or all five appended to the target's one mesh (a head exported with its eyes); the truth is dev_permuted's, scored on the face's vertices |
-| `open_mouth3`, `open_mouth6` | dev_permuted | modelled with the mouth open: the truth's own `jawOpen` at 0.3 / 0.6 added to the skin, the lower teeth turned with it (7.6 / 15.2 degrees about the truth's hinge); shape figures not meaningful (the truth keeps the closed neutral's deltas) |
+| `open_mouth3`, `open_mouth6`, `open_mouth10` | dev_permuted | modelled with the mouth open: the truth's own `jawOpen` at 0.3 / 0.6 / 1 added to the skin, the muscle sheets moved with it, the lower teeth turned with it (7.6 / 15.2 / 25.3 degrees about the truth's hinge); shape figures not meaningful (the truth keeps the closed neutral's deltas) |
 | `anti_perm` | dev_permuted | a new identity: dev_permuted's offset from the mean face reversed (x −1), 68 landmarks |
 | `blend_pu`, `blend_pu12` | dev_permuted, dev_units | a new identity: 0.7 × dev_permuted's offset plus 0.7 × dev_units' (its pose and units undone), 68 / the caricature12 landmarks |
 | `blend_p_minus_u` | dev_permuted, dev_units | a new identity: dev_permuted's offset minus dev_units' |
@@ -322,7 +322,11 @@ def open_mouth(ict, out, name, weight):
     turned with the jaw, weight x the source hinge's 25.33 degrees about +X through the
     truth's Jaw joint; the landmarks at their vertices' new places. The skin's shape deltas
     and the jaw hinge's place stay the truth's (the deltas of a mouth-open neutral are not
-    defined by ICT; ict_eval's shape figure is not meaningful here, corr and inner are)."""
+    defined by ICT; ict_eval's shape figure is not meaningful here, corr and inner are).
+    Not dev_decimated: its decimation fused the lips (a contact-line vertex has neighbours
+    on both lips), so opening it by its vertices' deltas stretches a sheet across the mouth
+    and leaves its inner-lip landmarks no vertex of their own lip to move with (tried: the
+    stage read 0.18-0.28 of the 0.5 built in)."""
     doc = base.Doc(truth_path(ict, "permuted"))
     lms = base.load_landmarks(landmarks_path(ict, "permuted"))
     face = doc.prim("Face")
@@ -405,6 +409,7 @@ BUILDERS = {
     "all_in": lambda i, o: with_structures(i, o, "all_in", EYES + MOUTH),
     "open_mouth3": lambda i, o: open_mouth(i, o, "open_mouth3", 0.3),
     "open_mouth6": lambda i, o: open_mouth(i, o, "open_mouth6", 0.6),
+    "open_mouth10": lambda i, o: open_mouth(i, o, "open_mouth10", 1.0),
     "neck_long4": lambda i, o: extended(i, o, "neck_long4", 0.04, 0.0),
     "neck_long10": lambda i, o: extended(i, o, "neck_long10", 0.10, 0.0),
     "bust": lambda i, o: extended(i, o, "bust", 0.12, 1.0),
