@@ -19,11 +19,14 @@
 //! r_ij = S⁻¹(b_i) − S⁻¹(b_j) − (a_i − a_j),    g_ij = Δ(a_i) − Δ(a_j)
 //! ```
 //!
-//! with a, b the source and target landmarks, S their least-squares similarity and ρ the
-//! source landmarks' mean distance from their centroid. Fitted through S alone (every
-//! landmark's residual) the identity leaks in: w = 0.13 on the closed dev_permuted, 0.56
-//! on the caricatured dev_sparse; the close pairs give |w| ≤ 0.04 on the four closed
-//! development targets and 0.30 / 0.57 on open_mouth3 / 6. Only w ≥ `MIN_OPENING` poses
+//! with a, b the source and target landmarks, S the least-squares similarity of the source
+//! landmarks posed by the last estimate, a + w Δ(a), onto b (`OPENING_ROUNDS` rounds from
+//! w = 0: fitted to the closed source, S takes up part of a wide opening, which then read
+//! 0.89 for 1), and ρ the source landmarks' mean distance from their centroid. Fitted
+//! through S alone (every landmark's residual) the identity leaks in: w = 0.13 on the
+//! closed dev_permuted, 0.56 on the caricatured dev_sparse; the close pairs give |w| ≤ 0.05
+//! on every closed development, unseen and stress target and 0.32 / 0.61 / 1.00 on
+//! open_mouth3 / 6 / 10 (dev_permuted itself reads 0.03). Only w ≥ `MIN_OPENING` poses
 //! the source (an identity's own lips stay below it); a landmark set without close pairs
 //! that Δ moves (dev_sparse's ten) leaves the stage out.
 //!
@@ -44,8 +47,9 @@
 //! The whole pipeline then runs on the posed source. Shape deltas, weights and attributes
 //! are the rest rig's (`_SRCPOS` keeps naming rest positions), and the output's jaw joint
 //! keeps the pose: its bind frame is open as the target is, so a clip's jaw rotation means
-//! the same angle from closed on both characters. On open_mouth3 / 6: corr 0.88 / 0.89 mm,
-//! jaw hinge 2.9 / 2.4 mm (eye joints 0.1 mm worse, see docs/accuracy-notes.md).
+//! the same angle from closed on both characters. On open_mouth3 / 6 / 10: corr 0.86 /
+//! 0.88 / 0.88 mm, jaw hinge 3.3 / 3.0 / 2.9 mm (unposed 1.16 / 1.62 / 2.47 and 6.1 / 12.6 /
+//! 20.4; eye joints 0.01–0.12 mm worse, see docs/accuracy-notes.md).
 
 use serde::Serialize;
 
@@ -61,7 +65,12 @@ use crate::transfer::{Options, Report};
 /// centroid read the opening (0.1–0.3 gave the same w to within 0.01 on the ICT targets).
 const LOCAL_REACH: f64 = 0.2;
 
-/// The smallest opening that poses the source: the closed ICT identities read |w| ≤ 0.04.
+/// Rounds of the opening's estimate, each with the landmarks' similarity fitted again to
+/// the source posed by the last (on the ICT targets the third is within 0.002 of the
+/// fifth; the first under-read a full opening as 0.89).
+const OPENING_ROUNDS: usize = 4;
+
+/// The smallest opening that poses the source: the closed ICT targets read |w| ≤ 0.05.
 pub const MIN_OPENING: f64 = 0.1;
 
 /// The least share of the shape's motion the jaw's turn must reproduce to be used.
@@ -148,26 +157,30 @@ pub fn posed_source(
 fn read_opening(pairs: &LandmarkPairs, deltas: &[Vector3]) -> Option<(f64, usize)> {
     let a: Vec<Point3d> = pairs.source.iter().map(to_f64).collect();
     let b: Vec<Point3d> = pairs.target.iter().map(to_f64).collect();
-    let fit = fit_similarity(&a, &b)?;
-    let inverse = fit.inverse();
-    let back: Vec<Point3d> = b.iter().map(|p| inverse.apply(p)).collect();
+    let g: Vec<Vector3d> = deltas.iter().map(|d| to_f64(&Point3::from(*d)).coords).collect();
     let centroid = a.iter().map(|p| p.coords).sum::<Vector3d>() / a.len() as f64;
     let spread = a.iter().map(|p| (p.coords - centroid).norm()).sum::<f64>() / a.len() as f64;
     let reach = LOCAL_REACH * spread;
-    let (mut num, mut den, mut used) = (0.0, 0.0, 0);
-    for i in 0..a.len() {
-        for j in i + 1..a.len() {
-            if (a[i] - a[j]).norm() >= reach {
-                continue;
-            }
-            let g = to_f64(&Point3::from(deltas[i] - deltas[j])).coords;
-            let r = (back[i] - back[j]) - (a[i] - a[j]);
-            num += r.dot(&g);
-            den += g.norm_squared();
-            used += 1;
-        }
+    let close: Vec<(usize, usize)> = (0..a.len())
+        .flat_map(|i| (i + 1..a.len()).map(move |j| (i, j)))
+        .filter(|&(i, j)| (a[i] - a[j]).norm() < reach)
+        .collect();
+    let den: f64 = close.iter().map(|&(i, j)| (g[i] - g[j]).norm_squared()).sum();
+    if den <= f64::EPSILON * spread * spread {
+        return None;
     }
-    (den > f64::EPSILON * spread * spread).then(|| (num / den, used))
+    let mut opening = 0.0;
+    for _ in 0..OPENING_ROUNDS {
+        let posed: Vec<Point3d> = a.iter().zip(&g).map(|(p, d)| p + d * opening).collect();
+        let back = fit_similarity(&posed, &b)?.inverse();
+        let back: Vec<Point3d> = b.iter().map(|p| back.apply(p)).collect();
+        let num: f64 = close
+            .iter()
+            .map(|&(i, j)| ((back[i] - back[j]) - (a[i] - a[j])).dot(&(g[i] - g[j])))
+            .sum();
+        opening = num / den;
+    }
+    Some((opening, close.len()))
 }
 
 fn pose_skin(posed: &mut Rig, shape: &Shape, w: f32) {
