@@ -8,6 +8,7 @@ use rigtransfer::rig::landmarks::Landmarks;
 use rigtransfer::rig::{Rig, SurfaceMesh};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
+use crate::external;
 use crate::helpers::ict;
 
 /// The opening built into the target, and the hinge's turn at full `jawOpen` in the ICT
@@ -171,4 +172,31 @@ fn issue_4_a_rig_without_a_jaw_bone_poses_its_skin_and_turns_no_joint() {
     assert!(jaw(&out.rig).angle_to(&jaw(&source)) < 1e-6);
     // The skin's correspondence gains all the same (1.29 mm unposed with the real weights).
     assert!(posed.corr_mm < 0.95, "{}", posed.corr_mm);
+}
+
+/// The output bound open, through the writer, the Khronos validator, Blender 3.4's
+/// importer and the reader again: its jaw frame is turned by the pose and its bind pose
+/// still reproduces the target mesh (no rest-pose warning on reading it back).
+#[test]
+fn issue_4_an_output_bound_open_is_valid_glb_that_reads_back_as_bound() {
+    let source = read_rig("source_rig.glb");
+    let truth = read_rig("target_dev_permuted_truth.glb");
+    let (_, out) = figures(&source, &truth, &Options::default());
+    let bytes = gltf_io::write_glb(&out.rig, &serde_json::json!({})).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("open_mouth.glb");
+    std::fs::write(&path, &bytes).unwrap();
+    let (back, warnings) = gltf_io::read_rig(&bytes, None, &Limits::default()).unwrap();
+    assert!(warnings.iter().all(|w| !w.contains("rest")), "{warnings:?}");
+    let jaw = |rig: &Rig| rig.nodes.iter().find(|n| n.name == "Jaw").unwrap().local.rotation;
+    assert!(jaw(&back).angle_to(&jaw(&out.rig)) < 1e-5);
+    let gap = mean_mm(&back.skin.surface.positions, &out.rig.skin.surface.positions);
+    assert!(gap < 1e-3, "the skin read back moved {gap} mm");
+    external::require(external::validate_gltf(&path), "the output bound open");
+    let expect = serde_json::json!({
+        "armature_bones": ["Neck", "Head", "Jaw", "LipLower"],
+        "actions": ["Talk"],
+        "meshes": ["TeethLower", "TeethUpper"],
+    });
+    external::require(external::blender_import_check(&path, &expect), "Blender");
 }
