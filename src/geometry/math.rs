@@ -75,6 +75,25 @@ where
     (centroid, (spread / n).sqrt())
 }
 
+/// Index of the point of `points` nearest `to` (`None` for no points): a scan, for a few
+/// queries against a mesh without a tree.
+///
+/// ```
+/// use rigtransfer::geometry::math::{Point3, nearest_point};
+/// let points = [Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0)];
+/// assert_eq!(nearest_point(&points, &Point3::new(0.8, 0.1, 0.0)), Some(1));
+/// assert_eq!(nearest_point(&[], &Point3::origin()), None);
+/// ```
+#[must_use]
+pub fn nearest_point(points: &[Point3], to: &Point3) -> Option<usize> {
+    points
+        .iter()
+        .map(|p| (p - to).norm_squared())
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+}
+
 /// The median (upper middle element) of `values`, 0 when empty; reorders `values`.
 ///
 /// ```

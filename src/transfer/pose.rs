@@ -51,10 +51,13 @@
 //! 0.88 / 0.88 mm, jaw hinge 3.3 / 3.0 / 2.9 mm (unposed 1.16 / 1.62 / 2.47 and 6.1 / 12.6 /
 //! 20.4; eye joints 0.01–0.12 mm worse, see docs/accuracy-notes.md).
 
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
-use crate::geometry::math::{Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, to_f64};
+use crate::geometry::math::{
+    Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, nearest_point, to_f64,
+};
 use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::procrustes::fit_similarity;
 use crate::rig::landmarks::LandmarkPairs;
@@ -118,15 +121,18 @@ pub fn posed_source(
     };
     out.ran = true;
     out.shape = Some(shape.name.clone());
+    // A landmark lies on the skin, at a vertex when the file names one: the nearest vertex's
+    // delta is the shape's there (within an edge for a clicked position), and a scan costs
+    // a closed-mouth transfer no tree.
     let skin = &source.skin.surface;
-    let mesh = TriMesh::new(skin.positions.clone(), skin.triangles.clone())?;
-    let bvh = MeshBvh::build(&mesh);
-    let delta_at = |p: &Point3| {
-        let hit = bvh.closest(&mesh, *p);
-        let t = mesh.triangles()[hit.triangle as usize];
-        (0..3).map(|k| shape.position_deltas[t[k] as usize] * hit.bary[k]).sum::<Vector3>()
-    };
-    let deltas: Vec<Vector3> = pairs.source.iter().map(delta_at).collect();
+    let deltas: Vec<Vector3> = pairs
+        .source
+        .par_iter()
+        .map(|p| {
+            nearest_point(&skin.positions, p)
+                .map_or_else(Vector3::zeros, |v| shape.position_deltas[v])
+        })
+        .collect();
     let Some((opening, used)) = read_opening(pairs, &deltas) else {
         return Ok(None);
     };
@@ -146,8 +152,9 @@ pub fn posed_source(
         out.explained = explained;
         turn_subtree(&mut posed, source, joint, &turn, &mut out.moved_objects);
     }
+    let mesh = TriMesh::new(skin.positions.clone(), skin.triangles.clone())?;
     let depth = options.surface_layer_depth * mesh.diagonal();
-    move_surface_objects(&mut posed, &mesh, &bvh, shape, w, depth, &mut out.moved_objects);
+    move_surface_objects(&mut posed, &mesh, shape, w, depth, &mut out.moved_objects);
     let landmarks = pairs.source.iter().zip(&deltas).map(|(p, d)| p + d * w).collect();
     Ok(Some((posed, landmarks)))
 }
@@ -315,12 +322,12 @@ fn turn_subtree(
 fn move_surface_objects(
     posed: &mut Rig,
     mesh: &TriMesh,
-    bvh: &MeshBvh,
     shape: &Shape,
     w: f32,
     depth: f32,
     moved: &mut Vec<String>,
 ) {
+    let bvh = MeshBvh::build(mesh);
     for object in &mut posed.influences {
         let name = &posed.nodes[object.node.0].name;
         if moved.contains(name) || object.n_vertices() == 0 {

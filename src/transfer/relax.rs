@@ -115,7 +115,7 @@ use rayon::prelude::*;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::closest::SurfacePoint;
-use crate::geometry::math::{Matrix3d, Point3, Vector3};
+use crate::geometry::math::{Matrix3d, Point3, Vector3, nearest_point};
 use crate::geometry::mesh::Adjacency;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::rings::{mean_ring_distortion, similar_rest_offsets, umbrella_offsets};
@@ -228,7 +228,7 @@ pub fn landmark_pins(
     // A scan of the skin per landmark (68 × 11k distances for ICT, 1 % of a transfer),
     // split over the pool.
     let nearest: Vec<Option<usize>> =
-        landmarks.par_iter().map(|l| nearest_vertex(source_mesh.positions(), l)).collect();
+        landmarks.par_iter().map(|l| nearest_point(source_mesh.positions(), l)).collect();
     let mut pins: Vec<Pin> = Vec::with_capacity(landmarks.len());
     for vertex in nearest.into_iter().flatten().map(|v| source_mesh.representative(v)) {
         if pins.iter().any(|p| p.vertex == vertex) {
@@ -252,16 +252,6 @@ pub fn landmark_pins(
         pins.extend(copies);
     }
     pins
-}
-
-/// Index of the position nearest `to` (`None` for no positions).
-fn nearest_vertex(positions: &[Point3], to: &Point3) -> Option<usize> {
-    positions
-        .iter()
-        .map(|p| (p - to).norm_squared())
-        .enumerate()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|(i, _)| i)
 }
 
 /// Relaxes `stuck` in place (see the module docs).
