@@ -378,7 +378,9 @@ fn run_on_worker(
         Some((rig, landmarks)) => {
             posed_rig = rig;
             pairs.source = landmarks;
-            Input { source: &posed_rig, ..input }
+            // What a worker keeps of the rig is the rest rig's: the posed one is used once,
+            // and must not claim the rig's kept work with its own fingerprint.
+            Input { source: &posed_rig, source_work: None, ..input }
         }
         None => input,
     };

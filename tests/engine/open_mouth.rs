@@ -77,6 +77,15 @@ struct Figures {
 }
 
 fn figures(source: &Rig, truth: &Rig, options: &Options) -> (Figures, transfer::Output) {
+    figures_with(source, truth, options, None)
+}
+
+fn figures_with(
+    source: &Rig,
+    truth: &Rig,
+    options: &Options,
+    source_work: Option<&transfer::SourceWork>,
+) -> (Figures, transfer::Output) {
     let (target, target_landmarks, teeth) = open_mouthed(truth);
     let source_landmarks =
         Landmarks::from_json(&std::fs::read(ict("source_landmarks.json")).unwrap()).unwrap();
@@ -85,7 +94,7 @@ fn figures(source: &Rig, truth: &Rig, options: &Options) -> (Figures, transfer::
         source_landmarks: &source_landmarks,
         target: &target,
         target_landmarks: &target_landmarks,
-        source_work: None,
+        source_work,
     };
     let out = transfer::run(input, options, Hooks::default()).unwrap();
     let figures = Figures {
@@ -132,7 +141,13 @@ fn issue_4_an_open_mouthed_target_is_matched_by_the_source_posed_open() {
 fn issue_4_a_closed_mouth_reads_closed_and_leaves_the_source_at_rest() {
     let source = read_rig("source_rig.glb");
     let landmarks = |name: &str| Landmarks::from_json(&std::fs::read(ict(name)).unwrap()).unwrap();
-    for target_name in ["dev_permuted", "dev_decimated", "dev_units"] {
+    // A worker's kept work of the rig, first offered to an open-mouthed job: the posed rig
+    // must leave it to the rest rig's jobs, the second of which reuses it.
+    let kept = transfer::SourceWork::default();
+    let truth = read_rig("target_dev_permuted_truth.glb");
+    let (_, posed) = figures_with(&source, &truth, &Options::default(), Some(&kept));
+    assert!(posed.report.open_mouth.posed && !posed.report.layers.placement_reused);
+    for (round, target_name) in ["dev_permuted", "dev_decimated", "dev_units"].iter().enumerate() {
         let bytes = std::fs::read(ict(&format!("target_{target_name}.glb"))).unwrap();
         let (target, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
         let input = Input {
@@ -140,9 +155,10 @@ fn issue_4_a_closed_mouth_reads_closed_and_leaves_the_source_at_rest() {
             source_landmarks: &landmarks("source_landmarks.json"),
             target: &target,
             target_landmarks: &landmarks(&format!("target_{target_name}_landmarks.json")),
-            source_work: None,
+            source_work: Some(&kept),
         };
         let out = transfer::run(input, &Options::default(), Hooks::default()).unwrap();
+        assert_eq!(out.report.layers.placement_reused, round > 0, "{target_name}");
         let stage = &out.report.open_mouth;
         assert!(stage.ran && !stage.posed && stage.pairs > 20, "{target_name}: {stage:?}");
         assert!(stage.opening.abs() < 0.05, "{target_name}: opening {}", stage.opening);
