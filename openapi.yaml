@@ -799,7 +799,8 @@ components:
           type: object
           description: |
             Stage `open_mouth` (option `match_open_mouth`): whether it ran (the source has
-            `open_mouth_shape`), the opening of that shape read off the `pairs` of landmarks
+            `open_mouth_shape`, or one shape named like it but for case and separators:
+            `shape` is its name), the opening of that shape read off the `pairs` of landmarks
             close together on the source (`opening`), and whether the source was posed to
             it (`posed`, from 0.1): the `joint` turned with it by `degrees`, the share of the
             shape's squared motion that turn reproduces through the skin weights

@@ -84,7 +84,8 @@ const MIN_EXPLAINED: f64 = 0.5;
 pub struct OpenMouthReport {
     /// Whether the stage ran (`match_open_mouth` and the source has the shape).
     pub ran: bool,
-    /// The source's jaw-opening shape (`open_mouth_shape`), when it has one.
+    /// The source's jaw-opening shape (`open_mouth_shape`, or the one shape named like it
+    /// but for case and separators), when it has one.
     pub shape: Option<String>,
     /// Close landmark pairs the opening was read from.
     pub pairs: usize,
@@ -112,13 +113,21 @@ pub fn posed_source(
     options: &Options,
     report: &mut Report,
 ) -> Result<Option<(Rig, Vec<Point3>)>, MeshError> {
-    let out = &mut report.open_mouth;
     if !options.match_open_mouth {
         return Ok(None);
     }
-    let Some(shape) = source.skin.shapes.iter().find(|s| s.name == options.open_mouth_shape) else {
+    let Some(shape) = find_shape(&source.skin.shapes, &options.open_mouth_shape) else {
+        // A rig without ARKit's name is common; a name the caller chose is worth a word.
+        if options.open_mouth_shape != Options::default().open_mouth_shape {
+            report.warnings.push(format!(
+                "open_mouth_shape {:?} names no shape of the source skin; the open_mouth stage \
+                 was left out",
+                options.open_mouth_shape
+            ));
+        }
         return Ok(None);
     };
+    let out = &mut report.open_mouth;
     out.ran = true;
     out.shape = Some(shape.name.clone());
     // A landmark lies on the skin, at a vertex when the file names one: the nearest vertex's
@@ -157,6 +166,26 @@ pub fn posed_source(
     move_surface_objects(&mut posed, &mesh, shape, w, depth, &mut out.moved_objects);
     let landmarks = pairs.source.iter().zip(&deltas).map(|(p, d)| p + d * w).collect();
     Ok(Some((posed, landmarks)))
+}
+
+/// The shape called `name`, or else the one shape whose name matches it ignoring case and
+/// the separators `_`, `-`, `.` and spaces (`JawOpen`, `jaw_open`, `Jaw.Open`).
+fn find_shape<'a>(shapes: &'a [Shape], name: &str) -> Option<&'a Shape> {
+    let loose = |n: &str| -> String {
+        n.chars()
+            .filter(|c| !matches!(c, '_' | '-' | '.' | ' '))
+            .flat_map(char::to_lowercase)
+            .collect()
+    };
+    if let Some(exact) = shapes.iter().find(|s| s.name == name) {
+        return Some(exact);
+    }
+    let wanted = loose(name);
+    let mut alike = shapes.iter().filter(|s| loose(&s.name) == wanted);
+    match (alike.next(), alike.next()) {
+        (Some(one), None) => Some(one),
+        _ => None,
+    }
 }
 
 /// The opening w (module docs) and the pairs it was read from; `None` without close pairs
@@ -348,5 +377,29 @@ fn move_surface_objects(
             *p += d * w;
         }
         moved.push(name.clone());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape(name: &str) -> Shape {
+        Shape { name: name.into(), position_deltas: Vec::new(), normal_deltas: None }
+    }
+
+    #[test]
+    fn the_shape_is_found_by_its_name_then_alike_but_for_case_and_separators() {
+        let shapes = [shape("JawOpen"), shape("jaw_Forward"), shape("mouthClose")];
+        assert_eq!(find_shape(&shapes, "jawOpen").map(|s| s.name.as_str()), Some("JawOpen"));
+        assert_eq!(
+            find_shape(&shapes, "jaw forward").map(|s| s.name.as_str()),
+            Some("jaw_Forward")
+        );
+        assert!(find_shape(&shapes, "jawLeft").is_none());
+        // Two alike and none exact: neither is guessed.
+        let twins = [shape("jaw_open"), shape("JawOpen")];
+        assert!(find_shape(&twins, "jawopen.").is_none());
+        assert_eq!(find_shape(&twins, "JawOpen").map(|s| s.name.as_str()), Some("JawOpen"));
     }
 }

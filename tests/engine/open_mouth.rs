@@ -216,3 +216,25 @@ fn issue_4_an_output_bound_open_is_valid_glb_that_reads_back_as_bound() {
     });
     external::require(external::blender_import_check(&path, &expect), "Blender");
 }
+
+#[test]
+fn issue_4_a_chosen_shape_name_the_source_lacks_is_named_in_a_warning() {
+    let source = read_rig("source_rig.glb");
+    let truth = read_rig("target_dev_permuted_truth.glb");
+    let options = Options { open_mouth_shape: "mouthOpenWide".into(), ..Options::default() };
+    let (_, out) = figures(&source, &truth, &options);
+    assert!(!out.report.open_mouth.ran && !out.report.open_mouth.posed);
+    assert!(
+        out.report
+            .warnings
+            .iter()
+            .any(|w| w.contains("\"mouthOpenWide\"") && w.contains("open_mouth")),
+        "{:?}",
+        out.report.warnings
+    );
+    // Named but for case and separators, the shape is found.
+    let options = Options { open_mouth_shape: "Jaw_Open".into(), ..Options::default() };
+    let (_, out) = figures(&source, &truth, &options);
+    assert_eq!(out.report.open_mouth.shape.as_deref(), Some("jawOpen"));
+    assert!(out.report.open_mouth.posed);
+}
