@@ -33,11 +33,11 @@
 //! The posed source is the rest source with
 //! - the skin at p + w Δ (normals with the shape's normal deltas);
 //! - the joint whose skin Δ moves most (Σ weight² |Δ|², the jaw) turned about its origin h
-//!   by exp(w ω), ω the small rotation that through the rig's own skin weights best
-//!   reproduces Δ, `min Σ_v |a_v ω × (p_v − h) − Δ_v|²` (a_v the weight of that joint and
+//!   by exp(w ω), ω the rotation that through the rig's own skin weights best reproduces
+//!   Δ, `min Σ_v |a_v (R(ω) − I)(p_v − h) − Δ_v|²` (a_v the weight of that joint and
 //!   the joints under it), and with it every node and influence object under it (the
-//!   lower teeth); for the ICT rig 22.1° about +X at w = 1 (its teeth turn 25.3°),
-//!   reproducing 86 % of Δ's squared motion. A joint whose turn reproduces less than half
+//!   lower teeth); for the ICT rig 22.6° about +X at w = 1 (its teeth turn 25.3°),
+//!   reproducing 89 % of Δ's squared motion. A joint whose turn reproduces less than half
 //!   (`MIN_EXPLAINED`), or the skin's dominant joint (a rig without a jaw bone, whose
 //!   head would turn), is not turned;
 //! - every other influence object within `surface_layer_depth` of the skin (a muscle
@@ -63,6 +63,7 @@ use crate::geometry::procrustes::fit_similarity;
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{Node, NodeId, Rig, Shape};
 use crate::transfer::{Options, Report};
+use nalgebra::Rotation3;
 
 /// Landmark pairs closer than this fraction of the landmarks' mean distance from their
 /// centroid read the opening (0.1–0.3 gave the same w to within 0.01 on the ICT targets).
@@ -72,6 +73,10 @@ const LOCAL_REACH: f64 = 0.2;
 /// the source posed by the last (on the ICT targets the third is within 0.002 of the
 /// fifth; the first under-read a full opening as 0.89).
 const OPENING_ROUNDS: usize = 4;
+
+/// Gauss–Newton rounds of the jaw's turn after its small-angle solution (the third changes
+/// ICT's by under 10⁻⁶ rad).
+const TURN_ROUNDS: usize = 4;
 
 /// The smallest opening that poses the source: the closed ICT targets read |w| ≤ 0.05.
 pub const MIN_OPENING: f64 = 0.1;
@@ -270,6 +275,8 @@ fn jaw_turn(source: &Rig, shape: &Shape) -> Option<JawTurn> {
             (a, x, to_f64(&Point3::from(shape.position_deltas[v])).coords)
         })
         .collect();
+    // The small-angle solution first, then Gauss–Newton on the blend a (R − I) x itself:
+    // the chord a turn makes is shorter than its arc (22.1° → 22.6° for ICT's jawOpen).
     let (mut normal, mut rhs) = (Matrix3d::zeros(), Vector3d::zeros());
     for (a, x, d) in &lever {
         // a ω × x = −a [x]× ω; the normal equations of min |−a [x]× ω − Δ|².
@@ -277,9 +284,22 @@ fn jaw_turn(source: &Rig, shape: &Shape) -> Option<JawTurn> {
         normal += cross.transpose() * cross * (a * a);
         rhs -= cross.transpose() * d * *a;
     }
-    let turn = normal.try_inverse()? * rhs;
+    let mut rotation = Rotation3::new(normal.try_inverse()? * rhs);
+    for _ in 0..TURN_ROUNDS {
+        let (mut normal, mut rhs) = (Matrix3d::zeros(), Vector3d::zeros());
+        for (a, x, d) in &lever {
+            // exp(δ) R x ≈ R x − [R x]× δ.
+            let turned = rotation * x;
+            let jacobian = -turned.cross_matrix() * *a;
+            normal += jacobian.transpose() * jacobian;
+            rhs -= jacobian.transpose() * ((turned - x) * *a - d);
+        }
+        rotation = Rotation3::new(normal.try_inverse()? * rhs) * rotation;
+    }
+    let turn = rotation.scaled_axis();
     let total: f64 = lever.iter().map(|(_, _, d)| d.norm_squared()).sum();
-    let missed: f64 = lever.iter().map(|(a, x, d)| (turn.cross(x) * *a - d).norm_squared()).sum();
+    let missed: f64 =
+        lever.iter().map(|(a, x, d)| ((rotation * x - x) * *a - d).norm_squared()).sum();
     let explained = 1.0 - missed / total;
     (turn.iter().all(|x| x.is_finite()) && explained >= MIN_EXPLAINED).then_some(JawTurn {
         joint,

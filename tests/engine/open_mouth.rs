@@ -117,7 +117,7 @@ fn issue_4_an_open_mouthed_target_is_matched_by_the_source_posed_open() {
     assert!(stage.moved_objects.iter().any(|o| o == "TeethLower"), "{:?}", stage.moved_objects);
     let off = Options { match_open_mouth: false, ..Options::default() };
     let (closed, _) = figures(&source, &truth, &off);
-    // Measured (off -> on): corr 1.29 -> 0.85 mm, hinge 8.26 -> 3.04, lower teeth 6.46 -> 3.94.
+    // Measured (off -> on): corr 1.29 -> 0.85 mm, hinge 8.26 -> 3.04, lower teeth 6.46 -> 3.70.
     assert!(posed.corr_mm < 0.95 && closed.corr_mm > 1.1, "{} / {}", posed.corr_mm, closed.corr_mm);
     assert!(
         posed.hinge_mm < 3.5 && closed.hinge_mm > 6.0,
