@@ -126,6 +126,9 @@ pub enum CompatibleMatches {
     Always,
 }
 
+/// The default `open_mouth_shape`: ARKit's and ICT's name of the jaw-opening shape.
+pub const DEFAULT_OPEN_MOUTH_SHAPE: &str = "jawOpen";
+
 /// Fewest target vertices on the rigidly moved skin for `shape_turn: rigid_skin`.
 pub const MIN_RIGID_SKIN_PAIRS: usize = 20;
 
@@ -473,7 +476,7 @@ impl Default for Options {
             fit_target_parts: true,
             target_part_max_offset: 0.25,
             match_open_mouth: true,
-            open_mouth_shape: "jawOpen".into(),
+            open_mouth_shape: DEFAULT_OPEN_MOUTH_SHAPE.into(),
             layers_from_refine: true,
             dense_pair_smoothing: 0,
             refine_iterations: 10,

@@ -59,9 +59,11 @@ use crate::geometry::math::{
     Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, nearest_point, to_f64,
 };
 use crate::geometry::mesh::{MeshError, TriMesh};
-use crate::geometry::procrustes::fit_similarity;
+use crate::geometry::procrustes::{Similarity, fit_similarity};
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{Node, NodeId, Rig, Shape};
+use crate::transfer::layers::move_rigidly;
+use crate::transfer::options::DEFAULT_OPEN_MOUTH_SHAPE;
 use crate::transfer::{Options, Report};
 use nalgebra::Rotation3;
 
@@ -123,7 +125,7 @@ pub fn posed_source(
     }
     let Some(shape) = find_shape(&source.skin.shapes, &options.open_mouth_shape) else {
         // A rig without ARKit's name is common; a name the caller chose is worth a word.
-        if options.open_mouth_shape != Options::default().open_mouth_shape {
+        if options.open_mouth_shape != DEFAULT_OPEN_MOUTH_SHAPE {
             report.warnings.push(format!(
                 "open_mouth_shape {:?} names no shape of the source skin; the open_mouth stage \
                  was left out",
@@ -349,18 +351,15 @@ fn turn_subtree(
     });
     let local = &mut posed.nodes[joint.0].local;
     local.rotation = parent_turn.inverse() * turn * parent_turn * local.rotation;
-    let (rotation, hinge32) = (turn.to_rotation_matrix().cast::<f32>(), hinge.cast::<f32>());
+    let rotation = turn.to_rotation_matrix().into_inner();
+    let about_hinge =
+        Similarity { scale: 1.0, rotation, translation: hinge.coords - rotation * hinge.coords };
     for object in &mut posed.influences {
         if !is_under(&source.nodes, object.node, joint) {
             continue;
         }
         for primitive in &mut object.primitives {
-            for p in &mut primitive.positions {
-                *p = hinge32 + rotation * (*p - hinge32);
-            }
-            for n in primitive.normals.iter_mut().flatten() {
-                *n = rotation * *n;
-            }
+            *primitive = move_rigidly(primitive, &about_hinge);
         }
         moved.push(source.nodes[object.node.0].name.clone());
     }
