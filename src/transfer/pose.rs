@@ -56,7 +56,7 @@ use serde::Serialize;
 
 use crate::geometry::bvh::MeshBvh;
 use crate::geometry::math::{
-    Matrix3d, Point3, Point3d, Quaternion, Vector3, Vector3d, nearest_point, to_f64,
+    Matrix3d, Matrix4d, Point3, Point3d, Quaternion, Vector3, Vector3d, nearest_point, to_f64,
 };
 use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::procrustes::{Similarity, fit_similarity};
@@ -161,12 +161,14 @@ pub fn posed_source(
     out.posed = true;
     let mut posed = source.clone();
     pose_skin(&mut posed, shape, w);
-    if let Some(JawTurn { joint, turn, explained }) = jaw_turn(source, shape) {
+    // The node frames, once: the hinge's place and its parent's turn come from them.
+    let world = source.world_matrices();
+    if let Some(JawTurn { joint, turn, explained }) = jaw_turn(source, &world, shape) {
         let turn = Quaternion::from_scaled_axis(turn * f64::from(w));
         out.joint = Some(source.nodes[joint.0].name.clone());
         out.degrees = turn.angle().to_degrees();
         out.explained = explained;
-        turn_subtree(&mut posed, source, joint, &turn, &mut out.moved_objects);
+        turn_subtree(&mut posed, source, &world, joint, &turn, &mut out.moved_objects);
     }
     let mesh = TriMesh::new(skin.positions.clone(), skin.triangles.clone())?;
     let depth = options.surface_layer_depth * mesh.diagonal();
@@ -243,7 +245,7 @@ fn pose_skin(posed: &mut Rig, shape: &Shape, w: f32) {
 /// shape's squared motion it reproduces; `None` when the shape moves no weighted skin but
 /// the dominant joint's (a rig without a jaw bone: turning the head would not open the
 /// mouth), the rotation is not determined, or it reproduces less than `MIN_EXPLAINED`.
-fn jaw_turn(source: &Rig, shape: &Shape) -> Option<JawTurn> {
+fn jaw_turn(source: &Rig, world: &[Matrix4d], shape: &Shape) -> Option<JawTurn> {
     let skin = &source.skin;
     let n_joints = skin.joints.len();
     let (mut moved, mut carried) = (vec![0.0f64; n_joints], vec![0.0f64; n_joints]);
@@ -262,7 +264,6 @@ fn jaw_turn(source: &Rig, shape: &Shape) -> Option<JawTurn> {
     let joint = skin.joints[slot];
     let in_subtree: Vec<bool> =
         skin.joints.iter().map(|&j| is_under(&source.nodes, j, joint)).collect();
-    let world = source.world_matrices();
     let hinge = world[joint.0].fixed_view::<3, 1>(0, 3).into_owned();
     // Each vertex's weight on the subtree, its offset from the hinge and its delta.
     let lever: Vec<(f64, Vector3d, Vector3d)> = (0..skin.weights.n_vertices())
@@ -336,11 +337,11 @@ fn is_under(nodes: &[Node], node: NodeId, root: NodeId) -> bool {
 fn turn_subtree(
     posed: &mut Rig,
     source: &Rig,
+    world: &[Matrix4d],
     joint: NodeId,
     turn: &Quaternion,
     moved: &mut Vec<String>,
 ) {
-    let world = source.world_matrices();
     let hinge = Point3d::from(world[joint.0].fixed_view::<3, 1>(0, 3).into_owned());
     let parent_turn = source.nodes[joint.0].parent.map_or_else(Quaternion::identity, |p| {
         let mut linear = world[p.0].fixed_view::<3, 3>(0, 0).into_owned();
