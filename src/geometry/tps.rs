@@ -104,7 +104,8 @@ const MIN_LANDMARKS: usize = 4;
 /// A fitted 3D thin-plate spline `f(x) = A (x − c) + b + Σ w_i |x − p_i|`.
 ///
 /// # Invariants
-/// `centres`, `targets` and `weights` have the same length `n ≥ 4`; every number is
+/// `centres`, `targets` and `weights` have the same length `n ≥ 4`, and `blocks` holds
+/// the first `LANES ⌊n / LANES⌋` of `centres` and `weights` again; every number is
 /// finite. `c` is the source centroid (so the affine part is evaluated near its origin).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tps {
