@@ -33,6 +33,17 @@ def joint(doc, name):
     return doc.world(name)[:3, 3]
 
 
+def output_joints(ict_dir, path):
+    """The eye joints of a rigtransfer output, read as ict_eval reads them (its morph
+    targets are sparse accessors, which `make_unseen_targets.Doc` does not decode)."""
+    sys.path.insert(0, os.path.join(ict_dir, "..", "..", "eval"))
+    from ict_eval import Gltf
+
+    doc = Gltf(path)
+    world = doc.world_matrices()
+    return {e: world[doc.nodes_named(e)[0]][:3, 3] for e in EYES}
+
+
 def farthest_points(points, k):
     chosen = [0]
     dist = np.linalg.norm(points - points[0], axis=1)
@@ -75,7 +86,7 @@ def main(argv):
         return 2
     source = m.Doc(os.path.join(argv[1], "source_rig.glb"))
     truth = m.Doc(argv[2])
-    output = m.Doc(argv[3]) if len(argv) > 3 else None
+    output = output_joints(argv[1], argv[3]) if len(argv) > 3 else None
     meta = truth.g.asset.extras["ict_truth"]
     to_mm = float(meta["scale_to_source"]) * 1000.0
     attrs = truth.attrs(truth.prim("Face"))
@@ -92,7 +103,7 @@ def main(argv):
             rows[e].append("local%d %s" % (radius_mm, err))
     if output is not None:
         for e in EYES:
-            rows[e].append("output %.3f" % (np.linalg.norm(joint(output, e) - joint(truth, e)) * to_mm))
+            rows[e].append("output %.3f" % (np.linalg.norm(output[e] - joint(truth, e)) * to_mm))
     for e in EYES:
         print("%s  %s" % (e, "  ".join(rows[e])))
     return 0
