@@ -11,6 +11,7 @@ mod external;
 mod gltfpack;
 
 mod cli;
+mod demo;
 mod helpers;
 mod ict;
 mod open_mouth;
