@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::helpers::{glb_json, ict, rigtransfer};
+use crate::helpers::{glb_json, ict, largest_gap, read_rig, rigtransfer};
 
 struct Case<'a> {
     source: &'a Path,
@@ -449,13 +449,8 @@ fn a_target_quantized_as_gltfpack_writes_it_gets_the_rig_its_float_mesh_gets() {
         crate::helpers::transfer_onto(&quantized, &landmarks, "packed", &d.join("packed"), None);
     assert!(plain.status.success(), "{}", plain.stderr);
     assert!(packed.status.success(), "{}", packed.stderr);
-    let limits = rigtransfer::gltf_io::Limits::default();
-    let read = |path: &Path| {
-        rigtransfer::gltf_io::read_rig(&std::fs::read(path).unwrap(), None, &limits).unwrap().0
-    };
-    let (a, b) = (read(&plain.output), read(&packed.output));
-    let positions_off = a.skin.surface.positions.iter().zip(&b.skin.surface.positions);
-    let worst = positions_off.map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
+    let (a, b) = (read_rig(&plain.output), read_rig(&packed.output));
+    let worst = largest_gap(&a.skin.surface.positions, &b.skin.surface.positions);
     assert!(worst <= step, "vertices moved {worst} (step {step})");
     // The same rig within what a 5 µm step moves: each shape's difference, as ict_eval
     // measures shape error (RMS over its RMS), well below the 3.7 % transfer error
@@ -491,11 +486,7 @@ fn a_source_packed_by_gltfpack_gives_the_rig_its_float_export_gives() {
         w.as_str().is_some_and(|w| w.contains("\"TeethLower\" was read where its joints"))
     });
     assert!(teeth_placed, "{warnings}");
-    let limits = rigtransfer::gltf_io::Limits::default();
-    let read = |path: &Path| {
-        rigtransfer::gltf_io::read_rig(&std::fs::read(path).unwrap(), None, &limits).unwrap().0
-    };
-    let (a, b) = (read(&plain.output), read(&from_packed.output));
+    let (a, b) = (read_rig(&plain.output), read_rig(&from_packed.output));
     // Where the source's vertices sit on the face: within a few quantization steps.
     let srcpos = |rig: &rigtransfer::rig::Rig| {
         rig.skin.attributes.iter().find(|x| x.name == "_SRCPOS").unwrap().values.clone()

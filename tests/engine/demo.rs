@@ -5,23 +5,7 @@
 use std::ffi::OsStr;
 use std::path::Path;
 
-use crate::helpers::rigtransfer;
-
-fn read_rig(path: &Path) -> rigtransfer::rig::Rig {
-    let bytes = std::fs::read(path).unwrap();
-    rigtransfer::gltf_io::read_rig(&bytes, None, &rigtransfer::gltf_io::Limits::default())
-        .unwrap()
-        .0
-}
-
-/// The largest distance between two point (or vector) lists of one length.
-fn largest_gap<T>(a: &[T], b: &[T]) -> f32
-where
-    for<'x> &'x T: std::ops::Sub<&'x T, Output = rigtransfer::geometry::math::Vector3>,
-{
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f32::max)
-}
+use crate::helpers::{largest_gap, read_rig, rigtransfer};
 
 #[test]
 fn the_demo_writes_the_rig_the_cli_writes_for_the_bundled_example() {

@@ -89,3 +89,20 @@ pub fn glb_json(glb: &[u8]) -> serde_json::Value {
     let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
     serde_json::from_slice(&glb[20..20 + length]).unwrap()
 }
+
+/// The rig in a GLB file (an output or a source), read with the default limits.
+pub fn read_rig(path: &Path) -> rigtransfer::rig::Rig {
+    let bytes = std::fs::read(path).unwrap();
+    rigtransfer::gltf_io::read_rig(&bytes, None, &rigtransfer::gltf_io::Limits::default())
+        .unwrap()
+        .0
+}
+
+/// The largest distance between two point (or vector) lists of one length.
+pub fn largest_gap<T>(a: &[T], b: &[T]) -> f32
+where
+    for<'x> &'x T: std::ops::Sub<&'x T, Output = rigtransfer::geometry::math::Vector3>,
+{
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f32::max)
+}

@@ -9,16 +9,12 @@ use rigtransfer::rig::{Rig, SurfaceMesh};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
 use crate::external;
-use crate::helpers::ict;
+use crate::helpers::{ict, read_rig};
 
 /// The opening built into the target, and the hinge's turn at full `jawOpen` in the ICT
 /// rig (its data README: the lower teeth turn 25.33° about +X).
 const OPENING: f32 = 0.4;
 const JAW_OPEN_DEGREES: f32 = 25.33;
-
-fn read_rig(name: &str) -> Rig {
-    gltf_io::read_rig(&std::fs::read(ict(name)).unwrap(), None, &Limits::default()).unwrap().0
-}
 
 fn node_origin(rig: &Rig, name: &str) -> Point3 {
     let k = rig.nodes.iter().position(|n| n.name == name).unwrap();
@@ -107,8 +103,8 @@ fn figures_with(
 
 #[test]
 fn issue_4_an_open_mouthed_target_is_matched_by_the_source_posed_open() {
-    let source = read_rig("source_rig.glb");
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let source = read_rig(&ict("source_rig.glb"));
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (posed, out) = figures(&source, &truth, &Options::default());
     let stage = &out.report.open_mouth;
     assert!(stage.ran && stage.posed, "{stage:?}");
@@ -139,12 +135,12 @@ fn issue_4_an_open_mouthed_target_is_matched_by_the_source_posed_open() {
 
 #[test]
 fn issue_4_a_closed_mouth_reads_closed_and_leaves_the_source_at_rest() {
-    let source = read_rig("source_rig.glb");
+    let source = read_rig(&ict("source_rig.glb"));
     let landmarks = |name: &str| Landmarks::from_json(&std::fs::read(ict(name)).unwrap()).unwrap();
     // A worker's kept work of the rig, first offered to an open-mouthed job: the posed rig
     // must leave it to the rest rig's jobs, the second of which reuses it.
     let kept = transfer::SourceWork::default();
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (_, posed) = figures_with(&source, &truth, &Options::default(), Some(&kept));
     assert!(posed.report.open_mouth.posed && !posed.report.layers.placement_reused);
     for (round, target_name) in ["dev_permuted", "dev_decimated", "dev_units"].iter().enumerate() {
@@ -169,7 +165,7 @@ fn issue_4_a_closed_mouth_reads_closed_and_leaves_the_source_at_rest() {
 fn issue_4_a_rig_without_a_jaw_bone_poses_its_skin_and_turns_no_joint() {
     // Every skin vertex on the head bone alone: the opening cannot be a turn of any joint
     // (turning the head would not open the mouth), so only the skin is posed.
-    let mut source = read_rig("source_rig.glb");
+    let mut source = read_rig(&ict("source_rig.glb"));
     let weights = &mut source.skin.weights;
     let k = weights.influences_per_vertex;
     let head = source.skin.joints.iter().position(|j| source.nodes[j.0].name == "Head").unwrap();
@@ -179,7 +175,7 @@ fn issue_4_a_rig_without_a_jaw_bone_poses_its_skin_and_turns_no_joint() {
         weights.joints[v * k] = u16::try_from(head).unwrap();
         weights.weights[v * k] = 1.0;
     }
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (posed, out) = figures(&source, &truth, &Options::default());
     let stage = &out.report.open_mouth;
     assert!(stage.posed && stage.joint.is_none(), "{stage:?}");
@@ -195,8 +191,8 @@ fn issue_4_a_rig_without_a_jaw_bone_poses_its_skin_and_turns_no_joint() {
 /// still reproduces the target mesh (no rest-pose warning on reading it back).
 #[test]
 fn issue_4_an_output_bound_open_is_valid_glb_that_reads_back_as_bound() {
-    let source = read_rig("source_rig.glb");
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let source = read_rig(&ict("source_rig.glb"));
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (_, out) = figures(&source, &truth, &Options::default());
     let bytes = gltf_io::write_glb(&out.rig, &serde_json::json!({})).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -219,8 +215,8 @@ fn issue_4_an_output_bound_open_is_valid_glb_that_reads_back_as_bound() {
 
 #[test]
 fn issue_4_a_chosen_shape_name_the_source_lacks_is_named_in_a_warning() {
-    let source = read_rig("source_rig.glb");
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let source = read_rig(&ict("source_rig.glb"));
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let options = Options { open_mouth_shape: "mouthOpenWide".into(), ..Options::default() };
     let (_, out) = figures(&source, &truth, &options);
     assert!(!out.report.open_mouth.ran && !out.report.open_mouth.posed);

@@ -9,11 +9,7 @@ use rigtransfer::rig::{Rig, SurfaceMesh};
 use rigtransfer::transfer::{self, Hooks, Input, Options};
 
 use crate::external;
-use crate::helpers::{ict, transfer_onto};
-
-fn read_rig(name: &str) -> Rig {
-    gltf_io::read_rig(&std::fs::read(ict(name)).unwrap(), None, &Limits::default()).unwrap().0
-}
+use crate::helpers::{ict, read_rig, transfer_onto};
 
 fn landmarks(name: &str) -> Landmarks {
     Landmarks::from_json(&std::fs::read(ict(name)).unwrap()).unwrap()
@@ -69,8 +65,8 @@ fn mm(a: Point3, b: Point3) -> f32 {
 
 #[test]
 fn issue_4_eyeballs_modelled_in_the_target_turn_with_their_eye_joints_and_place_them() {
-    let source = read_rig("source_rig.glb");
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let source = read_rig(&ict("source_rig.glb"));
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (target, ranges) = permuted_with(&truth, &["Eyeball_L", "Eyeball_R"]);
     let out = run(&source, &target, &Options::default());
     let parts = &out.report.target_parts;
@@ -137,8 +133,8 @@ fn issue_4_eyeballs_modelled_in_the_target_turn_with_their_eye_joints_and_place_
 
 #[test]
 fn issue_4_teeth_modelled_in_the_target_open_with_the_jaw_and_move_its_hinge() {
-    let source = read_rig("source_rig.glb");
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let source = read_rig(&ict("source_rig.glb"));
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let (target, ranges) = permuted_with(&truth, &["TeethUpper", "TeethLower", "GumsTongue"]);
     let out = run(&source, &target, &Options::default());
     let bound: Vec<(&str, &str, usize)> = out
@@ -174,7 +170,7 @@ fn issue_4_teeth_modelled_in_the_target_open_with_the_jaw_and_move_its_hinge() {
 
 #[test]
 fn issue_4_a_target_of_one_piece_has_no_loose_parts() {
-    let source = read_rig("source_rig.glb");
+    let source = read_rig(&ict("source_rig.glb"));
     let bytes = std::fs::read(ict("target_dev_permuted.glb")).unwrap();
     let (target, _) = gltf_io::read_target(&bytes, None, &Limits::default()).unwrap();
     let out = run(&source, &target, &Options::default());
@@ -201,7 +197,7 @@ fn write_obj(target: &SurfaceMesh, path: &std::path::Path) {
 /// the Khronos validator accepts the file.
 #[test]
 fn issue_4_blender_turns_the_parts_bound_to_a_joint_with_it() {
-    let truth = read_rig("target_dev_permuted_truth.glb");
+    let truth = read_rig(&ict("target_dev_permuted_truth.glb"));
     let names = ["Eyeball_L", "Eyeball_R", "TeethUpper", "TeethLower", "GumsTongue"];
     let (target, ranges) = permuted_with(&truth, &names);
     let dir = tempfile::tempdir().unwrap();
