@@ -2,10 +2,9 @@
 //! service (asset upload, job, events, downloads), checked against the CLI's transfer of
 //! the same files.
 
-use std::ffi::OsStr;
 use std::path::Path;
 
-use crate::helpers::{largest_gap, read_rig, rigtransfer};
+use crate::helpers::{largest_gap, read_rig, rigtransfer, transfer_from};
 
 #[test]
 fn the_demo_writes_the_rig_the_cli_writes_for_the_bundled_example() {
@@ -28,24 +27,17 @@ fn the_demo_writes_the_rig_the_cli_writes_for_the_bundled_example() {
 
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/ict");
     let file = |name: &str| example.join(name);
-    let (cli_glb, cli_report) = (dir.path().join("cli.glb"), dir.path().join("cli.json"));
-    let cli = rigtransfer(&[
-        "transfer".as_ref(),
-        "--source".as_ref(),
-        file("source_rig.glb").as_os_str(),
-        "--source-landmarks".as_ref(),
-        file("source_landmarks.json").as_os_str(),
-        "--target".as_ref(),
-        file("target.glb").as_os_str(),
-        "--target-landmarks".as_ref(),
-        file("target_landmarks.json").as_os_str(),
-        "--output".as_ref(),
-        cli_glb.as_os_str(),
-        "--report".as_ref(),
-        cli_report.as_os_str(),
-        OsStr::new("--quiet"),
-    ]);
-    assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
+    // The example's source landmarks are the shared set's, which `transfer_from` passes.
+    let cli = transfer_from(
+        &file("source_rig.glb"),
+        &file("target.glb"),
+        &file("target_landmarks.json"),
+        "cli",
+        dir.path(),
+        None,
+    );
+    assert!(cli.status.success(), "{}", cli.stderr);
+    let (cli_glb, cli_report) = (cli.output, cli.report);
 
     let (served, direct) = (read_rig(&out.join("result.glb")), read_rig(&cli_glb));
     let limits = rigtransfer::gltf_io::Limits::default();

@@ -60,7 +60,9 @@ def tps_oracle(src, tgt, at):
     return RBFInterpolator(src[k], tgt[k], kernel="linear", degree=1, smoothing=1e-6)(at)
 
 
-def similarity(p, q, w):
+def similarity_parts(p, q, w):
+    """(scale, rotation, weighted centroid of p, of q) of the weighted least-squares
+    similarity p -> q (Umeyama)."""
     w = w / w.sum()
     mp, mq = w @ p, w @ q
     x, y = p - mp, q - mq
@@ -68,6 +70,11 @@ def similarity(p, q, w):
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     rot = u @ d @ vt
     scale = (s * np.diag(d)).sum() / (w * (x * x).sum(1)).sum()
+    return scale, rot, mp, mq
+
+
+def similarity(p, q, w):
+    scale, rot, mp, mq = similarity_parts(p, q, w)
     return lambda a: scale * rot @ a + mq - scale * rot @ mp
 
 

@@ -23,6 +23,9 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from oracle_joints import similarity_parts  # noqa: E402
+
 PARTS = ("TeethUpper", "TeethLower")
 
 
@@ -37,11 +40,7 @@ def part_world(doc, name):
 
 def similarity(p, q):
     """(scale, rotation, centroid of p, centroid of q) of the least-squares p -> q."""
-    mp, mq = p.mean(0), q.mean(0)
-    x, y = p - mp, q - mq
-    u, s, vt = np.linalg.svd(y.T @ x)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    return (s * np.diag(d)).sum() / (x * x).sum(), u @ d @ vt, mp, mq
+    return similarity_parts(p, q, np.ones(len(p)))
 
 
 def turn_degrees(rot):
