@@ -89,16 +89,7 @@ pub fn smooth_vector_field_weighted(
     lambda: f32,
 ) {
     let steps = Steps { factors: &[lambda], pinned: None, offsets: None, weights };
-    match run(adjacency, field, iterations, &steps) {
-        Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
-        Err(
-            e @ (SmoothError::FieldLength { .. }
-            | SmoothError::PinnedLength { .. }
-            | SmoothError::WeightsLength { .. }),
-        ) => {
-            panic!("smooth_vector_field called with a mismatched field: {e}")
-        }
-    }
+    run_sized(adjacency, field, iterations, &steps, "smooth_vector_field");
 }
 
 /// [`smooth_vector_field`] with optional pinned vertices (`pinned[i] == true` keeps
@@ -174,14 +165,27 @@ pub fn smooth_vector_field_towards(
     lambda: f32,
 ) {
     let steps = Steps { factors: &[lambda], pinned: None, offsets: Some(offsets), weights };
-    match run(adjacency, field, iterations, &steps) {
+    run_sized(adjacency, field, iterations, &steps, "smooth_vector_field_towards");
+}
+
+/// [`run`] for a field its owner sized: a non-finite value or factor leaves `field`
+/// unchanged, and a length that does not match the adjacency is a broken caller
+/// invariant (`caller` names the entry point in the panic).
+fn run_sized(
+    adjacency: &Adjacency,
+    field: &mut [Vector3],
+    iterations: usize,
+    steps: &Steps<'_>,
+    caller: &str,
+) {
+    match run(adjacency, field, iterations, steps) {
         Ok(()) | Err(SmoothError::NonFinite { .. } | SmoothError::InvalidFactor { .. }) => {}
         Err(
             e @ (SmoothError::FieldLength { .. }
             | SmoothError::PinnedLength { .. }
             | SmoothError::WeightsLength { .. }),
         ) => {
-            panic!("smooth_vector_field_towards called with a mismatched field: {e}")
+            panic!("{caller} called with a mismatched field: {e}")
         }
     }
 }

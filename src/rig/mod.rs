@@ -406,11 +406,47 @@ impl Rig {
         world_matrices(&self.nodes)
     }
 
+    /// Per node, how many of `children` have it as their parent ([`children_per_node`]).
+    #[must_use]
+    pub fn children_per_node(&self, children: impl IntoIterator<Item = NodeId>) -> Vec<usize> {
+        children_per_node(&self.nodes, children)
+    }
+
     /// The index of the first node with this name.
     #[must_use]
     pub fn node_named(&self, name: &str) -> Option<NodeId> {
         self.nodes.iter().position(|n| n.name == name).map(NodeId)
     }
+}
+
+/// Per node of `nodes`, how many of `children` have it as their parent: how many rigid
+/// layers a joint carries, which `layers` (an eyeball's pivot) and `skeleton` (a joint
+/// following its one rigid layer) both ask. Children out of range and roots count
+/// nowhere.
+///
+/// ```
+/// use rigtransfer::rig::{Node, NodeId, Trs, children_per_node};
+/// let node = |parent: Option<usize>| Node {
+///     name: String::new(),
+///     parent: parent.map(NodeId),
+///     local: Trs::identity(),
+/// };
+/// // A head (0) carrying a jaw (1) and an eye (2); the jaw carries the lower teeth (3).
+/// let nodes = [node(None), node(Some(0)), node(Some(0)), node(Some(1))];
+/// assert_eq!(children_per_node(&nodes, [NodeId(1), NodeId(2), NodeId(3)]), [2, 1, 0, 0]);
+/// assert_eq!(children_per_node(&nodes, [NodeId(0), NodeId(9)]), [0, 0, 0, 0]);
+/// ```
+#[must_use]
+pub fn children_per_node(nodes: &[Node], children: impl IntoIterator<Item = NodeId>) -> Vec<usize> {
+    let mut counts = vec![0usize; nodes.len()];
+    for NodeId(child) in children {
+        if let Some(NodeId(p)) = nodes.get(child).and_then(|n| n.parent)
+            && let Some(count) = counts.get_mut(p)
+        {
+            *count += 1;
+        }
+    }
+    counts
 }
 
 /// World matrices of a node list whose parents form a forest.

@@ -403,12 +403,9 @@ fn split_like<T, U>(parts: &[Vec<T>], flat: Vec<U>) -> Vec<Vec<U>> {
 fn pivots(source: &Rig, vertices: &[&[Point3]], deep: &[bool]) -> Vec<Option<Point3d>> {
     let world = source.world_matrices();
     let parent = |object: &InfluenceObject| source.nodes.get(object.node.0).and_then(|n| n.parent);
-    let mut carried = vec![0usize; source.nodes.len()];
-    for (object, _) in source.influences.iter().zip(deep).filter(|(_, d)| **d) {
-        if let Some(NodeId(p)) = parent(object) {
-            carried[p] += 1;
-        }
-    }
+    let carried = source.children_per_node(
+        source.influences.iter().zip(deep).filter(|(_, d)| **d).map(|(object, _)| object.node),
+    );
     source
         .influences
         .iter()

@@ -773,6 +773,16 @@ mod tests {
         inside.hypot(p.z)
     }
 
+    /// The border test of an open source skin (`refine`'s, no closed target).
+    fn open_border_match(source: &TriMesh, filter: &MatchFilter<'_>) -> BorderMatch {
+        BorderMatch::new(
+            source,
+            &crate::geometry::mesh::Border::of(source),
+            filter,
+            ClosedBorder::Nothing,
+        )
+    }
+
     #[test]
     fn held_border_vertices_slide_along_the_target_border_and_the_rest_stay_trusted() {
         // The warp overshoots the target square by 2 % and floats 0.01 above it: the
@@ -789,12 +799,7 @@ mod tests {
         let target = face_grid(12, 12);
         let options = Options::default();
         let filter = MatchFilter::new(&target, &options);
-        let matching = BorderMatch::new(
-            &source,
-            &crate::geometry::mesh::Border::of(&source),
-            &filter,
-            ClosedBorder::Nothing,
-        );
+        let matching = open_border_match(&source, &filter);
         let rim: Vec<usize> = (0..source.n_vertices())
             .filter(|&v| {
                 let p = source.positions()[v];
@@ -845,12 +850,7 @@ mod tests {
         let target = face_grid(100, 100);
         let options = Options::default();
         let filter = MatchFilter::new(&target, &options);
-        let matching = BorderMatch::new(
-            &source,
-            &crate::geometry::mesh::Border::of(&source),
-            &filter,
-            ClosedBorder::Nothing,
-        );
+        let matching = open_border_match(&source, &filter);
         let normals = vec![Vector3::z(); source.n_vertices()];
         // The skin drifts and turns a little each round, beyond the lists' margin every
         // ten rounds, so lists are both reused and renewed.

@@ -109,25 +109,21 @@ fn rigid_origins(
     if !joints_follow {
         return (followed, Vec::new());
     }
-    let mut carried: Vec<Vec<Similarity>> = vec![Vec::new(); n];
-    for (node, sim) in rigid {
-        if let Some(NodeId(p)) = source.nodes.get(node.0).and_then(|node| node.parent)
-            && p < n
-        {
-            carried[p].push(*sim);
-        }
-    }
+    let carried = source.children_per_node(rigid.iter().map(|(node, _)| *node));
     let mut following = Vec::new();
-    for (p, sims) in carried.iter().enumerate() {
+    for (node, sim) in rigid {
         // A layer pinned at its joint (an eyeball) sends the joint where the dense warp
-        // does, so following it changes nothing there.
-        if let [sim] = sims.as_slice()
+        // does, so following it changes nothing there. A joint that is a rigid layer's own
+        // node keeps that layer's similarity.
+        if let Some(NodeId(p)) = source.nodes.get(node.0).and_then(|node| node.parent)
+            && carried.get(p) == Some(&1)
             && followed[p].is_none()
         {
             followed[p] = Some(*sim);
             following.push(NodeId(p));
         }
     }
+    following.sort_unstable_by_key(|node| node.0);
     (followed, following)
 }
 
