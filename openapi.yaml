@@ -748,13 +748,25 @@ components:
             parsed rig with what transfers computed from it alone; always false from the CLI),
             and the joints that move with the one rigid layer they carry (`rigid_joints`, by
             name: the jaw hinge with the lower teeth, an eye joint with its eyeball; option
-            `rigid_layer_joints`).
+            `rigid_layer_joints`), and stage `mirror_pivots` (`mirror`: the `share`
+            (`pivot_mirror_share`) by which each eye pivot moved towards its partner's
+            reflection in the face's mirror plane, the `landmark_pairs` that defined that
+            plane (0: the stage did not run), their `pair_residual` (RMS distance of a
+            pair's left landmark from its right one's reflection, target units) and how far
+            each influence object's pivot `moved`, target units, in their order).
           properties:
             n_centres: { type: integer }
             regularisation: { type: number }
             residual: { type: object, additionalProperties: true }
             placement_reused: { type: boolean }
             rigid_joints: { type: array, items: { type: string } }
+            mirror:
+              type: object
+              properties:
+                share: { type: number, minimum: 0, maximum: 1 }
+                landmark_pairs: { type: integer, minimum: 0 }
+                pair_residual: { type: number, minimum: 0 }
+                moved: { type: array, items: { type: number, minimum: 0 } }
         influence_objects:
           type: array
           description: |

@@ -29,7 +29,9 @@
 //!   parented inner structures move rigidly in every pose of the rig, so the transfer keeps
 //!   their shape as well; the nodes that carry them follow the same similarity (see
 //!   [`crate::transfer::skeleton`]), so an eye joint stays at its eyeball's centre and the
-//!   jaw pivot keeps its place relative to the lower teeth.
+//!   jaw pivot keeps its place relative to the lower teeth. The two eyeballs' pivots go
+//!   where the dense warp puts them, evened out about the face's mirror plane (stage
+//!   `mirror_pivots`, [`crate::transfer::mirror`]).
 //!
 //!   Rotation (stage `rigid_turn`, option `rigid_layer_turn`): an object not pinned at its
 //!   joint (the teeth, tongue and gums) keeps the head's turn R_h
@@ -67,6 +69,7 @@ use crate::geometry::tps::Tps;
 use crate::geometry::walk::SurfaceWalk;
 use crate::rig::landmarks::LandmarkPairs;
 use crate::rig::{InfluenceObject, NodeId, Primitive, PrimitiveMode, Rig};
+use crate::transfer::mirror::mirror_pivot_targets;
 use crate::transfer::options::{RigidLayerScale, SurfaceAnchor};
 use crate::transfer::refine::{LastRefit, fit_dropping_coincident};
 use crate::transfer::report::{InfluenceReport, Summary};
@@ -259,6 +262,8 @@ pub struct SkinPair<'a> {
     pub rotation: Matrix3d,
     /// The head's turn (`shape_turn`), the rotation of the skin the head bone carries.
     pub turn: Matrix3d,
+    /// The source and target landmark positions the warps used (stage `mirror_pivots`).
+    pub landmarks: (&'a [Point3], &'a [Point3]),
 }
 
 /// Where the influence objects sit under the source skin: each object's vertices (all
@@ -315,6 +320,16 @@ pub fn warp_influences(
     let deep: Vec<bool> = depths.iter().map(|&d| options.rigid_layers && !shallow(d)).collect();
     let vertices: Vec<&[Point3]> = before.iter().map(Vec::as_slice).collect();
     let pivots = pivots(source, &vertices, &deep);
+    // Where each pivot goes: the dense warp's image, the eyes' evened out about the face's
+    // mirror plane (stage `mirror_pivots`).
+    let mut pivot_targets: Vec<Option<Point3d>> =
+        pivots.iter().map(|p| p.map(|p| dense.apply(p))).collect();
+    report.layers.mirror = mirror_pivot_targets(
+        &pivots,
+        &mut pivot_targets,
+        skin.landmarks,
+        options.pivot_mirror_share,
+    );
     let contacts: Vec<f64> = hits.iter().map(|h| skin_contact(h, surface_depth)).collect();
     let mut rigid = Vec::new();
     let mut scales = vec![None; source.influences.len()];
@@ -329,8 +344,9 @@ pub fn warp_influences(
             let similarity = deep[k]
                 .then(|| {
                     let turned = options.rigid_layer_turn && pivots[k].is_none();
+                    let pinned = pivots[k].zip(pivot_targets[k]);
                     let (fit, turn) =
-                        rigid_fit(&before[k], dense, pivots[k], turned.then_some(&skin.turn))?;
+                        rigid_fit(&before[k], dense, pinned, turned.then_some(&skin.turn))?;
                     turns[k] = Some(turn);
                     Some(scaled_fit(fit, &before[k], pivots[k], contacts[k], skin, options))
                 })
@@ -428,11 +444,12 @@ fn lies_within(p: &Point3d, points: &[Point3]) -> bool {
 }
 
 /// The similarity that best fits the dense warp over an object's `points`; with a
-/// `pivot`, its translation is then set so the pivot goes where the dense warp puts it.
+/// `pivot` (source point, where it goes), its translation is then set so the pivot goes
+/// there.
 fn rigid_fit(
     points: &[Point3],
     dense: &DenseWarp,
-    pivot: Option<Point3d>,
+    pivot: Option<(Point3d, Point3d)>,
     turn: Option<&Matrix3d>,
 ) -> Option<(Similarity, RigidTurn)> {
     let from: Vec<Point3d> = points.iter().map(to_f64).collect();
@@ -447,8 +464,8 @@ fn rigid_fit(
         rotation_from = RotationFrom::Turn;
         sim = turned;
     }
-    if let Some(pivot) = pivot {
-        sim.translation = dense.apply(pivot).coords - sim.rotation * pivot.coords * sim.scale;
+    if let Some((pivot, to)) = pivot {
+        sim.translation = to.coords - sim.rotation * pivot.coords * sim.scale;
     }
     Some((sim, RigidTurn { from: rotation_from, angle_from_warp }))
 }
@@ -835,6 +852,7 @@ mod tests {
             scale: 1.0,
             rotation,
             turn: rotation,
+            landmarks: (&[], &[]),
         };
         let inside: Vec<Point3> =
             source_mesh.positions().iter().map(|p| Point3::from(p.coords * 0.5)).collect();
@@ -887,6 +905,7 @@ mod tests {
             scale: 1.0,
             rotation: Matrix3d::identity(),
             turn: Matrix3d::identity(),
+            landmarks: (&[], &[]),
         };
         let frames = SkinFrames::of(&skin);
         let mut options = Options::default();

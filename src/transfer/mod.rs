@@ -39,6 +39,7 @@ pub mod attributes;
 pub mod correspondence;
 pub mod denoise;
 pub mod layers;
+pub mod mirror;
 pub mod options;
 pub mod orientation;
 pub mod parts;
@@ -537,6 +538,7 @@ fn run_on_worker(
             scale: layers::depth_scale(&warp, options, &mut report),
             rotation: warp.rotation,
             turn,
+            landmarks: (&pairs.source, &pairs.target),
         },
         (&stuck.target_bvh, &target_mesh),
         options,

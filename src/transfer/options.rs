@@ -196,6 +196,12 @@ pub struct Options {
     /// layer's similarity, so the hinge keeps its place relative to the teeth it opens;
     /// off, the dense warp places it (see [`crate::transfer::skeleton`]).
     pub rigid_layer_joints: bool,
+    /// Stage `mirror_pivots` (beyond the paper): the share w in [0, 1] by which each of
+    /// the two rigid layers pinned at their joints (the eyeballs) moves towards its
+    /// partner's reflection in the face's mirror plane, which the landmarks' left and
+    /// right pairs define; 0 leaves the dense warp's pivots (see
+    /// [`crate::transfer::mirror`]).
+    pub pivot_mirror_share: f64,
     /// Stage `target_parts` (beyond the paper): a connected piece of the target that holds
     /// no landmark, is not the largest and lies on a transferred influence object (an
     /// eyeball or teeth modelled in the head mesh) takes weight 1 on the joint carrying
@@ -472,6 +478,7 @@ impl Default for Options {
             rigid_layer_scale: RigidLayerScale::Auto,
             rigid_layer_turn: true,
             rigid_layer_joints: true,
+            pivot_mirror_share: 0.5,
             bind_target_parts: true,
             fit_target_parts: true,
             target_part_max_offset: 0.25,
@@ -575,6 +582,7 @@ impl Options {
             count("dense_centres", self.dense_centres, 10, 5000),
             real("surface_layer_depth", self.surface_layer_depth, Fraction),
             real("target_part_max_offset", self.target_part_max_offset, Fraction),
+            real("pivot_mirror_share", self.pivot_mirror_share, Fraction),
             count("refine_iterations", self.refine_iterations, 0, 50),
             count("refine_centres", self.refine_centres, 10, 5000),
             real("refine_stiffness_start", self.refine_stiffness_start, NonNegative),

@@ -298,6 +298,8 @@ pub struct LayerReport {
     /// The joints that move with the one rigid layer they carry (`rigid_layer_joints`:
     /// the jaw with the lower teeth, an eye joint with its eyeball), by name.
     pub rigid_joints: Vec<String>,
+    /// Stage `mirror_pivots`: the eye pivots evened out about the face's mirror plane.
+    pub mirror: crate::transfer::mirror::MirrorReport,
 }
 
 /// The paper's Fig. 15 figure for one influence object: the distance of each of its

@@ -39,9 +39,11 @@ const GUARDS: [Guard; 4] = [
         inner_mm: 2.38,
         eye_joint_mm: 1.07,
     },
-    Guard { name: "units", corr_mm: 1.19, shape_rel: 0.048, inner_mm: 1.19, eye_joint_mm: 0.53 },
-    // Measured 5.652 / 0.1365 / 3.087 / 1.195 (without `mend_tears` 5.658 / 0.1415).
-    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.141, inner_mm: 3.18, eye_joint_mm: 1.26 },
+    // Eye joints measured 0.426 (0.510 without `mirror_pivots`).
+    Guard { name: "units", corr_mm: 1.19, shape_rel: 0.048, inner_mm: 1.19, eye_joint_mm: 0.45 },
+    // Measured 5.655 / 0.1365 / 3.075 / 1.136 (without `mend_tears` 5.658 / 0.1415, without
+    // `mirror_pivots` eye joints 1.195).
+    Guard { name: "sparse", corr_mm: 5.85, shape_rel: 0.141, inner_mm: 3.18, eye_joint_mm: 1.19 },
 ];
 
 /// [`STRAIGHT`]: the paper's method as printed, which must keep reaching issue 2's
@@ -303,6 +305,13 @@ fn issue_4_the_jaw_hinge_moves_with_the_lower_teeth() {
             serde_json::from_slice(&std::fs::read(&run.report).unwrap()).unwrap();
         let joints = report["layers"]["rigid_joints"].as_array().unwrap();
         assert!(joints.iter().any(|j| j == "Jaw"), "{joints:?}");
+        // Stage `mirror_pivots`: the 68 landmarks hold 16 lateral pairs, and the two
+        // eyeballs' pivots, no other object's, moved.
+        let mirror = &report["layers"]["mirror"];
+        assert_eq!(mirror["landmark_pairs"], 16, "{mirror}");
+        let moved: Vec<f64> =
+            mirror["moved"].as_array().unwrap().iter().map(|m| m.as_f64().unwrap()).collect();
+        assert_eq!(moved.iter().filter(|&&m| m > 0.0).count(), 2, "{mirror}");
         for object in report["influence_objects"].as_array().unwrap() {
             let turned = &object["rigid_turn"]["from"];
             match object["name"].as_str().unwrap() {
