@@ -141,13 +141,9 @@ pub fn mirror_pivot_targets(
         .sum::<f64>()
         / pairs.len() as f64)
         .sqrt();
-    report.moved = (0..pivots.len())
-        .map(|k| match k {
-            _ if k == a => (new_a - to_a).norm(),
-            _ if k == b => (new_b - to_b).norm(),
-            _ => 0.0,
-        })
-        .collect();
+    report.moved = vec![0.0; pivots.len()];
+    report.moved[a] = (new_a - to_a).norm();
+    report.moved[b] = (new_b - to_b).norm();
     report
 }
 
