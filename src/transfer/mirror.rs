@@ -204,15 +204,17 @@ mod tests {
             source.push(Point3::new(-x, y, z));
         }
         source.push(Point3::new(0.0, -2.0, 1.5));
-        let turn = nalgebra::Rotation3::from_euler_angles(0.1_f32, 0.4, -0.2);
-        let target =
-            source.iter().map(|p| turn * p * 1.5 + Vector3d::new(1.0, 2.0, 3.0).cast()).collect();
+        let target = source.iter().map(|p| to_target(to_f64(p)).cast()).collect();
         (source, target)
     }
 
+    /// The target's placement: turned, scaled 1.5 and moved.
+    fn turn() -> nalgebra::Rotation3<f64> {
+        nalgebra::Rotation3::from_euler_angles(0.1, 0.4, -0.2)
+    }
+
     fn to_target(p: Point3d) -> Point3d {
-        let turn = nalgebra::Rotation3::from_euler_angles(0.1, 0.4, -0.2);
-        turn * p * 1.5 + Vector3d::new(1.0, 2.0, 3.0)
+        turn() * p * 1.5 + Vector3d::new(1.0, 2.0, 3.0)
     }
 
     #[test]
@@ -240,8 +242,7 @@ mod tests {
         assert!((report.moved[1] - 0.075).abs() < 1e-4, "{report:?}");
         assert!((report.moved[2] - 0.075).abs() < 1e-4, "{report:?}");
         // The target's plane is the source's x = 0 carried by the target's placement.
-        let turn = nalgebra::Rotation3::from_euler_angles(0.1, 0.4, -0.2);
-        let normal = turn * Vector3d::x();
+        let normal = turn() * Vector3d::x();
         let plane = Plane { normal, offset: normal.dot(&to_target(Point3d::origin()).coords) };
         let asymmetry = |t: &[Option<Point3d>]| match (t[1], t[2]) {
             (Some(l), Some(r)) => (plane.reflect(&r) - l).norm(),
